@@ -1,0 +1,242 @@
+"""Presets, seeding and device selection.
+
+One switch, the environment variable ``DHSP_PRESET`` (``ci``, ``default`` or
+``paper``), picks the sizes of every stage. Notebooks call :func:`load_preset`
+once in their parameters cell; library functions take the small per-stage
+config dataclasses below as explicit arguments (there is no global options
+object). Change one knob for an ablation with :func:`dataclasses.replace`.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+PRESET_ENV = "DHSP_PRESET"
+PRESET_NAMES = ("ci", "default", "paper")
+
+
+@dataclass(frozen=True)
+class Prior3DConfig:
+    """Settings of the 3D self-prior (MeshCNN-style network fitted with Chamfer).
+
+    Attributes:
+        init_faces: face count of the remeshed convex hull the fit starts from.
+        stage_faces: face count of the mesh at each coarse-to-fine stage; the
+            first stage uses ``init_faces`` and every later one is a watertight
+            remesh of the previous result decimated to this count.
+        stage_steps: Adam steps per stage (same length as ``stage_faces``).
+        channels: feature width of the MeshConv layers.
+        res_blocks: number of residual blocks (three MeshConvs each).
+        lr: Adam learning rate.
+        edge_weight: weight of the edge-length loss (paper: 0.2).
+        n_samples: surface points sampled from the mesh at each step.
+        max_part_faces: meshes larger than this are fitted in overlapping parts.
+        watertight_resolution: octree resolution of the watertight remesh.
+    """
+
+    init_faces: int = 2000
+    stage_faces: tuple[int, ...] = (2000, 6000)
+    stage_steps: tuple[int, ...] = (400, 300)
+    channels: int = 64
+    res_blocks: int = 6
+    lr: float = 1e-3
+    edge_weight: float = 0.2
+    n_samples: int = 10000
+    max_part_faces: int = 6000
+    watertight_resolution: int = 8000
+
+
+@dataclass(frozen=True)
+class Prior2DConfig:
+    """Settings of the 2D self-prior (Deep Image Prior on UV XYZ maps).
+
+    Attributes:
+        resolution: side of the square UV atlas in pixels.
+        padding: gutter between atlas charts in pixels.
+        channels: width of the DIP skip network.
+        depth: number of stride-2 down / bilinear up blocks.
+        steps: Adam steps of the XYZ fit per hybrid iteration.
+        lr: Adam learning rate (paper: 1e-2).
+        input_channels: channels of the fixed input noise z (paper: 32).
+        input_noise: ``"normal"`` (paper: N(0, 0.1)) or ``"uniform"``
+            (authors' code: U(0, 1) * 0.1).
+        input_scale: scale of the fixed input noise.
+        perturb_std: std of the fresh perturbation added to z every step.
+        iterations: number of 3D <-> 2D alternations (paper: 3).
+        cleanup_steps: 3D-prior steps after each 2D step.
+        subdivide: loop subdivisions of the mesh before reading the dense map.
+    """
+
+    resolution: int = 256
+    padding: int = 4
+    channels: int = 32
+    depth: int = 5
+    steps: int = 300
+    lr: float = 1e-2
+    input_channels: int = 32
+    input_noise: str = "normal"
+    input_scale: float = 0.1
+    perturb_std: float = 0.02
+    iterations: int = 3
+    cleanup_steps: int = 100
+    subdivide: int = 1
+
+
+@dataclass(frozen=True)
+class TextureConfig:
+    """Settings of the texture stage (DIP on the sparse RGB UV map).
+
+    Attributes:
+        resolution: side of the texture image in pixels.
+        padding: gutter between atlas charts in pixels.
+        channels: width of the DIP skip network.
+        depth: number of down / up blocks.
+        steps: Adam steps (paper: 2000).
+        lr: Adam learning rate.
+        gutter: pixels the charts are dilated into the gutter.
+    """
+
+    resolution: int = 256
+    padding: int = 4
+    channels: int = 32
+    depth: int = 5
+    steps: int = 400
+    lr: float = 1e-2
+    gutter: int = 4
+
+
+@dataclass(frozen=True)
+class Preset:
+    """All stage settings of one run.
+
+    Attributes:
+        name: ``ci``, ``default`` or ``paper``.
+        n_points: input points used (more are subsampled, fewer are kept).
+        prior3d: 3D-prior settings.
+        prior2d: 2D-prior settings.
+        texture: texture settings.
+        seed: default random seed.
+    """
+
+    name: str
+    n_points: int
+    prior3d: Prior3DConfig = field(default_factory=Prior3DConfig)
+    prior2d: Prior2DConfig = field(default_factory=Prior2DConfig)
+    texture: TextureConfig = field(default_factory=TextureConfig)
+    seed: int = 0
+
+
+def _presets() -> dict[str, Preset]:
+    return {
+        "ci": Preset(
+            name="ci",
+            n_points=5000,
+            prior3d=Prior3DConfig(
+                init_faces=500,
+                stage_faces=(500, 1500),
+                stage_steps=(80, 40),
+                channels=32,
+                res_blocks=3,
+                n_samples=4000,
+                watertight_resolution=3000,
+            ),
+            prior2d=Prior2DConfig(
+                resolution=64,
+                channels=16,
+                depth=4,
+                steps=40,
+                iterations=1,
+                cleanup_steps=20,
+                subdivide=1,
+            ),
+            texture=TextureConfig(resolution=64, channels=16, depth=4, steps=40),
+        ),
+        "default": Preset(name="default", n_points=25000),
+        "paper": Preset(
+            name="paper",
+            n_points=25000,
+            prior3d=Prior3DConfig(
+                init_faces=4000,
+                stage_faces=(4000, 8000, 16000),
+                stage_steps=(2000, 2000, 2000),
+                channels=64,
+                res_blocks=6,
+                n_samples=25000,
+                watertight_resolution=20000,
+            ),
+            prior2d=Prior2DConfig(
+                resolution=1024,
+                padding=8,
+                channels=128,
+                steps=4000,
+                iterations=3,
+                cleanup_steps=2000,
+                subdivide=2,
+            ),
+            texture=TextureConfig(resolution=1024, padding=8, channels=128, steps=2000, gutter=8),
+        ),
+    }
+
+
+def load_preset(name: str | None = None) -> Preset:
+    """Return the preset named ``name``, else the one in ``$DHSP_PRESET``.
+
+    Args:
+        name: ``"ci"``, ``"default"`` or ``"paper"``; ``None`` reads the
+            environment variable ``DHSP_PRESET`` (``"default"`` when unset).
+
+    Returns:
+        The preset.
+
+    Raises:
+        ValueError: if the name is not one of the presets.
+    """
+    if name is None:
+        name = os.environ.get(PRESET_ENV, "default").strip() or "default"
+    presets = _presets()
+    if name not in presets:
+        raise ValueError(f"unknown preset {name!r}: choose one of {', '.join(PRESET_NAMES)}")
+    return presets[name]
+
+
+def set_seed(seed: int) -> None:
+    """Seed Python, NumPy and PyTorch (CPU and CUDA) and make CPU kernels deterministic.
+
+    Args:
+        seed: the seed.
+    """
+    random.seed(seed)
+    np.random.seed(seed % (2**32))
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def pick_device(device: str | torch.device = "auto") -> torch.device:
+    """Choose the torch device.
+
+    Args:
+        device: ``"auto"`` (CUDA when available, else CPU), ``"cpu"``, ``"cuda"``
+            or a :class:`torch.device`.
+
+    Returns:
+        The device.
+
+    Raises:
+        ValueError: if CUDA is asked for but not available, or the name is unknown.
+    """
+    if isinstance(device, torch.device):
+        return device
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r} asked for, but CUDA is not available here")
+        return torch.device(device)
+    if device == "cpu":
+        return torch.device("cpu")
+    raise ValueError(f"unknown device {device!r}: use 'auto', 'cpu' or 'cuda'")
