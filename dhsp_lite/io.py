@@ -26,6 +26,10 @@ MESH_EXTENSIONS = (".obj", ".glb", ".gltf", ".ply", ".off", ".stl")
 MIN_POINTS = 4
 
 
+class InputError(ValueError):
+    """Bad input file or data; the message names the file and the problem."""
+
+
 @dataclass
 class PointCloud:
     """A colored point cloud.
@@ -111,15 +115,15 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
 
 def _check_file(path: Path, extensions: tuple[str, ...], what: str) -> None:
     if not path.exists():
-        raise ValueError(f"{path}: file not found")
+        raise InputError(f"{path}: file not found")
     if path.is_dir():
-        raise ValueError(f"{path}: is a folder, expected a {what} file")
+        raise InputError(f"{path}: is a folder, expected a {what} file")
     if path.suffix.lower() not in extensions:
-        raise ValueError(
+        raise InputError(
             f"{path}: unknown extension {path.suffix!r} for a {what} (use one of {', '.join(extensions)})"
         )
     if path.stat().st_size == 0:
-        raise ValueError(f"{path}: file is empty")
+        raise InputError(f"{path}: file is empty")
 
 
 def validate_point_cloud(pc: PointCloud, source: str = "input", drop_invalid: bool = False) -> PointCloud:
@@ -134,7 +138,7 @@ def validate_point_cloud(pc: PointCloud, source: str = "input", drop_invalid: bo
         The checked cloud.
 
     Raises:
-        ValueError: fewer than 4 points, NaN/Inf rows, colors outside [0, 1],
+        InputError: fewer than 4 points, NaN/Inf rows, colors outside [0, 1],
             only duplicate points, or all points on a line or a plane.
     """
     bad = ~np.isfinite(pc.points).all(axis=1)
@@ -142,28 +146,28 @@ def validate_point_cloud(pc: PointCloud, source: str = "input", drop_invalid: bo
         bad |= ~np.isfinite(pc.colors).all(axis=1)
     if bad.any():
         if not drop_invalid:
-            raise ValueError(
+            raise InputError(
                 f"{source}: {int(bad.sum())} of {len(pc)} points have NaN or Inf values "
                 "(pass drop_invalid=True / --drop-invalid to drop them)"
             )
         warnings.warn(f"{source}: dropped {int(bad.sum())} points with NaN or Inf values", stacklevel=2)
         pc = pc.subset(~bad)
     if len(pc) < MIN_POINTS:
-        raise ValueError(f"{source}: {len(pc)} points, at least {MIN_POINTS} are needed")
+        raise InputError(f"{source}: {len(pc)} points, at least {MIN_POINTS} are needed")
     if pc.colors is not None and (pc.colors.min() < 0.0 or pc.colors.max() > 1.0):
-        raise ValueError(
+        raise InputError(
             f"{source}: colors out of range [{pc.colors.min():.4g}, {pc.colors.max():.4g}]; "
             "float colors must lie in [0, 1]"
         )
     unique = np.unique(pc.points, axis=0)
     if len(unique) < MIN_POINTS:
-        raise ValueError(f"{source}: only {len(unique)} distinct point(s); the points are duplicates")
+        raise InputError(f"{source}: only {len(unique)} distinct point(s); the points are duplicates")
     centered = unique - unique.mean(axis=0)
     sv = np.linalg.svd(centered[:: max(1, len(centered) // 20000)], compute_uv=False)
     if sv[1] <= 1e-9 * sv[0]:
-        raise ValueError(f"{source}: all points lie on a line; a surface needs 3D extent")
+        raise InputError(f"{source}: all points lie on a line; a surface needs 3D extent")
     if sv[2] <= 1e-9 * sv[0]:
-        raise ValueError(f"{source}: all points lie on a plane; a surface needs 3D extent")
+        raise InputError(f"{source}: all points lie on a plane; a surface needs 3D extent")
     return pc
 
 
@@ -188,13 +192,13 @@ def _read_ply(path: Path) -> PointCloud:
     try:
         ply = PlyData.read(str(path))
     except (PlyHeaderParseError, ValueError, EOFError, IndexError) as err:
-        raise ValueError(f"{path}: not a readable PLY file ({err})") from err
+        raise InputError(f"{path}: not a readable PLY file ({err})") from err
     if "vertex" not in ply:
-        raise ValueError(f"{path}: PLY file has no 'vertex' element")
+        raise InputError(f"{path}: PLY file has no 'vertex' element")
     v = ply["vertex"].data
     names = v.dtype.names or ()
     if not {"x", "y", "z"} <= set(names):
-        raise ValueError(f"{path}: PLY vertices lack x, y, z properties")
+        raise InputError(f"{path}: PLY vertices lack x, y, z properties")
     points = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
     colors = None
     for keys in (("red", "green", "blue"), ("r", "g", "b"), ("diffuse_red", "diffuse_green", "diffuse_blue")):
@@ -215,11 +219,11 @@ def _read_xyz(path: Path) -> PointCloud:
             warnings.simplefilter("ignore")
             data = np.loadtxt(path, ndmin=2, comments="#")
     except ValueError as err:
-        raise ValueError(f"{path}: not a table of numbers ({err})") from err
+        raise InputError(f"{path}: not a table of numbers ({err})") from err
     if data.size == 0:
-        raise ValueError(f"{path}: file holds no points")
+        raise InputError(f"{path}: file holds no points")
     if data.shape[1] not in (3, 6, 9):
-        raise ValueError(f"{path}: expected 3 (x y z), 6 (x y z r g b) or 9 columns, got {data.shape[1]}")
+        raise InputError(f"{path}: expected 3 (x y z), 6 (x y z r g b) or 9 columns, got {data.shape[1]}")
     colors = None
     normals = None
     if data.shape[1] >= 6:
@@ -237,18 +241,18 @@ def _read_npz(path: Path) -> PointCloud:
     try:
         with np.load(path) as data:
             if "points" not in data:
-                raise ValueError(f"{path}: NPZ file has no 'points' array")
+                raise InputError(f"{path}: NPZ file has no 'points' array")
             points = data["points"]
             colors = data["colors"] if "colors" in data else None
             normals = data["normals"] if "normals" in data else None
     except (OSError, EOFError) as err:
-        raise ValueError(f"{path}: not a readable NPZ file ({err})") from err
+        raise InputError(f"{path}: not a readable NPZ file ({err})") from err
     if colors is not None:
         colors = _colors_from_array(np.asarray(colors), str(path))
     try:
         return PointCloud(points, colors, normals)
     except ValueError as err:
-        raise ValueError(f"{path}: {err}") from err
+        raise InputError(f"{path}: {err}") from err
 
 
 def read_point_cloud(path: str | os.PathLike, drop_invalid: bool = False) -> PointCloud:
@@ -263,7 +267,7 @@ def read_point_cloud(path: str | os.PathLike, drop_invalid: bool = False) -> Poi
         that the texture stages will be skipped).
 
     Raises:
-        ValueError: naming the file and the problem (see :func:`validate_point_cloud`).
+        InputError: naming the file and the problem (see :func:`validate_point_cloud`).
     """
     path = Path(path)
     _check_file(path, POINT_EXTENSIONS, "point cloud")
@@ -271,7 +275,7 @@ def read_point_cloud(path: str | os.PathLike, drop_invalid: bool = False) -> Poi
     reader = {".ply": _read_ply, ".xyz": _read_xyz, ".txt": _read_xyz, ".npz": _read_npz}[ext]
     pc = reader(path)
     if len(pc) == 0:
-        raise ValueError(f"{path}: file holds no points")
+        raise InputError(f"{path}: file holds no points")
     pc = validate_point_cloud(pc, str(path), drop_invalid=drop_invalid)
     if pc.colors is None:
         warnings.warn(f"{path}: no colors; geometry only, texture stages will be skipped", stacklevel=2)
@@ -318,7 +322,7 @@ def read_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
         The mesh, with ``visual.kind == "texture"`` when the file has a texture.
 
     Raises:
-        ValueError: missing, empty, unknown extension, or no faces.
+        InputError: missing, empty, unknown extension, or no faces.
     """
     path = Path(path)
     _check_file(path, MESH_EXTENSIONS, "mesh")
@@ -326,8 +330,8 @@ def read_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
     if isinstance(loaded, trimesh.Scene):
         geoms = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
         if not geoms:
-            raise ValueError(f"{path}: scene holds no triangle mesh")
+            raise InputError(f"{path}: scene holds no triangle mesh")
         loaded = geoms[0] if len(geoms) == 1 else trimesh.util.concatenate(geoms)
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise ValueError(f"{path}: file holds no triangles")
+        raise InputError(f"{path}: file holds no triangles")
     return loaded

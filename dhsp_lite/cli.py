@@ -1,0 +1,154 @@
+"""The ``dhsp-lite`` command: ``reconstruct``, ``demo`` and ``evaluate``.
+
+Bad input ends with one line ``dhsp-lite: error: FILE: problem`` on stderr
+and exit code 2, before anything is written. Ctrl-C stops cleanly (exit 130)
+and keeps the finished stages' checkpoints for ``--resume``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+from dhsp_lite.config import PRESET_NAMES, load_preset
+from dhsp_lite.io import InputError
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> None:
+    p.add_argument("--preset", choices=PRESET_NAMES, default=default_preset,
+                   help="stage sizes (default: $DHSP_PRESET, else 'default')")
+    p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")
+    p.add_argument("--no-texture", action="store_true", help="geometry only, no texture stage")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``dhsp-lite`` command."""
+    parser = argparse.ArgumentParser(
+        prog="dhsp-lite", description="Colored point cloud -> textured mesh (Deep Hybrid Self-Prior)."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    rec = sub.add_parser("reconstruct", help="reconstruct a textured mesh from a colored point cloud")
+    rec.add_argument("input", help="point cloud: .ply, .xyz, .txt (x y z [r g b]) or .npz")
+    rec.add_argument("-o", "--out", required=True, help="output folder")
+    _add_run_options(rec, None)
+    rec.add_argument("--gt", help="ground-truth mesh: the report then holds the metrics")
+    rec.add_argument("--resume", action="store_true", help="continue from the last finished stage")
+    rec.add_argument("--drop-invalid", action="store_true", help="drop NaN/Inf points instead of failing")
+
+    demo = sub.add_parser("demo", help="the whole pipeline on a built-in synthetic shape, with scores")
+    demo.add_argument("--shape", default="blob", help="data_gen shape (default: blob)")
+    demo.add_argument("--points", type=int, default=25000, help="number of input points (default 25000)")
+    demo.add_argument("--noise", type=float, default=0.0, help="position noise, fraction of the size")
+    demo.add_argument("-o", "--out", help="output folder (default: a new temporary folder)")
+    _add_run_options(demo, "default")
+
+    ev = sub.add_parser("evaluate", help="geometry metrics of a reconstruction against a ground truth")
+    ev.add_argument("recon", help="reconstructed mesh")
+    ev.add_argument("gt", help="ground-truth mesh")
+    ev.add_argument("--json", action="store_true", help="print JSON")
+    return parser
+
+
+def _settings(args: argparse.Namespace):
+    from dhsp_lite.pipeline import RunSettings
+
+    return RunSettings(
+        preset=load_preset(args.preset),
+        device=args.device,
+        seed=args.seed,
+        prior2d=not args.no_prior2d,
+        texture=not args.no_texture,
+        drop_invalid=getattr(args, "drop_invalid", False),
+    )
+
+
+def _print_report(report: dict, out_dir: Path) -> None:
+    print(f"result: {out_dir / 'mesh.obj'} (+ mesh.mtl, mesh.png), {out_dir / 'mesh.glb'}")
+    print(f"report: {out_dir / 'report.json'}")
+    for rec in report["stages"]:
+        print(f"  {rec['stage']:<10s} {rec['seconds']:8.1f} s")
+    print(f"  {'total':<10s} {report['seconds_total']:8.1f} s")
+    if "metrics" in report:
+        m = report["metrics"]
+        print(f"geometry vs ground truth: F@1% {m['f1']:.1f}  F@0.5% {m['f05']:.1f}  "
+              f"CD {m['cd']:.4f}  NC {m['nc']:.3f}  EMD {m['emd']:.4f}")
+    if "texture_metrics" in report:
+        t = report["texture_metrics"]
+        print(f"texture vs ground truth: PSNR {t['psnr']:.2f} dB  SSIM {t['ssim']:.3f}  IoU {t['iou']:.3f}")
+
+
+def _reconstruct(args: argparse.Namespace) -> int:
+    from dhsp_lite.pipeline import reconstruct
+
+    out = Path(args.out)
+    report = reconstruct(args.input, out, _settings(args), gt_path=args.gt, resume=args.resume,
+                         progress=not args.quiet)
+    _print_report(report, out)
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from data_gen import write_example
+    from dhsp_lite.pipeline import reconstruct
+
+    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="dhsp-demo-"))
+    settings = _settings(args)
+    print(f"demo: shape {args.shape!r}, {args.points} points, preset {settings.preset.name!r}, "
+          f"seed {settings.seed}")
+    t0 = time.perf_counter()
+    input_path, gt_path = write_example(out / "example", shape=args.shape, n_points=args.points,
+                                        noise=args.noise, seed=settings.seed)
+    print(f"wrote the example input {input_path} and its ground truth {gt_path} "
+          f"({time.perf_counter() - t0:.1f} s)")
+    report = reconstruct(input_path, out, settings, gt_path=gt_path, progress=not args.quiet)
+    _print_report(report, out)
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from dhsp_lite.io import read_mesh
+    from dhsp_lite.metrics import geometry_metrics
+
+    scores = geometry_metrics(read_mesh(args.recon), read_mesh(args.gt))
+    if args.json:
+        print(json.dumps(scores, indent=1))
+    else:
+        for key, value in scores.items():
+            print(f"{key:>12s} {value:.5g}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``dhsp-lite`` console script."""
+    args = build_parser().parse_args(argv)
+    handlers = {"reconstruct": _reconstruct, "demo": _demo, "evaluate": _evaluate}
+    warnings.simplefilter("default")
+    warnings.formatwarning = lambda message, category, *rest: f"dhsp-lite: warning: {message}\n"
+    try:
+        return handlers[args.command](args)
+    except InputError as err:
+        print(f"dhsp-lite: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        out = getattr(args, "out", None)
+        where = f" in {Path(out) / 'checkpoints'}" if out else ""
+        print(f"\ndhsp-lite: interrupted; finished stages are kept{where}: rerun with --resume",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+

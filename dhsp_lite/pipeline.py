@@ -1,0 +1,321 @@
+"""The whole job, scan -> textured mesh, as a list of checkpointed stages.
+
+``reconstruct`` reads and checks the input, normalises it into a unit box,
+runs the stages (3D prior, the 3D <-> 2D iterations, texture) and writes the
+result in the input's coordinates. After every stage its state is saved to
+``OUTDIR/checkpoints/`` (atomically), so an interrupted run continues with
+``resume=True`` and, on the CPU with the same seed, produces the same files
+as an uninterrupted one: each stage is seeded from (seed, stage index) and
+reads only the saved state of the stage before it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from tqdm.auto import tqdm
+
+from dhsp_lite.config import Preset, pick_device, set_seed
+from dhsp_lite.io import PointCloud, atomic_path, read_mesh, read_point_cloud, write_bytes_atomic
+from dhsp_lite.normalize import Normalization
+
+CHECKPOINT_DIR = "checkpoints"
+
+
+@dataclass
+class RunSettings:
+    """What one run does.
+
+    Attributes:
+        preset: stage sizes.
+        device: ``"auto"``, ``"cpu"`` or ``"cuda"``.
+        seed: random seed of the whole run.
+        prior2d: run the 2D prior between 3D passes (False = the 3D-only ablation).
+        texture: fit a texture (skipped anyway when the input has no colors).
+        drop_invalid: drop NaN/Inf input rows instead of failing.
+    """
+
+    preset: Preset
+    device: str = "auto"
+    seed: int = 0
+    prior2d: bool = True
+    texture: bool = True
+    drop_invalid: bool = False
+
+
+@dataclass
+class State:
+    """What the stages pass on (everything in the normalised frame).
+
+    Attributes:
+        points: float array (N, 3), the input points used.
+        colors: float array (N, 3) in [0, 1], or None.
+        vertices: float array (V, 3) of the current mesh, or None before the 3D prior.
+        faces: int array (F, 3), or None.
+        atlas_vmapping: int array (Va,), atlas vertex -> mesh vertex (texture stage).
+        atlas_faces: int array (F, 3) (texture stage).
+        atlas_uv: float array (Va, 2) (texture stage).
+        texture: float array (H, W, 3) in [0, 1] (texture stage).
+        log: per-stage records (losses, seconds, metrics).
+    """
+
+    points: np.ndarray
+    colors: np.ndarray | None
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+    atlas_vmapping: np.ndarray | None = None
+    atlas_faces: np.ndarray | None = None
+    atlas_uv: np.ndarray | None = None
+    texture: np.ndarray | None = None
+    log: list[dict] = field(default_factory=list)
+
+    _ARRAYS = ("points", "colors", "vertices", "faces", "atlas_vmapping", "atlas_faces", "atlas_uv", "texture")
+
+    def save(self, path: Path) -> None:
+        """Write the state to ``path`` (.npz) atomically."""
+        arrays = {k: getattr(self, k) for k in self._ARRAYS if getattr(self, k) is not None}
+        arrays["log"] = np.array(json.dumps(self.log))
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **arrays)
+
+    @classmethod
+    def load(cls, path: Path) -> State:
+        """Read a state written by :meth:`save`."""
+        with np.load(path) as data:
+            kwargs = {k: (data[k] if k in data else None) for k in cls._ARRAYS}
+            log = json.loads(str(data["log"]))
+        return cls(**kwargs, log=log)
+
+
+Stage = tuple[str, Callable[[State, int], dict]]
+
+
+def prepare_input(pc: PointCloud, n_points: int, seed: int) -> tuple[np.ndarray, np.ndarray | None, Normalization]:
+    """Subsample to at most ``n_points`` and normalise into the unit box.
+
+    Args:
+        pc: the checked input cloud.
+        n_points: the most points the preset uses.
+        seed: seed of the subsampling.
+
+    Returns:
+        points (M, 3) in the unit frame, colors (M, 3) or None, and the normalisation.
+    """
+    norm = Normalization.fit(pc.points)
+    if len(pc) > n_points:
+        warnings.warn(
+            f"{len(pc)} input points, the preset uses {n_points}: subsampling uniformly", stacklevel=2
+        )
+        idx = np.sort(np.random.default_rng(seed).choice(len(pc), n_points, replace=False))
+        pc = pc.subset(idx)
+    return norm.apply(pc.points), pc.colors, norm
+
+
+def build_stages(settings: RunSettings, progress: bool = True) -> list[Stage]:
+    """The stage list of a run: ``prior3d``, ``hybrid1..K``, ``texture``.
+
+    Each stage is a function ``(state, seed) -> record`` that updates ``state``
+    in place and returns what goes into the report.
+    """
+    from dhsp_lite.hybrid import hybrid_iteration
+    from dhsp_lite.prior3d import fit_prior3d
+    from dhsp_lite.texture import texture_stage
+
+    preset = settings.preset
+    device = pick_device(settings.device)
+
+    def prior3d(state: State, seed: int) -> dict:
+        result = fit_prior3d(state.points, preset.prior3d, device=device, seed=seed, progress=progress)
+        state.vertices, state.faces = result.vertices, result.faces
+        return {"losses": [h["loss"] for h in result.history], "faces": int(len(result.faces))}
+
+    def make_hybrid(k: int) -> Callable[[State, int], dict]:
+        def hybrid(state: State, seed: int) -> dict:
+            out = hybrid_iteration(
+                state.vertices,
+                state.faces,
+                state.points,
+                preset,
+                prior2d=settings.prior2d,
+                device=device,
+                seed=seed,
+                progress=progress,
+            )
+            state.vertices, state.faces = out.vertices, out.faces
+            return {"iteration": k, **out.record}
+
+        return hybrid
+
+    def texture(state: State, seed: int) -> dict:
+        out = texture_stage(
+            state.vertices, state.faces, state.points, state.colors, preset.texture,
+            device=device, seed=seed, progress=progress,
+        )
+        state.atlas_vmapping, state.atlas_faces, state.atlas_uv = out.vmapping, out.atlas_faces, out.uv
+        state.texture = out.texture
+        return out.record
+
+    stages: list[Stage] = [("prior3d", prior3d)]
+    stages += [(f"hybrid{k + 1}", make_hybrid(k + 1)) for k in range(preset.prior2d.iterations)]
+    if settings.texture:
+        stages.append(("texture", texture))
+    return stages
+
+
+def _versions() -> dict:
+    import scipy
+    import xatlas  # noqa: F401
+
+    from dhsp_lite import __version__
+
+    return {
+        "dhsp_lite": __version__,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "trimesh": trimesh.__version__,
+        "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
+    }
+
+
+def result_mesh(state: State, norm: Normalization) -> trimesh.Trimesh:
+    """The state's mesh in input coordinates, textured when the texture stage ran."""
+    from dhsp_lite.export import textured_mesh
+
+    vertices = norm.invert(state.vertices)
+    if state.texture is not None:
+        return textured_mesh(
+            vertices, state.faces, state.atlas_vmapping, state.atlas_faces, state.atlas_uv, state.texture
+        )
+    return trimesh.Trimesh(vertices, state.faces, process=False)
+
+
+def reconstruct(
+    input_path: str | Path,
+    out_dir: str | Path,
+    settings: RunSettings,
+    gt_path: str | Path | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Run the whole pipeline on one point cloud file.
+
+    Args:
+        input_path: colored point cloud (.ply, .xyz, .txt, .npz).
+        out_dir: where ``mesh.obj`` (+ .mtl, .png), ``mesh.glb``, ``report.json``
+            and ``checkpoints/`` go.
+        settings: preset, device, seed and switches.
+        gt_path: optional ground-truth mesh; the report then has its metrics.
+        resume: continue from the last finished stage in ``out_dir/checkpoints``.
+        progress: show progress bars.
+
+    Returns:
+        The report (also written to ``out_dir/report.json``).
+
+    Raises:
+        ValueError: bad input (nothing is written then), or a resume whose
+            checkpoints were made with other settings.
+    """
+    t_start = time.perf_counter()
+    pc = read_point_cloud(input_path, drop_invalid=settings.drop_invalid)
+    gt = read_mesh(gt_path) if gt_path is not None else None
+    if settings.texture and not pc.has_colors:
+        settings = dataclasses.replace(settings, texture=False)
+    out_dir = Path(out_dir)
+    ckpt_dir = out_dir / CHECKPOINT_DIR
+    set_seed(settings.seed)
+    points, colors, norm = prepare_input(pc, settings.preset.n_points, settings.seed)
+    fingerprint = {
+        "input": str(Path(input_path).resolve()),
+        "n_input_points": len(pc),
+        "settings": {**dataclasses.asdict(settings), "preset": dataclasses.asdict(settings.preset)},
+    }
+    stages = build_stages(settings, progress=progress)
+    state = State(points=points, colors=colors)
+    first = 0
+    if resume:
+        first, state = _resume(ckpt_dir, stages, fingerprint, state)
+    else:
+        ckpt_dir.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(ckpt_dir / "run.json", json.dumps(fingerprint, indent=1, default=str).encode())
+    overall = tqdm(total=len(stages), initial=first, desc="dhsp-lite", disable=not progress, unit="stage")
+    for index in range(first, len(stages)):
+        name, run = stages[index]
+        overall.set_postfix_str(name)
+        set_seed(settings.seed * 1000 + index)
+        t0 = time.perf_counter()
+        record = run(state, settings.seed * 1000 + index)
+        state.log.append({"stage": name, "seconds": time.perf_counter() - t0, **record})
+        state.save(ckpt_dir / f"{index:02d}_{name}.npz")
+        overall.update(1)
+    overall.close()
+
+    mesh = result_mesh(state, norm)
+    from dhsp_lite.export import export_mesh
+
+    files = export_mesh(mesh, out_dir, "mesh")
+    report = {
+        **fingerprint,
+        "versions": _versions(),
+        "stages": state.log,
+        "outputs": {k: str(v) for k, v in files.items()},
+        "seconds_total": time.perf_counter() - t_start,
+        "resumed_from_stage": first if resume else None,
+    }
+    if gt is not None:
+        from dhsp_lite.metrics import geometry_metrics
+
+        report["metrics"] = geometry_metrics(mesh, gt)
+        if mesh.visual.kind == "texture" and gt.visual.kind == "texture":
+            from dhsp_lite.render import texture_metrics
+
+            report["texture_metrics"] = texture_metrics(mesh, gt)
+    write_bytes_atomic(out_dir / "report.json", json.dumps(report, indent=1, default=_json_default).encode())
+    return report
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
+def _resume(ckpt_dir: Path, stages: list[Stage], fingerprint: dict, fresh: State) -> tuple[int, State]:
+    """Find the last finished stage; return (index of the next stage, its input state)."""
+    run_file = ckpt_dir / "run.json"
+    if not run_file.exists():
+        warnings.warn(f"{ckpt_dir}: nothing to resume, starting from the beginning", stacklevel=3)
+        ckpt_dir.mkdir(parents=True, exist_ok=True)
+        write_bytes_atomic(run_file, json.dumps(fingerprint, indent=1, default=str).encode())
+        return 0, fresh
+    saved = json.loads(run_file.read_text())
+    current = json.loads(json.dumps(fingerprint, default=str))
+    if saved != current:
+        raise ValueError(
+            f"{ckpt_dir}: checkpoints were made with other input or settings; "
+            "run without --resume (or into another folder)"
+        )
+    last = -1
+    for index, (name, _) in enumerate(stages):
+        if (ckpt_dir / f"{index:02d}_{name}.npz").exists():
+            last = index
+        else:
+            break
+    if last < 0:
+        return 0, fresh
+    name = stages[last][0]
+    return last + 1, State.load(ckpt_dir / f"{last:02d}_{name}.npz")
