@@ -1,0 +1,94 @@
+"""Smoothing baselines that every comparison should include (``FACTS.md``: they are hard to beat).
+
+All take a trimesh mesh, return a new one with the same faces and visuals and moved vertices,
+and leave the input unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pymeshlab
+import trimesh
+from scipy.spatial import cKDTree
+
+
+def _with_vertices(mesh: trimesh.Trimesh, vertices: np.ndarray) -> trimesh.Trimesh:
+    out = mesh.copy()
+    out.vertices = np.asarray(vertices, dtype=np.float64)
+    return out
+
+
+def _check_iterations(iterations: int) -> None:
+    if iterations < 0:
+        raise ValueError(f"iterations must be non-negative, got {iterations}")
+
+
+def hc_laplacian(mesh: trimesh.Trimesh, iterations: int = 1) -> trimesh.Trimesh:
+    """HC-Laplacian smoothing (Vollmer et al. 1999), pymeshlab ``apply_coord_hc_laplacian_smoothing``.
+
+    Args:
+        mesh: the mesh (V vertices).
+        iterations: number of passes.
+
+    Returns:
+        A copy with smoothed vertices (V, 3).
+    """
+    _check_iterations(iterations)
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(
+        pymeshlab.Mesh(
+            vertex_matrix=np.ascontiguousarray(mesh.vertices, dtype=np.float64),
+            face_matrix=np.ascontiguousarray(mesh.faces, dtype=np.int32),
+        )
+    )
+    for _ in range(iterations):
+        ms.apply_coord_hc_laplacian_smoothing()
+    vertices = ms.current_mesh().vertex_matrix()
+    if len(vertices) != len(mesh.vertices):
+        raise RuntimeError("pymeshlab changed the vertex count while smoothing")
+    return _with_vertices(mesh, vertices)
+
+
+def taubin(
+    mesh: trimesh.Trimesh, iterations: int = 10, lamb: float = 0.5, mu: float = -0.53
+) -> trimesh.Trimesh:
+    """Taubin λ|μ smoothing (shrink-free low-pass), ``trimesh.smoothing.filter_taubin``.
+
+    Args:
+        mesh: the mesh.
+        iterations: number of passes, alternating λ (even passes) and μ (odd passes).
+        lamb: positive shrink factor λ.
+        mu: negative inflate factor μ (|μ| > λ).
+
+    Returns:
+        A copy with smoothed vertices.
+    """
+    _check_iterations(iterations)
+    if not lamb > 0.0 or not mu < 0.0:
+        raise ValueError(f"Taubin needs lamb > 0 and mu < 0, got lamb={lamb}, mu={mu}")
+    work = trimesh.Trimesh(
+        vertices=np.array(mesh.vertices, dtype=np.float64), faces=mesh.faces, process=False
+    )
+    trimesh.smoothing.filter_taubin(work, lamb=lamb, nu=-mu, iterations=iterations)
+    return _with_vertices(mesh, work.vertices)
+
+
+def knn_mean(mesh: trimesh.Trimesh, points: np.ndarray, k: int = 30) -> trimesh.Trimesh:
+    """Move each vertex to the mean of its k nearest input points.
+
+    Args:
+        mesh: the mesh (V vertices).
+        points: the input points (N, 3).
+        k: neighbours (1 ≤ k ≤ N).
+
+    Returns:
+        A copy with vertices (V, 3) replaced by the neighbour means.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {points.shape}")
+    if not 1 <= k <= len(points):
+        raise ValueError(f"k must lie in [1, {len(points)}], got {k}")
+    _, idx = cKDTree(points).query(mesh.vertices, k=k, workers=2)
+    idx = idx.reshape(len(mesh.vertices), -1)
+    return _with_vertices(mesh, points[idx].mean(axis=1))
