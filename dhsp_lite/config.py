@@ -69,7 +69,11 @@ class Prior2DConfig:
         perturb_std: std of the fresh perturbation added to z every step.
         iterations: number of 3D <-> 2D alternations (paper: 3).
         cleanup_steps: 3D-prior steps after each 2D step.
-        subdivide: loop subdivisions of the mesh before reading the dense map.
+        subdivide: midpoint subdivisions of the mesh before reading the dense map
+            (then decimated back to the face count; 0 reads at the vertices).
+        residual: the network predicts an offset map added to the current
+            mesh's own position map (False: positions directly, as the paper).
+        output_scale: factor on the network output in the residual mode.
     """
 
     resolution: int = 256
@@ -85,6 +89,8 @@ class Prior2DConfig:
     iterations: int = 3
     cleanup_steps: int = 100
     subdivide: int = 1
+    residual: bool = True
+    output_scale: float = 0.1
 
 
 @dataclass(frozen=True)

@@ -130,7 +130,8 @@ def build_stages(settings: RunSettings, progress: bool = True) -> list[Stage]:
     """
     from dhsp_lite.hybrid import hybrid_iteration
     from dhsp_lite.prior3d import fit_prior3d
-    from dhsp_lite.texture import texture_stage
+    from dhsp_lite.texture import fit_texture
+    from dhsp_lite.uvmap import make_atlas
 
     preset = settings.preset
     device = pick_device(settings.device)
@@ -158,13 +159,15 @@ def build_stages(settings: RunSettings, progress: bool = True) -> list[Stage]:
         return hybrid
 
     def texture(state: State, seed: int) -> dict:
-        out = texture_stage(
-            state.vertices, state.faces, state.points, state.colors, preset.texture,
-            device=device, seed=seed, progress=progress,
+        cfg = preset.texture
+        atlas = make_atlas(state.vertices, state.faces, cfg.resolution, cfg.padding)
+        image, info = fit_texture(
+            state.vertices, state.faces, atlas, state.points, state.colors, cfg,
+            seed=seed, device=device, progress=progress,
         )
-        state.atlas_vmapping, state.atlas_faces, state.atlas_uv = out.vmapping, out.atlas_faces, out.uv
-        state.texture = out.texture
-        return out.record
+        state.atlas_vmapping, state.atlas_faces, state.atlas_uv = atlas.vmapping, atlas.faces, atlas.uv
+        state.texture = image
+        return {"losses": info["history"], "resolution": cfg.resolution}
 
     stages: list[Stage] = [("prior3d", prior3d)]
     stages += [(f"hybrid{k + 1}", make_hybrid(k + 1)) for k in range(preset.prior2d.iterations)]
@@ -202,6 +205,61 @@ def result_mesh(state: State, norm: Normalization) -> trimesh.Trimesh:
     return trimesh.Trimesh(vertices, state.faces, process=False)
 
 
+def run_stages(
+    state: State,
+    settings: RunSettings,
+    ckpt_dir: Path | None = None,
+    first: int = 0,
+    progress: bool = True,
+) -> State:
+    """Run the stages of ``settings`` on ``state`` from stage ``first`` on.
+
+    Args:
+        state: input points (and, when ``first > 0``, the state after stage ``first - 1``).
+        settings: preset, device, seed and switches.
+        ckpt_dir: where to save each finished stage (None: keep nothing).
+        first: index of the first stage to run.
+        progress: show progress bars.
+
+    Returns:
+        The final state (the same object, updated).
+    """
+    stages = build_stages(settings, progress=progress)
+    overall = tqdm(total=len(stages), initial=first, desc="dhsp-lite", disable=not progress, unit="stage")
+    for index in range(first, len(stages)):
+        name, run = stages[index]
+        overall.set_postfix_str(name)
+        stage_seed = settings.seed * 1000 + index
+        set_seed(stage_seed)
+        t0 = time.perf_counter()
+        record = run(state, stage_seed)
+        state.log.append({"stage": name, "seconds": time.perf_counter() - t0, **record})
+        if ckpt_dir is not None:
+            state.save(ckpt_dir / f"{index:02d}_{name}.npz")
+        overall.update(1)
+    overall.close()
+    return state
+
+
+def reconstruct_points(pc: PointCloud, settings: RunSettings, progress: bool = True) -> tuple[trimesh.Trimesh, State]:
+    """Run the whole pipeline in memory (no files): checked cloud -> mesh in input coordinates.
+
+    Args:
+        pc: the input cloud (checked with :func:`dhsp_lite.io.validate_point_cloud`).
+        settings: preset, device, seed and switches.
+        progress: show progress bars.
+
+    Returns:
+        The mesh (textured when the texture stage ran) and the final state.
+    """
+    if settings.texture and not pc.has_colors:
+        settings = dataclasses.replace(settings, texture=False)
+    set_seed(settings.seed)
+    points, colors, norm = prepare_input(pc, settings.preset.n_points, settings.seed)
+    state = run_stages(State(points=points, colors=colors), settings, progress=progress)
+    return result_mesh(state, norm), state
+
+
 def reconstruct(
     input_path: str | Path,
     out_dir: str | Path,
@@ -225,8 +283,8 @@ def reconstruct(
         The report (also written to ``out_dir/report.json``).
 
     Raises:
-        ValueError: bad input (nothing is written then), or a resume whose
-            checkpoints were made with other settings.
+        InputError: bad input (nothing is written then).
+        ValueError: a resume whose checkpoints were made with other settings.
     """
     t_start = time.perf_counter()
     pc = read_point_cloud(input_path, drop_invalid=settings.drop_invalid)
@@ -242,7 +300,7 @@ def reconstruct(
         "n_input_points": len(pc),
         "settings": {**dataclasses.asdict(settings), "preset": dataclasses.asdict(settings.preset)},
     }
-    stages = build_stages(settings, progress=progress)
+    stages = build_stages(settings, progress=False)
     state = State(points=points, colors=colors)
     first = 0
     if resume:
@@ -250,17 +308,7 @@ def reconstruct(
     else:
         ckpt_dir.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(ckpt_dir / "run.json", json.dumps(fingerprint, indent=1, default=str).encode())
-    overall = tqdm(total=len(stages), initial=first, desc="dhsp-lite", disable=not progress, unit="stage")
-    for index in range(first, len(stages)):
-        name, run = stages[index]
-        overall.set_postfix_str(name)
-        set_seed(settings.seed * 1000 + index)
-        t0 = time.perf_counter()
-        record = run(state, settings.seed * 1000 + index)
-        state.log.append({"stage": name, "seconds": time.perf_counter() - t0, **record})
-        state.save(ckpt_dir / f"{index:02d}_{name}.npz")
-        overall.update(1)
-    overall.close()
+    state = run_stages(state, settings, ckpt_dir=ckpt_dir, first=first, progress=progress)
 
     mesh = result_mesh(state, norm)
     from dhsp_lite.export import export_mesh

@@ -1,0 +1,212 @@
+"""The hybrid loop: the 2D prior refines the mesh through its UV XYZ map, the 3D prior cleans up.
+
+One iteration (the paper's Fig. 2, repeated ``Prior2DConfig.iterations`` times):
+
+1. a UV atlas of the current mesh (xatlas, rescaled to the preset's resolution);
+2. every input point -> its nearest surface point -> face, barycentric
+   coordinates -> sub-pixel uv: the *sparse XYZ map* (uv, xyz) pairs;
+3. a Deep-Image-Prior network is fitted so that its output, read by bilinear
+   sampling at each point's uv, equals the point's xyz;
+4. the dense map moves the vertices (read at every vertex's uv, seam copies
+   averaged; or on a subdivided mesh, then decimated back);
+5. the 3D prior runs again on the refined mesh to remove what the 2D step
+   left at chart borders.
+
+With ``prior2d=False`` step 5 alone runs, with the same step budget: the
+3D-only ablation (about Point2Mesh), everything else equal.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from dhsp_lite.config import Preset, Prior2DConfig, pick_device
+from dhsp_lite.dip import fit_dip_config
+from dhsp_lite.prior3d import fit_stage
+from dhsp_lite.remesh import decimate
+from dhsp_lite.uvmap import (
+    Atlas,
+    make_atlas,
+    map_to_subdivided_mesh,
+    map_to_vertices,
+    mesh_to_map,
+    points_uv,
+    project_points,
+)
+
+
+@dataclass
+class Refine2DResult:
+    """Outcome of one 2D-prior refinement.
+
+    Attributes:
+        vertices: (V', 3) refined vertices.
+        faces: (F', 3) faces (the input's unless subdivided and decimated).
+        atlas: the atlas used.
+        uv: (N, 2) sub-pixel uv of every input point.
+        dense: (3, H, W) the fitted dense XYZ map.
+        base: (3, H, W) the start mesh's own positions written into the map.
+        history: DIP loss per step.
+        snapshots: DIP step -> (3, H, W) map.
+        seconds: wall time.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    atlas: Atlas
+    uv: np.ndarray
+    dense: torch.Tensor
+    base: torch.Tensor
+    history: list[float] = field(default_factory=list)
+    snapshots: dict[int, torch.Tensor] = field(default_factory=dict)
+    seconds: float = 0.0
+
+
+def sparse_xyz_map(
+    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, resolution: int, padding: int
+) -> tuple[Atlas, np.ndarray]:
+    """Atlas of the mesh and the sub-pixel uv of every input point.
+
+    Args:
+        vertices: (V, 3) mesh vertices.
+        faces: (F, 3) mesh faces.
+        points: (N, 3) input points.
+        resolution: atlas side in pixels.
+        padding: gutter between charts in pixels.
+
+    Returns:
+        The atlas and the points' uv (N, 2); the sparse XYZ map is ``(uv, points)``.
+    """
+    atlas = make_atlas(vertices, faces, resolution, padding)
+    face_index, bary, _ = project_points(vertices, faces, points)
+    return atlas, points_uv(atlas, face_index, bary)
+
+
+def refine_2d(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    points: np.ndarray,
+    cfg: Prior2DConfig,
+    device: str | torch.device = "cpu",
+    seed: int = 0,
+    progress: bool = True,
+    snapshot_steps: tuple[int, ...] = (),
+) -> Refine2DResult:
+    """Refine a mesh with the 2D prior: atlas -> sparse XYZ map -> DIP -> vertex update.
+
+    With ``cfg.residual`` the network learns an offset map added to the start
+    mesh's own position map (``mesh_to_map``, gutters extrapolated), scaled by
+    ``cfg.output_scale``; otherwise it predicts positions directly, as the paper.
+
+    Args:
+        vertices: (V, 3) mesh vertices (normalised frame).
+        faces: (F, 3) faces of a closed manifold mesh.
+        points: (N, 3) input points (normalised frame).
+        cfg: 2D-prior settings.
+        device: torch device.
+        seed: seed of the DIP.
+        progress: progress bar.
+        snapshot_steps: DIP steps at which to keep a copy of the dense map.
+
+    Returns:
+        :class:`Refine2DResult`.
+    """
+    t0 = time.perf_counter()
+    dev = pick_device(device)
+    atlas, uv = sparse_xyz_map(vertices, faces, points, cfg.resolution, cfg.padding)
+    base = torch.as_tensor(mesh_to_map(vertices, atlas), dtype=torch.float32).permute(2, 0, 1).contiguous()
+    extra = {"base": base.to(dev), "output_scale": cfg.output_scale} if cfg.residual else {}
+    dip = fit_dip_config(
+        torch.as_tensor(uv, dtype=torch.float32),
+        torch.as_tensor(points, dtype=torch.float32),
+        cfg,
+        output="linear",
+        seed=seed,
+        device=dev,
+        progress=progress,
+        snapshot_steps=snapshot_steps,
+        **extra,
+    )
+    dense = dip.image.detach().cpu()
+    if cfg.subdivide > 0:
+        v, f = map_to_subdivided_mesh(dense, atlas, vertices, faces, cfg.subdivide)
+        v, f = decimate(v, f, len(faces))
+        v, f = np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
+    else:
+        v = map_to_vertices(dense, atlas, len(vertices)).numpy().astype(np.float64)
+        f = np.asarray(faces)
+    return Refine2DResult(
+        vertices=v,
+        faces=f,
+        atlas=atlas,
+        uv=uv,
+        dense=dense,
+        base=base,
+        history=dip.history,
+        snapshots={k: t.detach().cpu() for k, t in dip.snapshots.items()},
+        seconds=time.perf_counter() - t0,
+    )
+
+
+@dataclass
+class HybridOutput:
+    """One hybrid iteration's result.
+
+    Attributes:
+        vertices: (V, 3) mesh after the 2D refinement and the 3D cleanup.
+        faces: (F, 3) faces.
+        after_2d: (vertices, faces) right after the 2D step (None when it was off).
+        record: losses and timings for the report.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    after_2d: tuple[np.ndarray, np.ndarray] | None
+    record: dict
+
+
+def hybrid_iteration(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    points: np.ndarray,
+    preset: Preset,
+    prior2d: bool = True,
+    device: str | torch.device = "cpu",
+    seed: int = 0,
+    progress: bool = True,
+) -> HybridOutput:
+    """One 3D <-> 2D iteration: 2D refinement (unless ``prior2d`` is False), then the 3D cleanup.
+
+    Args:
+        vertices: (V, 3) current mesh (normalised frame).
+        faces: (F, 3) faces.
+        points: (N, 3) input points (normalised frame).
+        preset: the run's preset (``prior2d`` and ``prior3d`` settings).
+        prior2d: run the 2D step; False gives the 3D-only ablation with the same 3D budget.
+        device: torch device.
+        seed: seed of this iteration.
+        progress: progress bars.
+
+    Returns:
+        :class:`HybridOutput`.
+    """
+    record: dict = {}
+    after_2d = None
+    if prior2d:
+        ref = refine_2d(vertices, faces, points, preset.prior2d, device=device, seed=seed, progress=progress)
+        vertices, faces = ref.vertices, ref.faces
+        after_2d = (vertices.copy(), faces.copy())
+        record["dip_losses"] = ref.history
+        record["seconds_2d"] = ref.seconds
+    t0 = time.perf_counter()
+    clean = fit_stage(
+        vertices, faces, points, preset.prior2d.cleanup_steps, preset.prior3d,
+        device=device, seed=seed + 1, progress=progress, stage=-1,
+    )
+    record["cleanup_losses"] = [h["loss"] for h in clean.history]
+    record["seconds_3d"] = time.perf_counter() - t0
+    return HybridOutput(clean.vertices, clean.faces, after_2d, record)
