@@ -26,7 +26,7 @@ import trimesh
 from tqdm.auto import tqdm
 
 from dhsp_lite.config import Preset, pick_device, set_seed
-from dhsp_lite.io import PointCloud, atomic_path, read_mesh, read_point_cloud, write_bytes_atomic
+from dhsp_lite.io import InputError, PointCloud, atomic_path, read_mesh, read_point_cloud, write_bytes_atomic
 from dhsp_lite.normalize import Normalization
 
 CHECKPOINT_DIR = "checkpoints"
@@ -283,8 +283,8 @@ def reconstruct(
         The report (also written to ``out_dir/report.json``).
 
     Raises:
-        InputError: bad input (nothing is written then).
-        ValueError: a resume whose checkpoints were made with other settings.
+        InputError: bad input (nothing is written then), or a resume whose
+            checkpoints were made with other input or settings.
     """
     t_start = time.perf_counter()
     pc = read_point_cloud(input_path, drop_invalid=settings.drop_invalid)
@@ -353,7 +353,7 @@ def _resume(ckpt_dir: Path, stages: list[Stage], fingerprint: dict, fresh: State
     saved = json.loads(run_file.read_text())
     current = json.loads(json.dumps(fingerprint, default=str))
     if saved != current:
-        raise ValueError(
+        raise InputError(
             f"{ckpt_dir}: checkpoints were made with other input or settings; "
             "run without --resume (or into another folder)"
         )
