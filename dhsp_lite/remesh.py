@@ -1,0 +1,334 @@
+"""Meshes for the 3D self-prior: hull init, watertight remesh, decimation, subdivision.
+
+Every function returns a closed 2-manifold triangle mesh (each edge on exactly
+two faces, checked with :func:`dhsp_lite.meshnet.build_edge_topology`) or
+raises ``RuntimeError`` after its repair attempts fail. Libraries: trimesh
+(convex hull, subdivision), pymeshlab (isotropic remeshing, quadric edge-collapse
+decimation, repairs) and point-cloud-utils (``make_mesh_watertight``, the
+Manifold algorithm of Huang et al. 2018).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import point_cloud_utils as pcu
+import pymeshlab
+import trimesh
+
+from .meshnet import build_edge_topology
+
+__all__ = [
+    "is_closed_manifold",
+    "target_edge_length",
+    "convex_hull_mesh",
+    "isotropic_remesh",
+    "decimate",
+    "watertight_remesh",
+    "subdivide",
+]
+
+
+def _check_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or vertices.shape[0] < 4:
+        raise ValueError(f"vertices must be (V, 3) with V >= 4, got shape {vertices.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.shape[0] < 4:
+        raise ValueError(f"faces must be (F, 3) with F >= 4, got shape {faces.shape}")
+    if not np.isfinite(vertices).all():
+        raise ValueError("vertices contain NaN or infinite values")
+    return vertices, faces.astype(np.int64)
+
+
+def is_closed_manifold(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """Whether every edge lies on exactly two faces and no face is degenerate.
+
+    Args:
+        vertices: (V, 3) positions.
+        faces: (F, 3) vertex indices.
+
+    Returns:
+        True for a closed 2-manifold (trimesh ``is_watertight`` and the edge
+        topology builder both agree).
+    """
+    try:
+        build_edge_topology(faces, len(vertices))
+    except ValueError:
+        return False
+    return bool(trimesh.Trimesh(vertices, faces, process=False).is_watertight)
+
+
+def target_edge_length(area: float, n_faces: int) -> float:
+    """Edge length of equilateral triangles that tile ``area`` with ``n_faces`` faces.
+
+    Args:
+        area: surface area.
+        n_faces: wanted face count.
+
+    Returns:
+        ``sqrt(4 area / (sqrt(3) n_faces))``.
+    """
+    return float(np.sqrt(4.0 * area / (np.sqrt(3.0) * n_faces)))
+
+
+def _meshset(vertices: np.ndarray, faces: np.ndarray) -> pymeshlab.MeshSet:
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int32)))
+    return ms
+
+
+def _current(ms: pymeshlab.MeshSet) -> tuple[np.ndarray, np.ndarray]:
+    m = ms.current_mesh()
+    return np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64)
+
+
+def _clean(ms: pymeshlab.MeshSet, min_component_faces: int = 0) -> None:
+    ms.meshing_remove_duplicate_vertices()
+    ms.meshing_remove_duplicate_faces()
+    ms.meshing_remove_null_faces()
+    if min_component_faces > 0:
+        ms.meshing_remove_connected_component_by_face_number(mincomponentsize=min_component_faces)
+    ms.meshing_remove_unreferenced_vertices()
+
+
+def _repair(ms: pymeshlab.MeshSet) -> None:
+    """Fix non-manifold edges/vertices and close the holes that leaves."""
+    _clean(ms)
+    ms.meshing_repair_non_manifold_edges(method=0)
+    ms.meshing_repair_non_manifold_vertices()
+    ms.meshing_close_holes(maxholesize=1000, newfaceselected=False)
+    _clean(ms)
+    ms.meshing_re_orient_faces_coherently()
+
+
+def isotropic_remesh(
+    vertices: np.ndarray, faces: np.ndarray, n_faces: int, iterations: int = 10
+) -> tuple[np.ndarray, np.ndarray]:
+    """Remesh to roughly uniform triangles, about ``n_faces`` of them.
+
+    pymeshlab ``meshing_isotropic_explicit_remeshing`` with the target edge
+    length of :func:`target_edge_length` for the mesh's area. The count lands
+    within about 10 % of ``n_faces``.
+
+    Args:
+        vertices: (V, 3) positions of a closed mesh.
+        faces: (F, 3) vertex indices.
+        n_faces: wanted face count (>= 20).
+        iterations: remeshing iterations.
+
+    Returns:
+        (vertices (V', 3) float64, faces (F', 3) int64), closed and manifold.
+
+    Raises:
+        ValueError: on bad input.
+        RuntimeError: if the result is not a closed manifold after a repair.
+    """
+    vertices, faces = _check_mesh(vertices, faces)
+    if n_faces < 20:
+        raise ValueError(f"n_faces must be >= 20, got {n_faces}")
+    area = float(trimesh.Trimesh(vertices, faces, process=False).area)
+    length = target_edge_length(area, n_faces)
+    ms = _meshset(vertices, faces)
+    ms.meshing_isotropic_explicit_remeshing(iterations=iterations, targetlen=pymeshlab.PureValue(length))
+    _clean(ms)
+    v, f = _current(ms)
+    if not is_closed_manifold(v, f):
+        _repair(ms)
+        v, f = _current(ms)
+    if not is_closed_manifold(v, f):
+        raise RuntimeError("isotropic remeshing did not give a closed 2-manifold mesh")
+    return v, f
+
+
+def decimate(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric edge-collapse decimation to ``n_faces`` faces, keeping a closed manifold.
+
+    Uses pymeshlab ``meshing_decimation_quadric_edge_collapse`` with
+    ``preservetopology=True``. If the result is not a closed manifold it is
+    repaired (non-manifold edges/vertices removed, holes closed) and, failing
+    that, decimation is retried with a stricter quality threshold. A mesh with
+    at most ``n_faces`` faces is returned unchanged (after a check).
+
+    Args:
+        vertices: (V, 3) positions of a closed manifold mesh.
+        faces: (F, 3) vertex indices.
+        n_faces: target face count (>= 20).
+
+    Returns:
+        (vertices float64, faces int64).
+
+    Raises:
+        ValueError: on bad input.
+        RuntimeError: if no attempt gives a closed manifold.
+    """
+    vertices, faces = _check_mesh(vertices, faces)
+    if n_faces < 20:
+        raise ValueError(f"n_faces must be >= 20, got {n_faces}")
+    if faces.shape[0] <= n_faces and is_closed_manifold(vertices, faces):
+        return vertices, faces
+    for quality in (0.3, 0.6, 0.9):
+        ms = _meshset(vertices, faces)
+        ms.meshing_decimation_quadric_edge_collapse(
+            targetfacenum=int(n_faces),
+            qualitythr=quality,
+            preservetopology=True,
+            preservenormal=True,
+            optimalplacement=True,
+            planarquadric=True,
+            autoclean=True,
+        )
+        _clean(ms)
+        v, f = _current(ms)
+        if is_closed_manifold(v, f):
+            return v, f
+        _repair(ms)
+        v, f = _current(ms)
+        if is_closed_manifold(v, f):
+            return v, f
+    raise RuntimeError(f"decimation to {n_faces} faces did not give a closed 2-manifold mesh")
+
+
+def convex_hull_mesh(points: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """Convex hull of the points, remeshed to about ``n_faces`` even triangles.
+
+    Args:
+        points: (N, 3) points (N >= 4, not all coplanar).
+        n_faces: wanted face count (>= 20); the result is within about 10 %.
+
+    Returns:
+        (vertices (V, 3) float64, faces (F, 3) int64), closed, manifold and
+        outward-oriented.
+
+    Raises:
+        ValueError: on bad or degenerate (flat) input.
+        RuntimeError: if remeshing fails to give a closed manifold.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 4:
+        raise ValueError(f"points must be (N, 3) with N >= 4, got shape {points.shape}")
+    if not np.isfinite(points).all():
+        raise ValueError("points contain NaN or infinite values")
+    try:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            hull = trimesh.convex.convex_hull(points)
+    except Exception as exc:  # scipy's QhullError for flat input
+        raise ValueError(
+            f"the convex hull of the points is degenerate (flat or too few points): {exc}"
+        ) from exc
+    with np.errstate(invalid="ignore", divide="ignore"):
+        volume = float(hull.volume)
+    if not volume > 1e-12 * float(np.ptp(points, axis=0).max()) ** 3:
+        raise ValueError("the convex hull of the points has no volume (the points are coplanar)")
+    v, f = isotropic_remesh(hull.vertices, hull.faces, n_faces)
+    if len(f) > 1.1 * n_faces:
+        v, f = decimate(v, f, n_faces)
+    mesh = trimesh.Trimesh(v, f, process=False)
+    if mesh.volume < 0:
+        f = f[:, ::-1].copy()
+    return v, f
+
+
+def watertight_remesh(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    n_faces: int,
+    resolution: int = 8000,
+    isotropic: bool = False,
+    seed: int = 0,
+    project: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Watertight manifold remesh, then decimation to ``n_faces`` faces.
+
+    point-cloud-utils ``make_mesh_watertight`` (Manifold, Huang et al. 2018;
+    ~0.3 s at resolution 5000) removes self-intersections and fold-overs of the
+    fitted mesh, :func:`decimate` brings it to ``n_faces``, and optionally
+    :func:`isotropic_remesh` evens the triangles. Components smaller than 1 %
+    of the faces (Manifold's debris) are dropped.
+
+    Manifold returns an *outer shell* offset from the input by about one octree
+    cell (measured: ~0.02 at resolution 3000 and ~0.01 at 8000 on a unit-size
+    torus, enough to drop F-score@1 % from 77 to 6). With ``project`` (default)
+    every output vertex is therefore moved to its closest point on the input
+    mesh (point-cloud-utils ``closest_points_on_mesh``), which restores the
+    surface (F-score 76 in that case); connectivity is unchanged.
+
+    Args:
+        vertices: (V, 3) positions (any triangle soup that roughly encloses a volume).
+        faces: (F, 3) vertex indices.
+        n_faces: wanted face count (>= 20).
+        resolution: Manifold octree resolution (leaf count); must give more
+            than ``n_faces`` faces for the decimation to have room.
+        isotropic: finish with an isotropic remesh to about ``n_faces``.
+        seed: Manifold's random seed (deterministic output).
+        project: move the output vertices onto the input surface.
+
+    Returns:
+        (vertices float64, faces int64), closed and manifold.
+
+    Raises:
+        ValueError: on bad input.
+        RuntimeError: if no closed manifold results.
+    """
+    vertices, faces = _check_mesh(vertices, faces)
+    if resolution < 100:
+        raise ValueError(f"resolution must be >= 100, got {resolution}")
+    vw, fw = pcu.make_mesh_watertight(
+        np.ascontiguousarray(vertices),
+        np.ascontiguousarray(faces.astype(np.int32)),
+        resolution=resolution,
+        seed=seed,
+    )
+    ms = _meshset(vw, fw)
+    _clean(ms, min_component_faces=max(4, len(fw) // 100))
+    v, f = _current(ms)
+    if not is_closed_manifold(v, f):
+        _repair(ms)
+        v, f = _current(ms)
+    v, f = decimate(v, f, n_faces)
+    if isotropic:
+        v, f = isotropic_remesh(v, f, n_faces)
+    if project:
+        v = _project_onto(v, vertices, faces)
+    return v, f
+
+
+def _project_onto(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Closest points on the mesh (vertices, faces) of each point, (P, 3) float64."""
+    f32 = np.ascontiguousarray(faces.astype(np.int32))
+    v64 = np.ascontiguousarray(vertices, dtype=np.float64)
+    _, fi, bc = pcu.closest_points_on_mesh(np.ascontiguousarray(points, dtype=np.float64), v64, f32)
+    return np.asarray(pcu.interpolate_barycentric_coords(f32, fi, bc, v64), dtype=np.float64)
+
+
+def subdivide(
+    vertices: np.ndarray, faces: np.ndarray, levels: int = 1, method: str = "loop"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Subdivide every triangle into four, ``levels`` times.
+
+    Args:
+        vertices: (V, 3) positions.
+        faces: (F, 3) vertex indices.
+        levels: number of subdivisions (>= 0).
+        method: ``"loop"`` (smooth, trimesh ``subdivide_loop``) or ``"midpoint"``
+            (keeps the surface, trimesh ``subdivide``).
+
+    Returns:
+        (vertices float64, faces int64) with ``4**levels`` times the faces.
+
+    Raises:
+        ValueError: on bad input or an unknown method.
+    """
+    vertices, faces = _check_mesh(vertices, faces)
+    if levels < 0:
+        raise ValueError(f"levels must be >= 0, got {levels}")
+    if method == "loop":
+        if levels == 0:
+            return vertices, faces
+        v, f = trimesh.remesh.subdivide_loop(vertices, faces, iterations=levels)
+    elif method == "midpoint":
+        v, f = vertices, faces
+        for _ in range(levels):
+            v, f = trimesh.remesh.subdivide(v, f)
+    else:
+        raise ValueError(f"unknown subdivision method {method!r}: use 'loop' or 'midpoint'")
+    return np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)

@@ -1,0 +1,206 @@
+"""Tests of sampling, losses, remeshing and the 3D-prior fit."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import point_cloud_utils as pcu
+import pytest
+import torch
+import trimesh
+from scipy.spatial import cKDTree
+
+from dhsp_lite.config import load_preset
+from dhsp_lite.losses import chamfer_kdtree, edge_loss
+from dhsp_lite.meshnet import build_edge_topology
+from dhsp_lite.prior3d import MeshPriorModel, fit_prior3d, fit_stage, split_into_parts
+from dhsp_lite.remesh import (
+    convex_hull_mesh,
+    decimate,
+    is_closed_manifold,
+    subdivide,
+    watertight_remesh,
+)
+from dhsp_lite.sampling import sample_surface_points
+
+try:  # the project's metric (EVALUATION.md); a local copy if it is not there
+    from dhsp_lite.metrics import fscore
+except ImportError:  # pragma: no cover
+
+    def fscore(recon_pts: np.ndarray, gt_pts: np.ndarray, tau: float = 0.01) -> float:
+        p = float(np.mean(cKDTree(gt_pts).query(recon_pts)[0] < tau))
+        r = float(np.mean(cKDTree(recon_pts).query(gt_pts)[0] < tau))
+        return 0.0 if p + r == 0 else 100.0 * 2 * p * r / (p + r)
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One intra-op thread: these small kernels gain nothing from two, and two threads
+    slow down 3-7x when other processes share the 2 CI cores (measured)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _peanut(n: int, seed: int) -> np.ndarray:
+    """Uniform samples on the union of two overlapping spheres, box-normalised (longest side 1)."""
+    rng = np.random.default_rng(seed)
+    centres = np.array([[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    d = rng.standard_normal((3 * n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    which = rng.integers(0, 2, 3 * n)
+    p = centres[which] + 0.4 * d
+    keep = np.linalg.norm(p - centres[1 - which], axis=1) >= 0.4
+    return p[keep][:n] / 1.4
+
+
+def _mesh_samples(vertices: np.ndarray, faces: np.ndarray, n: int = 30000) -> np.ndarray:
+    return trimesh.sample.sample_surface(trimesh.Trimesh(vertices, faces, process=False), n, seed=0)[0]
+
+
+def _small_cfg(**kw) -> object:
+    return dataclasses.replace(load_preset("ci").prior3d, channels=16, res_blocks=1, n_samples=1000, **kw)
+
+
+def test_samples_lie_on_mesh_and_gradients_reach_vertices() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=1)
+    v = torch.tensor(mesh.vertices, dtype=torch.float64, requires_grad=True)
+    f = torch.as_tensor(mesh.faces)
+    gen = torch.Generator().manual_seed(0)
+    pts, normals = sample_surface_points(v, f, 2000, gen, return_normals=True)
+    dist, _, _ = pcu.closest_points_on_mesh(
+        np.ascontiguousarray(pts.detach().numpy()),
+        np.ascontiguousarray(mesh.vertices),
+        mesh.faces.astype(np.int32),
+    )
+    assert dist.max() < 1e-9
+    np.testing.assert_allclose(normals.norm(dim=1).detach().numpy(), 1.0, atol=1e-9)
+    pts.sum().backward()
+    # Barycentric weights sum to one, so d(sum of samples)/d(vertices) sums to n per axis.
+    np.testing.assert_allclose(v.grad.sum(0).numpy(), [2000.0] * 3, rtol=1e-9)
+    assert (v.grad.abs().sum(1) > 0).double().mean() > 0.9
+
+
+def test_sampling_is_area_proportional_and_seeded() -> None:
+    # Two triangles of areas 1/2 and 3/2.
+    v = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -3, 0]])
+    f = torch.tensor([[0, 1, 2], [0, 3, 1]])
+    pts = sample_surface_points(v, f, 20000, torch.Generator().manual_seed(1))
+    share_big = float((pts[:, 1] < 0).double().mean())
+    assert abs(share_big - 0.75) < 0.015  # binomial std 0.003
+    again = sample_surface_points(v, f, 20000, torch.Generator().manual_seed(1))
+    torch.testing.assert_close(pts, again, atol=0, rtol=0)
+    with pytest.raises(ValueError, match="positive"):
+        sample_surface_points(v, f, 0)
+
+
+def test_chamfer_closed_forms() -> None:
+    g = np.stack(np.meshgrid(*[np.arange(5) * 0.1] * 3, indexing="ij"), -1).reshape(-1, 3)
+    target = torch.tensor(g)
+    tree = cKDTree(g)
+    assert float(chamfer_kdtree(target.clone(), target, tree)) == pytest.approx(0.0, abs=1e-12)
+    shift = torch.tensor([0.01, -0.02, 0.005], dtype=torch.float64)
+    moved = (target + shift).requires_grad_(True)
+    sq = chamfer_kdtree(moved, target, tree, squared=True)
+    assert float(sq.detach()) == pytest.approx(2 * float(shift.pow(2).sum()), rel=1e-9)
+    plain = chamfer_kdtree(moved, target, None, squared=False)
+    assert float(plain) == pytest.approx(2 * float(shift.norm()), rel=1e-9)
+    sq.backward()
+    # d/ds of mean|s - t|^2 + mean|t - s|^2 for a rigid shift = 4 * shift / n per sample.
+    np.testing.assert_allclose(
+        moved.grad.numpy(), np.tile(4 * shift.numpy() / len(g), (len(g), 1)), rtol=1e-9
+    )
+    with pytest.raises(ValueError, match="target_tree"):
+        chamfer_kdtree(moved, target[:10], tree)
+
+
+def test_edge_loss_closed_form() -> None:
+    tetra = trimesh.creation.box().vertices[[0, 3, 5, 6]] * 2.0  # regular tetrahedron, edge 2*sqrt(2)
+    edges = torch.as_tensor(build_edge_topology(np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])).edges)
+    value = edge_loss(torch.tensor(tetra), edges)
+    assert float(value) == pytest.approx(8.0, rel=1e-12)
+
+
+def test_convex_hull_and_remeshing_give_closed_manifolds() -> None:
+    pts = trimesh.creation.icosphere(subdivisions=4).vertices * 0.5
+    v, f = convex_hull_mesh(pts, 500)
+    assert abs(len(f) - 500) <= 75
+    assert is_closed_manifold(v, f)
+    assert trimesh.Trimesh(v, f, process=False).volume > 0
+    assert np.abs(np.linalg.norm(v, axis=1) - 0.5).max() < 0.01
+    v2, f2 = watertight_remesh(v, f, 300, resolution=2000)
+    assert len(f2) == 300 and is_closed_manifold(v2, f2)
+    # Projection removes Manifold's outward offset: vertices stay on the input surface.
+    d, _, _ = pcu.closest_points_on_mesh(
+        np.ascontiguousarray(v2), np.ascontiguousarray(v), f.astype(np.int32)
+    )
+    assert d.max() < 1e-6
+    v3, f3 = decimate(v, f, 200)
+    assert len(f3) == 200 and is_closed_manifold(v3, f3)
+    v4, f4 = subdivide(v3, f3, 2, method="midpoint")
+    assert len(f4) == 16 * 200 and is_closed_manifold(v4, f4)
+    with pytest.raises(ValueError, match="coplanar|degenerate"):
+        convex_hull_mesh(np.c_[np.random.default_rng(0).random((50, 2)), np.zeros(50)], 100)
+
+
+def test_split_into_parts_covers_and_overlaps() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=3)  # 1280 faces
+    parts = split_into_parts(mesh.vertices, mesh.faces, max_part_faces=500, seed=0)
+    assert len(parts) >= 3
+    assert all(len(p) <= 500 for p in parts)
+    covered = np.bincount(np.concatenate(parts), minlength=len(mesh.faces))
+    assert covered.min() >= 1 and (covered >= 2).any()
+
+
+def test_part_model_starts_at_the_mesh_and_fits() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    cfg = _small_cfg(max_part_faces=500)
+    model = MeshPriorModel(mesh.vertices * 0.4, mesh.faces, cfg, seed=0)
+    assert model.n_parts >= 3
+    with torch.no_grad():
+        start = model()
+    assert float((start.double() - torch.tensor(mesh.vertices * 0.4)).abs().max()) < 5e-3
+    pts = mesh.vertices * 0.5
+    res = fit_stage(mesh.vertices * 0.4, mesh.faces, pts, 30, cfg, progress=False)
+    first, last = res.history[0]["chamfer"], res.history[-1]["chamfer"]
+    assert last < 0.5 * first
+
+
+def test_fit_stage_is_deterministic_and_records() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    pts = mesh.vertices * [0.5, 0.3, 0.3]
+    cfg = _small_cfg()
+    runs = [
+        fit_stage(mesh.vertices * 0.4, mesh.faces, pts, 6, cfg, seed=3, progress=False, snapshot_every=3)
+        for _ in range(2)
+    ]
+    np.testing.assert_array_equal(runs[0].vertices, runs[1].vertices)
+    assert [h["step"] for h in runs[0].history] == list(range(6))
+    assert set(runs[0].history[0]) == {"stage", "step", "loss", "chamfer", "edge", "faces"}
+    assert [s[1] for s in runs[0].snapshots] == [0, 3, 6]
+    np.testing.assert_allclose(runs[0].snapshots[0][2], mesh.vertices * 0.4, atol=5e-3)
+    direct = fit_stage(mesh.vertices * 0.4, mesh.faces, pts, 6, cfg, progress=False, optimize_vertices=True)
+    assert direct.history[-1]["chamfer"] < direct.history[0]["chamfer"]
+    no_edge = fit_stage(mesh.vertices * 0.4, mesh.faces, pts, 2, cfg, progress=False, edge_weight=0.0)
+    assert no_edge.history[0]["loss"] == pytest.approx(no_edge.history[0]["chamfer"])
+
+
+def test_fit_prior3d_ci_preset_beats_hull_on_nonconvex_shape() -> None:
+    """Two overlapping spheres (a waist the hull spans): ci preset, 3000 points.
+
+    Measured (one thread): hull F@1% 71.7, fit 95.3 (seed 0; 93.1 with seed 1), 10-15 s on a
+    loaded 2-core machine. Asserted: >= 88 and >= hull + 15.
+    """
+    pts = _peanut(3000, seed=2)
+    gt = _peanut(30000, seed=5)
+    cfg = load_preset("ci").prior3d
+    hull_v, hull_f = convex_hull_mesh(pts, cfg.init_faces)
+    hull_f1 = fscore(_mesh_samples(hull_v, hull_f), gt, 0.01)
+    res = fit_prior3d(pts, cfg, seed=0, progress=False)
+    assert len(res.faces) == cfg.stage_faces[-1]
+    assert is_closed_manifold(res.vertices, res.faces)
+    assert {h["stage"] for h in res.history} == {0, 1}
+    f1 = fscore(_mesh_samples(res.vertices, res.faces), gt, 0.01)
+    assert f1 >= 88.0 and f1 >= hull_f1 + 15.0, (hull_f1, f1)
