@@ -1,0 +1,79 @@
+"""Tests of dhsp_lite.texture: gutter dilation and the texture fit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.spatial import cKDTree
+
+from dhsp_lite.config import TextureConfig
+from dhsp_lite.texture import fill_gutter, fit_texture
+from dhsp_lite.uvmap import make_atlas, points_uv, project_points, sample_map
+
+
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Fit with one thread: on a shared 2-core machine, 2 torch threads spin and run 10-20x slower."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def test_fill_gutter_copies_nearest_chart_color() -> None:
+    rng = np.random.default_rng(0)
+    h, w, radius = 40, 50, 3
+    image = rng.random((h, w, 3))
+    yy, xx = np.mgrid[0:h, 0:w]
+    mask = ((yy - 12) ** 2 + (xx - 15) ** 2 < 64) | ((yy > 28) & (xx > 35))
+    out = fill_gutter(image, mask, pixels=radius)
+    assert out.shape == image.shape
+    np.testing.assert_array_equal(out[mask], image[mask])  # charts unchanged
+    inside = np.stack(np.nonzero(mask), 1)
+    outside = np.stack(np.nonzero(~mask), 1)
+    dist, _ = cKDTree(inside).query(outside)
+    near = dist <= radius
+    # Every filled pixel took the color of an inside pixel at the minimum distance (ties allowed).
+    colors = {tuple(image[i, j]): (i, j) for i, j in inside}
+    for (oy, ox), d in zip(outside[near], dist[near], strict=True):
+        src = colors.get(tuple(out[oy, ox]))
+        assert src is not None and np.hypot(src[0] - oy, src[1] - ox) == pytest.approx(d)
+    far = outside[~near]
+    np.testing.assert_array_equal(out[far[:, 0], far[:, 1]], image[far[:, 0], far[:, 1]])
+    full = fill_gutter(image, mask, pixels=None)
+    assert all(tuple(c) in colors for c in full.reshape(-1, 3))
+    with pytest.raises(ValueError):
+        fill_gutter(image, np.zeros((h, w), bool))
+
+
+def _color(p: np.ndarray) -> np.ndarray:
+    """A smooth color field on the unit sphere, within [0.15, 0.85]."""
+    return 0.5 + 0.35 * np.stack([np.sin(2 * p[:, 0]), p[:, 1] * p[:, 2], np.cos(1.5 * p[:, 2] + p[:, 0])], 1)
+
+
+def test_fit_texture_reproduces_smooth_colors() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    cfg = TextureConfig(resolution=64, padding=2, channels=16, depth=4, steps=120, gutter=2)
+    atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
+    points, _ = trimesh.sample.sample_surface(mesh, 3000, seed=0)
+    colors = np.clip(_color(points), 0, 1)
+    texture, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, seed=0, progress=False)
+    assert texture.shape == (64, 64, 3) and texture.min() >= 0 and texture.max() <= 1
+    assert info["distance"].max() < 1e-6 and len(info["history"]) == cfg.steps
+    # Held-out surface points: read the texture at their uv, compare with the color field.
+    test_pts, _ = trimesh.sample.sample_surface(mesh, 1000, seed=1)
+    fid, bary, _ = project_points(mesh.vertices, mesh.faces, test_pts)
+    uv = torch.as_tensor(points_uv(atlas, fid, bary), dtype=torch.float32)
+    got = sample_map(torch.as_tensor(texture).permute(2, 0, 1), uv).numpy()
+    err = np.abs(got - np.clip(_color(test_pts), 0, 1))
+    # Measured mean 0.0095, 95th percentile 0.026; the field's own std is 0.09-0.27 per channel.
+    assert err.mean() < 0.03 and np.quantile(err, 0.95) < 0.08
+    # Gutter: pixels next to the charts copy chart colors; chart pixels keep the DIP output.
+    mask = info["mask"]
+    np.testing.assert_array_equal(texture[mask], np.clip(info["raw"][mask], 0, 1))
+    with pytest.raises(ValueError, match="resolution"):
+        fit_texture(
+            mesh.vertices, mesh.faces, atlas, points, colors, TextureConfig(resolution=128), progress=False
+        )
