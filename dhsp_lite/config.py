@@ -40,8 +40,8 @@ class Prior3DConfig:
     """
 
     init_faces: int = 2000
-    stage_faces: tuple[int, ...] = (2000, 6000)
-    stage_steps: tuple[int, ...] = (400, 300)
+    stage_faces: tuple[int, ...] = (2000, 4000)
+    stage_steps: tuple[int, ...] = (300, 200)
     channels: int = 64
     res_blocks: int = 6
     lr: float = 1e-3
@@ -80,15 +80,15 @@ class Prior2DConfig:
     padding: int = 4
     channels: int = 32
     depth: int = 5
-    steps: int = 300
+    steps: int = 200
     lr: float = 1e-2
     input_channels: int = 32
     input_noise: str = "normal"
     input_scale: float = 0.1
     perturb_std: float = 0.02
     iterations: int = 3
-    cleanup_steps: int = 100
-    subdivide: int = 1
+    cleanup_steps: int = 50
+    subdivide: int = 0
     residual: bool = True
     output_scale: float = 0.1
 
@@ -111,7 +111,7 @@ class TextureConfig:
     padding: int = 4
     channels: int = 32
     depth: int = 5
-    steps: int = 400
+    steps: int = 300
     lr: float = 1e-2
     gutter: int = 4
 
@@ -158,7 +158,7 @@ def _presets() -> dict[str, Preset]:
                 steps=40,
                 iterations=1,
                 cleanup_steps=20,
-                subdivide=1,
+                subdivide=0,
             ),
             texture=TextureConfig(resolution=64, channels=16, depth=4, steps=40),
         ),
@@ -183,6 +183,8 @@ def _presets() -> dict[str, Preset]:
                 iterations=3,
                 cleanup_steps=2000,
                 subdivide=2,
+                residual=False,
+                output_scale=1.0,
             ),
             texture=TextureConfig(resolution=1024, padding=8, channels=128, steps=2000, gutter=8),
         ),
