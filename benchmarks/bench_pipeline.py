@@ -1,0 +1,128 @@
+"""Speed budget of the whole pipeline: per-stage wall time and peak memory at the ci and default presets.
+
+Runs ``dhsp-lite reconstruct`` in a fresh process on a data_gen example (25,000 points by
+default) and reads the per-stage times from its report; peak memory is the child's
+``ru_maxrss``. Also runs a 1M-point input at the ci preset to show that memory stays
+bounded when a scan has far more points than the preset uses. Prints a markdown table
+and writes it to ``docs/BENCH_PIPELINE.md``.
+
+    python benchmarks/bench_pipeline.py [--presets ci default] [--points 25000] [--big 1000000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from data_gen import make_shape, sample_colored_points, write_example
+from dhsp_lite.config import load_preset
+from dhsp_lite.io import write_point_cloud
+
+ROOT = Path(__file__).resolve().parents[1]
+# the child reports its own peak resident memory (KiB) as the last line of stderr
+_CHILD = (
+    "import resource, sys; from dhsp_lite.cli import main; rc = main(sys.argv[1:]); "
+    "print('peak_rss_kib', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(rc)"
+)
+
+
+def run_case(input_path: Path, out: Path, preset: str, extra: list[str]) -> tuple[dict, float]:
+    """Run the CLI in a child process; return its report and its peak RSS in MiB."""
+    cmd = [sys.executable, "-c", _CHILD, "reconstruct", str(input_path), "-o", str(out),
+           "--preset", preset, "--quiet", *extra]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr[-2000:])
+    peak_kib = int(proc.stderr.strip().splitlines()[-1].split()[-1])
+    return json.loads((out / "report.json").read_text()), peak_kib / 1024.0
+
+
+def paper_fraction(name: str) -> dict:
+    """Rough share of the paper's arithmetic that a preset does (steps x size x width^2 per stage)."""
+    def work(p):
+        p3, p2, tx = p.prior3d, p.prior2d, p.texture
+        w3 = sum(s * f for s, f in zip(p3.stage_steps, p3.stage_faces, strict=True)) * p3.channels**2 * p3.res_blocks
+        w3 += p2.iterations * p2.cleanup_steps * p3.stage_faces[-1] * p3.channels**2 * p3.res_blocks
+        w2 = p2.iterations * p2.steps * p2.resolution**2 * p2.channels**2
+        wt = tx.steps * tx.resolution**2 * tx.channels**2
+        return w3, w2 + wt
+
+    ours, paper = work(load_preset(name)), work(load_preset("paper"))
+    return {"3d": ours[0] / paper[0], "2d": ours[1] / paper[1]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--presets", nargs="+", default=["ci", "default"])
+    parser.add_argument("--points", type=int, default=25000)
+    parser.add_argument("--shape", default="blob")
+    parser.add_argument("--big", type=int, default=1_000_000, help="points of the large-input case (0: skip)")
+    parser.add_argument("--out", default=str(ROOT / "docs" / "BENCH_PIPELINE.md"))
+    args = parser.parse_args()
+
+    rows, notes = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        inp, gt = write_example(tmp / "ex", shape=args.shape, n_points=args.points, seed=0)
+        for preset in args.presets:
+            report, peak = run_case(inp, tmp / preset, preset, ["--gt", str(gt)])
+            st = {s["stage"]: s["seconds"] for s in report["stages"]}
+            hybrid = sum(v for k, v in st.items() if k.startswith("hybrid"))
+            m = report["metrics"]
+            rows.append((preset, args.points, st.get("prior3d", 0.0), hybrid, st.get("texture", 0.0),
+                         report["seconds_total"], peak, m["f1"], report.get("texture_metrics", {}).get("psnr")))
+        if args.big:
+            pc = sample_colored_points(make_shape(args.shape), args.big, seed=1)
+            big = tmp / "big.ply"
+            write_point_cloud(big, pc)
+            report, peak = run_case(big, tmp / "big", "ci", [])
+            st = {s["stage"]: s["seconds"] for s in report["stages"]}
+            hybrid = sum(v for k, v in st.items() if k.startswith("hybrid"))
+            rows.append(("ci", args.big, st.get("prior3d", 0.0), hybrid, st.get("texture", 0.0),
+                         report["seconds_total"], peak, float("nan"), None))
+            notes.append(f"The {args.big:,}-point input is read, checked and subsampled to the preset's "
+                         f"{load_preset('ci').n_points:,} points; its peak memory is the row's peak.")
+
+    header = ("| preset | input points | 3D prior s | 3D↔2D iterations s | texture s | total s | peak MiB "
+              "| F@1 % | texture PSNR dB |\n|---|---|---|---|---|---|---|---|---|")
+    lines = [header]
+    for r in rows:
+        psnr = "–" if r[8] is None else f"{r[8]:.2f}"
+        f1 = "–" if np.isnan(r[7]) else f"{r[7]:.1f}"
+        lines.append(f"| {r[0]} | {r[1]:,} | {r[2]:.1f} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.0f} "
+                     f"| {f1} | {psnr} |")
+    fractions = [f"`{p}`: {100 * f['3d']:.2g} % of the paper's 3D-prior arithmetic, {100 * f['2d']:.2g} % of its "
+                 f"2D-prior arithmetic" for p, f in ((p, paper_fraction(p)) for p in args.presets)]
+    machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__} "
+               f"({torch.get_num_threads()} threads), load average {os.getloadavg()[0]:.2f} at the end")
+    text = "\n".join([
+        "# Pipeline speed budget",
+        "",
+        f"`python benchmarks/bench_pipeline.py {' '.join(sys.argv[1:])}` on {datetime.date.today()}, "
+        f"shape `{args.shape}`; {machine}.",
+        "",
+        *lines,
+        "",
+        *[f"- {n}" for n in notes],
+        *[f"- {f}" for f in fractions],
+        "- Budget (issue 7): `default` ≤ 600 s, `ci` ≤ 60 s for a 25k-point input on this 2-core machine.",
+        "",
+    ])
+    print(text)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(text)
+
+
+if __name__ == "__main__":
+    main()
+
