@@ -135,7 +135,6 @@ def refine_2d(
     if cfg.subdivide > 0:
         v, f = map_to_subdivided_mesh(dense, atlas, vertices, faces, cfg.subdivide)
         v, f = decimate(v, f, len(faces))
-        v, f = np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
     else:
         v = map_to_vertices(dense, atlas, len(vertices)).numpy().astype(np.float64)
         f = np.asarray(faces)

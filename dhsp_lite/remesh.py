@@ -79,7 +79,11 @@ def _meshset(vertices: np.ndarray, faces: np.ndarray) -> pymeshlab.MeshSet:
 
 def _current(ms: pymeshlab.MeshSet) -> tuple[np.ndarray, np.ndarray]:
     m = ms.current_mesh()
-    return np.asarray(m.vertex_matrix(), dtype=np.float64), np.asarray(m.face_matrix(), dtype=np.int64)
+    # pymeshlab returns column-major arrays; C order is what every other library here expects
+    return (
+        np.ascontiguousarray(m.vertex_matrix(), dtype=np.float64),
+        np.ascontiguousarray(m.face_matrix(), dtype=np.int64),
+    )
 
 
 def _clean(ms: pymeshlab.MeshSet, min_component_faces: int = 0) -> None:
