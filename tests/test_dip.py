@@ -9,14 +9,7 @@ from dhsp_lite.config import TextureConfig
 from dhsp_lite.dip import SkipNet, fit_dip, fit_dip_config, make_input_noise
 from dhsp_lite.uvmap import sample_map
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Fit with one thread: on a shared 2-core machine, 2 torch threads spin and run 10-20x slower."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _smooth(uv: torch.Tensor) -> torch.Tensor:

@@ -34,14 +34,7 @@ except ImportError:  # pragma: no cover
         return 0.0 if p + r == 0 else 100.0 * 2 * p * r / (p + r)
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One intra-op thread: these small kernels gain nothing from two, and two threads
-    slow down 3-7x when other processes share the 2 CI cores (measured)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _peanut(n: int, seed: int) -> np.ndarray:

@@ -12,14 +12,7 @@ from dhsp_lite.config import TextureConfig
 from dhsp_lite.texture import fill_gutter, fit_texture
 from dhsp_lite.uvmap import make_atlas, points_uv, project_points, sample_map
 
-
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """Fit with one thread: on a shared 2-core machine, 2 torch threads spin and run 10-20x slower."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_fill_gutter_copies_nearest_chart_color() -> None:
