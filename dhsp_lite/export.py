@@ -93,6 +93,8 @@ def export_mesh(mesh: trimesh.Trimesh, out_dir: str | os.PathLike, name: str = "
     written: dict[str, Path] = {}
     textured = mesh.visual.kind == "texture"
     if textured:
+        mesh = mesh.copy()
+        mesh.visual.material.name = name  # the texture file is named after the material: name.png
         text, files = trimesh.exchange.obj.export_obj(
             mesh, include_texture=True, return_texture=True, mtl_name=f"{name}.mtl", include_normals=False
         )

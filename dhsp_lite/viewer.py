@@ -229,7 +229,8 @@ def _mesh_toggles(obj: p3.Mesh, texture: p3.DataTexture | None, points: p3.Point
     surf_box = widgets.Checkbox(value=True, description="surface", indent=False)
     widgets.jslink((surf_box, "value"), (obj, "visible"))
     pts_box = widgets.Checkbox(value=False, description="vertices", indent=False)
-    widgets.jslink((pts_box, "value"), (points, "visible"))
+    # pythreejs 2.4 ignores Object3D.visible=False when a saved view is restored; the material's flag works
+    widgets.jslink((pts_box, "value"), (points.material, "visible"))
     return boxes + [wire_box, surf_box, pts_box]
 
 
@@ -240,7 +241,7 @@ def _scene_item(
     if isinstance(item, trimesh.Trimesh) and len(item.faces) > 0:
         obj, texture = mesh_object(item, wireframe=wireframe)
         verts = point_cloud_object(item.vertices, None, point_size)
-        verts.visible = False
+        verts.material.visible = False
         return [obj, verts], _mesh_toggles(obj, texture, verts), np.asarray(item.bounds)
     pts = point_cloud_object(item, None, point_size)
     array = np.asarray(pts.geometry.attributes["position"].array, dtype=np.float64)
