@@ -4,6 +4,8 @@
 ``elev`` / azimuth ``azim`` (degrees, z up), drops the points whose normal
 faces away from the camera (when normals are given) and paints the rest far
 to near, so dense clouds look like an opaque surface.
+
+The camera is :func:`dhsp_lite.plotting.view_basis` (re-exported here).
 """
 
 from __future__ import annotations
@@ -11,15 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from dhsp_lite.io import PointCloud
-
-
-def view_basis(elev: float, azim: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Screen right, screen up and toward-camera unit vectors (each (3,)) for a z-up camera."""
-    e, a = np.radians(elev), np.radians(azim)
-    toward = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-    right = np.array([-np.sin(a), np.cos(a), 0.0])
-    up = np.cross(toward, right)
-    return right, up, toward
+from dhsp_lite.plotting import view_basis
 
 
 def _auto_size(ax, points: np.ndarray, x: np.ndarray, y: np.ndarray) -> float:
@@ -78,3 +72,6 @@ def splat(
     if title:
         ax.set_title(title, fontsize=9)
     return int(keep.sum())
+
+
+__all__ = ["splat", "view_basis"]
