@@ -113,7 +113,12 @@ def test_gutter_fill_on_a_real_atlas() -> None:
     assert after.mean() < 1e-3, after.mean()
 
 
-def test_reconstruction_is_in_input_coordinates() -> None:
+@pytest.mark.parametrize(
+    "offset, scale",
+    [((1e6, -2e6, 5e5), 1e-3), ((1e6, 1e6, 1e6), 1.0), ((0.0, 0.0, 0.0), 1e-6)],
+    ids=["offset-1e6-scale-1e-3", "offset-1e6", "scale-1e-6"],
+)
+def test_reconstruction_is_in_input_coordinates(offset, scale) -> None:
     """An input far from the origin and tiny comes back in its own coordinates (float64 all along)."""
     ci = load_preset("ci")
     preset = dataclasses.replace(
@@ -124,13 +129,15 @@ def test_reconstruction_is_in_input_coordinates() -> None:
         texture=dataclasses.replace(ci.texture, steps=3),
     )
     cloud = sample_colored_points(make_shape("blob"), 1500, seed=0)
-    offset, scale = np.array([1e6, -2e6, 5e5]), 1e-3
+    offset = np.asarray(offset)
     pc = PointCloud(cloud.points * scale + offset, cloud.colors)
     mesh, state = reconstruct_points(pc, RunSettings(preset=preset, device="cpu"), progress=False)
     assert mesh.visual.kind == "texture"
     lo, hi = pc.points.min(axis=0), pc.points.max(axis=0)
     extent = float((hi - lo).max())
-    # A few steps from the convex hull: its box is the points' box up to the remeshing (measured < 1 %).
-    np.testing.assert_allclose(mesh.bounds[0], lo, rtol=0, atol=0.03 * extent)
-    np.testing.assert_allclose(mesh.bounds[1], hi, rtol=0, atol=0.03 * extent)
+    # Ten steps from the convex hull: the mesh's box is the points' box up to the fit's first moves
+    # (measured up to 3.3 % of the size over these cases). A result left in the normalised frame, or
+    # moved back with the wrong similarity, would be off by about the offset or a factor 1 / scale.
+    np.testing.assert_allclose(mesh.bounds[0], lo, rtol=0, atol=0.05 * extent)
+    np.testing.assert_allclose(mesh.bounds[1], hi, rtol=0, atol=0.05 * extent)
     assert np.abs(state.vertices).max() < 1.0  # the stages ran in the normalised frame

@@ -1,0 +1,85 @@
+"""Command line of the benchmarks: ``python -m dhsp_lite.bench quality|report``.
+
+Examples::
+
+    python -m dhsp_lite.bench quality --preset default --jobs 2
+    python -m dhsp_lite.bench quality --preset default --grid all/clean --grid blob,table,kc_spot/noise1,noise2
+    python -m dhsp_lite.bench report
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+from dhsp_lite.bench.cases import CONDITIONS, available_shapes
+
+
+def _names(text: str, allowed: list[str], what: str) -> list[str]:
+    if text.strip() == "all":
+        return list(allowed)
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n not in allowed]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown {what} {', '.join(bad)}: choose from {', '.join(allowed)}")
+    return names
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``python -m dhsp_lite.bench``."""
+    p = argparse.ArgumentParser(prog="python -m dhsp_lite.bench", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    q = sub.add_parser("quality", help="run the quality benchmark (appends to OUT/results/quality.jsonl)")
+    q.add_argument("--preset", default="default", help="ci, default or paper")
+    q.add_argument("--shapes", default="all", help="comma-separated shapes, or 'all' (data_gen + shared meshes)")
+    q.add_argument("--conditions", default="clean", help=f"comma-separated, or 'all': {', '.join(CONDITIONS)}")
+    q.add_argument("--grid", action="append", default=[], metavar="SHAPES/CONDITIONS",
+                   help="a shapes/conditions grid; repeat to queue several (overrides --shapes/--conditions)")
+    q.add_argument("--methods", default="all", help="comma-separated methods, or 'all'")
+    q.add_argument("--jobs", type=int, default=1, help="worker processes, one case each")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--out", default="docs", help="folder holding results/ (and RESULTS.md)")
+    r = sub.add_parser("report", help="write OUT/RESULTS.md and the plots from OUT/results/quality.jsonl")
+    r.add_argument("--out", default="docs")
+    r.add_argument("--preset", default=None, help="only results of this preset (default: the most common)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    args = build_parser().parse_args(argv)
+    out = Path(args.out)
+    results = out / "results" / "quality.jsonl"
+    if args.command == "quality":
+        from dhsp_lite.bench.quality import METHODS, plan_cases, run_quality
+        from dhsp_lite.config import load_preset
+
+        warnings.filterwarnings("ignore")
+        shapes_all, conds_all = available_shapes(), list(CONDITIONS)
+        try:
+            grids = []
+            for g in args.grid or [f"{args.shapes}/{args.conditions}"]:
+                if "/" not in g:
+                    raise argparse.ArgumentTypeError(f"grid {g!r} must read SHAPES/CONDITIONS")
+                s, c = g.split("/", 1)
+                grids.append((_names(s, shapes_all, "shape(s)"), _names(c, conds_all, "condition(s)")))
+            methods = _names(args.methods, list(METHODS), "method(s)")
+            preset = load_preset(args.preset)
+        except (argparse.ArgumentTypeError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        n = run_quality(preset, plan_cases(grids), methods, jobs=args.jobs, results=results, seed=args.seed,
+                        log=lambda m: print(m, flush=True))
+        print(f"{n} new records in {results}")
+        return 0
+    from dhsp_lite.bench.report import write_report
+
+    path = write_report(results, out, preset=args.preset)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,485 @@
+"""The quality benchmark: every method on every (shape, condition) case, one JSON line per result.
+
+A *case* is one (shape, condition) pair. :func:`run_case` samples the input once, runs every
+method on it and scores each result against the ground truth (``EVALUATION.md``): geometry for
+all, texture for the textured ones when the GT has a texture. The 3D prior (stage 0 of the
+pipeline) is run once and both the 3D-only ablation and the hybrid branch from a copy of its
+state, with the same stage seeds as :func:`dhsp_lite.pipeline.run_stages`, so they differ only in
+the 2D step.
+
+Methods (keys of the results):
+
+- ``hull``: convex hull remeshed to the preset's ``init_faces`` (the 3D prior's start);
+- ``poisson``: screened Poisson, **tuned**: the best of :data:`~dhsp_lite.peers.POISSON_SETTINGS`
+  by F@1 % on this case (the winning setting is in ``setting``; every setting is also stored as
+  ``poisson_k{k}_t{trim}``); its vertex colours are the Poisson texture peer;
+- ``apss``, ``rimls``: marching cubes of APSS / RIMLS (normals with the winning Poisson k);
+- ``3d_only``: the 3D prior + K cleanup passes without the 2D prior (the Point2Mesh stand-in);
+- ``p2m_s``: ``3d_only`` + one HC-Laplacian pass; ``3d_taubin``: + Taubin (10 passes);
+  ``3d_knn``: vertices moved to the mean of their 30 nearest input points;
+- ``hybrid``: the 3D prior + K hybrid iterations, textured by the DIP texture stage;
+- ``hybrid_vc``: the hybrid mesh coloured by the vertex-colour network (texture baseline).
+
+Results are appended (under a file lock) to a JSON-lines file as soon as each method is scored;
+a rerun skips the (shape, condition, method) triples already there. A method that fails is
+recorded with an ``error`` field (and one that does not apply, e.g. a texture of an untextured
+GT, with ``skipped``): delete those lines to try them again.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import datetime
+import fcntl
+import json
+import os
+import platform
+import sys
+import time
+import traceback
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+
+from dhsp_lite.bench.cases import get_condition, load_gt, make_input
+from dhsp_lite.config import Preset, set_seed
+from dhsp_lite.io import PointCloud
+from dhsp_lite.metrics import geometry_metrics
+
+#: Every method, in table order.
+METHODS: tuple[str, ...] = (
+    "hull", "poisson", "apss", "rimls", "3d_only", "p2m_s", "3d_taubin", "3d_knn", "hybrid", "hybrid_vc",
+)
+#: Methods whose texture is scored (hybrid: DIP texture; hybrid_vc: vertex-colour network; poisson: vertex colours).
+TEXTURE_METHODS: tuple[str, ...] = ("hybrid", "hybrid_vc", "poisson")
+#: Methods scored on geometry (hybrid_vc has the hybrid's geometry).
+GEOMETRY_METHODS: tuple[str, ...] = tuple(m for m in METHODS if m != "hybrid_vc")
+#: Human-readable names for the tables.
+METHOD_LABELS: dict[str, str] = {
+    "hull": "convex hull (start)",
+    "poisson": "screened Poisson, tuned",
+    "apss": "MC-APSS",
+    "rimls": "MC-RIMLS",
+    "3d_only": "3D prior only",
+    "p2m_s": "3D only + HC-Laplacian (P2M-S)",
+    "3d_taubin": "3D only + Taubin",
+    "3d_knn": "3D only + kNN mean",
+    "hybrid": "hybrid (dhsp-lite)",
+    "hybrid_vc": "hybrid mesh + vertex-colour net",
+}
+DEFAULT_RESULTS = Path("docs/results/quality.jsonl")
+
+
+@dataclass(frozen=True)
+class ScoreConfig:
+    """How results are scored.
+
+    Attributes:
+        n_samples: surface samples per mesh for CD / F-score / NC (EVALUATION.md: 100,000).
+        emd_samples: samples for the exact EMD (EVALUATION.md: 2,000).
+        render_size: render side for PSNR / SSIM / IoU (EVALUATION.md: 256).
+        n_views: render views (EVALUATION.md: 16).
+        niqe_size: render side for NIQE (None: the ``render_size`` renders; NaN below 192).
+    """
+
+    n_samples: int = 100_000
+    emd_samples: int = 2000
+    render_size: int = 256
+    n_views: int = 16
+    niqe_size: int | None = 384
+
+
+def score_config_for(preset: Preset) -> ScoreConfig:
+    """EVALUATION.md's scoring for ``default`` / ``paper``; a light version for ``ci`` (no NIQE)."""
+    if preset.name == "ci":
+        return ScoreConfig(n_samples=20_000, emd_samples=500, render_size=96, n_views=4, niqe_size=None)
+    return ScoreConfig()
+
+
+def machine_info() -> dict:
+    """Platform, CPU count and library versions, stored with every result."""
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "torch": torch.__version__,
+        "python": platform.python_version(),
+    }
+
+
+# ----------------------------------------------------------------------------- results file
+
+
+def append_record(path: Path, record: dict) -> None:
+    """Append one JSON line to ``path`` under an exclusive lock (safe across worker processes)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    line = json.dumps(record, default=_json_default, allow_nan=True) + "\n"
+    with open(path, "a", encoding="utf-8") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            fh.write(line)
+            fh.flush()
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def read_records(path: Path) -> list[dict]:
+    """All records of a JSON-lines results file (a torn last line is ignored)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def done_keys(path: Path, preset_name: str | None = None) -> set[tuple[str, str, str]]:
+    """(shape, condition, method) triples already in ``path`` (of ``preset_name`` when given)."""
+    return {
+        (r["shape"], r["condition"], r["method"])
+        for r in read_records(path)
+        if preset_name is None or r.get("preset") == preset_name
+    }
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
+
+
+# ----------------------------------------------------------------------------- one case
+
+
+def _scores(
+    mesh: trimesh.Trimesh, gt: trimesh.Trimesh, score: ScoreConfig, geometry: bool, texture: bool, seed: int
+) -> dict:
+    out: dict = {}
+    if geometry:
+        out.update(geometry_metrics(mesh, gt, n_samples=score.n_samples, emd_samples=score.emd_samples, seed=seed))
+    if texture:
+        from dhsp_lite.render import texture_metrics
+
+        out.update(texture_metrics(mesh, gt, size=score.render_size, n_views=score.n_views, niqe_size=score.niqe_size))
+    return out
+
+
+def _pipeline_states(pc: PointCloud, preset: Preset, seed: int, want_3d: bool, want_hybrid: bool, progress: bool):
+    """Stage 0 once, then the 3D-only and the hybrid branches from copies of its state."""
+    from dhsp_lite.pipeline import RunSettings, State, build_stages, prepare_input, run_stages
+
+    textured = pc.colors is not None
+    hyb = RunSettings(preset=preset, device="cpu", seed=seed, prior2d=True, texture=textured)
+    only = RunSettings(preset=preset, device="cpu", seed=seed, prior2d=False, texture=False)
+    set_seed(seed)
+    points, colors, norm = prepare_input(pc, preset.n_points, seed)
+    state = State(points=points, colors=colors)
+    name, stage0 = build_stages(hyb, progress=progress)[0]
+    stage_seed = seed * 1000
+    set_seed(stage_seed)
+    t0 = time.perf_counter()
+    record = stage0(state, stage_seed)
+    state.log.append({"stage": name, "seconds": time.perf_counter() - t0, **record})
+    out = {"norm": norm, "prior3d_seconds": state.log[0]["seconds"]}
+    if want_3d:
+        out["3d_only"] = run_stages(copy.deepcopy(state), only, first=1, progress=progress)
+    if want_hybrid:
+        out["hybrid"] = run_stages(copy.deepcopy(state), hyb, first=1, progress=progress)
+    return out
+
+
+def _stage_seconds(state, prefix: str) -> float:
+    return float(sum(s["seconds"] for s in state.log if s["stage"].startswith(prefix)))
+
+
+def run_case(
+    shape: str,
+    condition: str,
+    preset: Preset,
+    methods: Iterable[str] = METHODS,
+    seed: int = 0,
+    results: Path | None = None,
+    score: ScoreConfig | None = None,
+    skip: set[tuple[str, str, str]] | frozenset = frozenset(),
+    progress: bool = False,
+    extra: dict | None = None,
+    meshes: dict | None = None,
+    poisson_settings: Sequence[tuple[int, float]] | None = None,
+) -> list[dict]:
+    """Run and score the methods of one case.
+
+    Args:
+        shape: a name from :func:`dhsp_lite.bench.cases.available_shapes`.
+        condition: a key of :data:`dhsp_lite.bench.cases.CONDITIONS`.
+        preset: stage sizes of the pipeline methods.
+        methods: which of :data:`METHODS` to run.
+        seed: seed of the input sampling and of every method.
+        results: JSON-lines file each record is appended to as soon as it is scored (None: none).
+        score: scoring sizes (None: :func:`score_config_for` the preset).
+        skip: (shape, condition, method) triples not to run again.
+        progress: progress bars of the pipeline stages.
+        extra: fields added to every record (e.g. the command line).
+        poisson_settings: (k, trim) pairs Poisson is tuned over (None: all of ``POISSON_SETTINGS``).
+        meshes: if a dict, it receives ``method -> mesh`` (GT coordinates) and ``"input" -> cloud``.
+
+    Returns:
+        The new records: shape, condition, method, metrics, ``seconds`` (the method's wall time,
+        the shared 3D-prior stage included for the pipeline methods) and run information.
+
+    Raises:
+        ValueError: unknown shape, condition or method.
+    """
+    methods = [m for m in methods if (shape, condition, m) not in skip]
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise ValueError(f"unknown method(s) {bad}: choose from {', '.join(METHODS)}")
+    score = score or score_config_for(preset)
+    cond = get_condition(condition)
+    gt = load_gt(shape)
+    gt_textured = gt.visual.kind == "texture"
+    pc = make_input(gt, cond, max_points=preset.n_points, seed=seed)
+    keep = meshes if meshes is not None else {}
+    keep["input"], keep["gt"] = pc, gt
+    base = {
+        "shape": shape,
+        "condition": condition,
+        "preset": preset.name,
+        "seed": seed,
+        "n_points": len(pc),
+        "noise": cond.noise,
+        "color_noise": cond.color_noise,
+        "date": datetime.datetime.now().isoformat(timespec="seconds"),
+        "scoring": dataclasses.asdict(score),
+        **machine_info(),
+        **(extra or {}),
+    }
+    records: list[dict] = []
+
+    def emit(method: str, seconds: float, metrics: dict, **fields) -> None:
+        rec = {**base, "method": method, "seconds": float(seconds), **fields, **metrics}
+        records.append(rec)
+        if results is not None:
+            append_record(results, rec)
+
+    def run_safely(method: str, fn) -> None:
+        try:
+            fn()
+        except Exception as exc:  # one failing method must not lose the others
+            emit(method, float("nan"), {}, error=f"{type(exc).__name__}: {exc}", trace=traceback.format_exc(limit=3))
+
+    # --- peers
+    best_k = 10
+    if "poisson" in methods or "apss" in methods or "rimls" in methods:
+        from dhsp_lite.peers import POISSON_SETTINGS, screened_poisson
+
+        trials = []
+        for k, trim in poisson_settings or POISSON_SETTINGS:
+            t0 = time.perf_counter()
+            try:
+                mesh = screened_poisson(pc, k_normals=k, trim_fraction=trim)
+            except Exception:  # noqa: BLE001 - a failing setting just does not win
+                continue
+            secs = time.perf_counter() - t0
+            geo = _scores(mesh, gt, score, True, False, seed)
+            trials.append((geo["f1"], k, trim, mesh, secs, geo))
+        if trials:
+            f1, best_k, best_trim, mesh, secs, geo = max(trials, key=lambda t: t[0])
+            if "poisson" in methods:
+                all_f1 = {f"k{k}_t{t}": g["f1"] for _, k, t, _, _, g in trials}
+                for _, k, t, _, s, g in trials:
+                    emit(f"poisson_k{k}_t{t}", s, g, setting=f"k={k}, trim={t}", faces=None)
+                tex = _scores(mesh, gt, score, False, gt_textured and pc.colors is not None, seed)
+                keep["poisson"] = mesh
+                emit("poisson", secs, {**geo, **tex}, setting=f"k={best_k}, trim={best_trim}",
+                     tuning_seconds=float(sum(t[4] for t in trials)), settings_f1=all_f1, faces=len(mesh.faces))
+    for name in ("apss", "rimls"):
+        if name in methods:
+            def peer(name=name):
+                from dhsp_lite.peers import mc_apss, mc_rimls
+
+                t0 = time.perf_counter()
+                mesh = (mc_apss if name == "apss" else mc_rimls)(pc, k_normals=best_k)
+                secs = time.perf_counter() - t0
+                keep[name] = mesh
+                emit(name, secs, _scores(mesh, gt, score, True, False, seed), faces=len(mesh.faces),
+                     setting=f"k={best_k}")
+            run_safely(name, peer)
+
+    if "hull" in methods:
+        def hull():
+            from dhsp_lite.normalize import Normalization
+            from dhsp_lite.remesh import convex_hull_mesh
+
+            t0 = time.perf_counter()
+            norm = Normalization.fit(pc.points)
+            v, f = convex_hull_mesh(norm.apply(pc.points), preset.prior3d.init_faces)
+            mesh = trimesh.Trimesh(norm.invert(v), f, process=False)
+            keep["hull"] = mesh
+            emit("hull", time.perf_counter() - t0, _scores(mesh, gt, score, True, False, seed), faces=len(f))
+        run_safely("hull", hull)
+
+    # --- the pipeline: 3D prior once, then 3D-only and hybrid branches
+    want_3d = any(m in methods for m in ("3d_only", "p2m_s", "3d_taubin", "3d_knn"))
+    want_h = any(m in methods for m in ("hybrid", "hybrid_vc"))
+    if not (want_3d or want_h):
+        return records
+    from dhsp_lite.pipeline import result_mesh
+
+    branches = _pipeline_states(pc, preset, seed, want_3d, want_h, progress)
+    norm, t_prior = branches["norm"], branches["prior3d_seconds"]
+    if want_3d:
+        from dhsp_lite.smoothing import hc_laplacian, knn_mean, taubin
+
+        state = branches["3d_only"]
+        mesh3d = result_mesh(state, norm)
+        t3d = t_prior + _stage_seconds(state, "hybrid")
+        smoothers = {
+            "3d_only": lambda m: m,
+            "p2m_s": lambda m: hc_laplacian(m, 1),
+            "3d_taubin": lambda m: taubin(m, 10),
+            "3d_knn": lambda m: knn_mean(m, pc.points, min(30, len(pc))),
+        }
+        for name, smooth in smoothers.items():
+            if name in methods:
+                def smoothed(name=name, smooth=smooth):
+                    t0 = time.perf_counter()
+                    mesh = smooth(mesh3d)
+                    secs = t3d + time.perf_counter() - t0
+                    keep[name] = mesh
+                    emit(name, secs, _scores(mesh, gt, score, True, False, seed), faces=len(mesh.faces),
+                         prior3d_seconds=t_prior)
+                run_safely(name, smoothed)
+    if want_h:
+        state = branches["hybrid"]
+        th = t_prior + _stage_seconds(state, "hybrid")
+        t_tex = _stage_seconds(state, "texture")
+        if "hybrid" in methods:
+            def hybrid():
+                mesh = result_mesh(state, norm)
+                keep["hybrid"] = mesh
+                tex = gt_textured and state.texture is not None
+                emit("hybrid", th, _scores(mesh, gt, score, True, tex, seed), faces=len(state.faces),
+                     prior3d_seconds=t_prior, texture_seconds=t_tex,
+                     seconds_2d=float(sum(s.get("seconds_2d", 0.0) for s in state.log)))
+            run_safely("hybrid", hybrid)
+        if "hybrid_vc" in methods and not (state.colors is not None and gt_textured):
+            emit("hybrid_vc", float("nan"), {}, skipped="no colours in the input or no texture in the GT")
+        elif "hybrid_vc" in methods:
+            def vertex_colors():
+                from dhsp_lite.vertex_color import fit_vertex_colors, vertex_colored_mesh
+
+                t0 = time.perf_counter()
+                colors = fit_vertex_colors(
+                    state.vertices, state.faces, state.points, state.colors,
+                    steps=preset.texture.steps, seed=seed, device="cpu", progress=progress,
+                )
+                secs = time.perf_counter() - t0
+                mesh = vertex_colored_mesh(norm.invert(state.vertices), state.faces, colors)
+                keep["hybrid_vc"] = mesh
+                emit("hybrid_vc", secs, _scores(mesh, gt, score, False, True, seed), faces=len(state.faces),
+                     texture_seconds=secs)
+            run_safely("hybrid_vc", vertex_colors)
+    return records
+
+
+# ----------------------------------------------------------------------------- the grid
+
+
+def plan_cases(grids: list[tuple[list[str], list[str]]]) -> list[tuple[str, str]]:
+    """(shape, condition) cases of several grids, in order: grid by grid, condition-major, no repeats.
+
+    Args:
+        grids: (shapes, conditions) pairs; each is a full cross product.
+    """
+    seen: set[tuple[str, str]] = set()
+    out = []
+    for shapes, conditions in grids:
+        for cond in conditions:
+            for shape in shapes:
+                if (shape, cond) not in seen:
+                    seen.add((shape, cond))
+                    out.append((shape, cond))
+    return out
+
+
+def _worker_init() -> None:
+    torch.set_num_threads(1)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _job(args: tuple) -> tuple[str, str, int, float, str | None]:
+    shape, condition, preset, methods, seed, results, score, skip, extra = args
+    t0 = time.perf_counter()
+    try:
+        recs = run_case(shape, condition, preset, methods, seed, results, score, skip, False, extra)
+        return shape, condition, len(recs), time.perf_counter() - t0, None
+    except Exception as exc:  # noqa: BLE001 - reported by the parent, the grid goes on
+        return shape, condition, 0, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"
+
+
+def run_quality(
+    preset: Preset,
+    cases: list[tuple[str, str]],
+    methods: Iterable[str] = METHODS,
+    jobs: int = 1,
+    results: Path = DEFAULT_RESULTS,
+    seed: int = 0,
+    score: ScoreConfig | None = None,
+    log=print,
+) -> int:
+    """Run every case not yet (fully) in ``results``, one process per case when ``jobs`` > 1.
+
+    Args:
+        preset: stage sizes.
+        cases: (shape, condition) pairs, most important first.
+        methods: methods to run.
+        jobs: worker processes (each with one torch thread); 1 runs in this process.
+        results: the JSON-lines file (appended to; resumed from).
+        seed: seed.
+        score: scoring sizes (None: :func:`score_config_for` the preset).
+        log: where progress lines go.
+
+    Returns:
+        Number of new records written.
+    """
+    methods = list(methods)
+    results = Path(results)
+    skip = done_keys(results, preset.name)
+    todo = [(s, c) for s, c in cases if any((s, c, m) not in skip for m in methods)]
+    log(f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run with {jobs} job(s)")
+    extra = {"command": " ".join(["python -m dhsp_lite.bench", *sys.argv[1:]])}
+    args = [(s, c, preset, methods, seed, results, score, skip, extra) for s, c in todo]
+    total = 0
+    t_start = time.perf_counter()
+    if jobs <= 1:
+        for a in args:
+            shape, cond, n, secs, err = _job(a)
+            total += n
+            log(f"[{time.perf_counter() - t_start:7.0f} s] {shape}/{cond}: {n} records in {secs:.0f} s"
+                + (f"  ERROR {err}" if err else ""))
+        return total
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
+        futures = [pool.submit(_job, a) for a in args]
+        for fut in as_completed(futures):
+            shape, cond, n, secs, err = fut.result()
+            total += n
+            log(f"[{time.perf_counter() - t_start:7.0f} s] {shape}/{cond}: {n} records in {secs:.0f} s"
+                + (f"  ERROR {err}" if err else ""))
+    return total
+

@@ -1,0 +1,255 @@
+"""``docs/RESULTS.md`` and the plots, from the JSON lines of the quality benchmark.
+
+Means are taken over the shapes that have every method of the table (so that a mean never
+mixes shape sets); the number of shapes is given with each table.
+"""
+
+from __future__ import annotations
+
+import datetime
+import math
+from collections import Counter
+from pathlib import Path
+
+from dhsp_lite.bench.cases import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS
+from dhsp_lite.bench.quality import GEOMETRY_METHODS, METHOD_LABELS, TEXTURE_METHODS, read_records
+from dhsp_lite.bench.tables import fmt, markdown_table, nanmean
+
+GEOMETRY_COLUMNS = (("f1", "F@1 % ↑"), ("f05", "F@0.5 % ↑"), ("cd", "CD ↓"), ("nc", "NC ↑"), ("emd", "EMD ↓"))
+TEXTURE_COLUMNS = (("psnr", "PSNR ↑"), ("ssim", "SSIM ↑"), ("iou", "IoU ↑"), ("niqe", "NIQE ↓"))
+TEXTURE_LABELS = {"hybrid": "hybrid: DIP texture", "hybrid_vc": "vertex-colour network", "poisson": "Poisson vertex colours"}
+SMOOTHERS = ("p2m_s", "3d_taubin", "3d_knn")
+
+
+class Results:
+    """Index of the records: ``(shape, condition, method) -> record`` (last one wins)."""
+
+    def __init__(self, records: list[dict]):
+        self.records = [r for r in records if "error" not in r and "skipped" not in r]
+        self.errors = [r for r in records if "error" in r]
+        self.by_key = {(r["shape"], r["condition"], r["method"]): r for r in self.records}
+
+    def shapes(self, condition: str | None = None) -> list[str]:
+        return list(dict.fromkeys(r["shape"] for r in self.records if condition in (None, r["condition"])))
+
+    def methods(self, conditions, candidates) -> list[str]:
+        present = {m for (_, c, m) in self.by_key if c in conditions}
+        return [m for m in candidates if m in present]
+
+    def common_shapes(self, conditions, methods) -> list[str]:
+        """Shapes with every (condition, method) of the table."""
+        return [s for s in self.shapes() if all((s, c, m) in self.by_key for c in conditions for m in methods)]
+
+    def get(self, shape: str, condition: str, method: str, key: str) -> float:
+        rec = self.by_key.get((shape, condition, method))
+        value = None if rec is None else rec.get(key)
+        return float("nan") if value is None else float(value)
+
+    def mean(self, shapes, condition: str, method: str, key: str) -> float:
+        return nanmean([self.get(s, condition, method, key) for s in shapes])
+
+
+def _scoring(rec: dict) -> str:
+    sc = rec.get("scoring") or {"n_samples": 100_000, "emd_samples": 2000, "render_size": 256, "n_views": 16,
+                                "niqe_size": 384}
+    return (f"{sc['n_samples']:,} samples per surface, EMD on {sc['emd_samples']:,}, {sc['n_views']} views at "
+            f"{sc['render_size']}², NIQE at {sc['niqe_size'] or sc['render_size']}²")
+
+
+def _label(method: str) -> str:
+    return METHOD_LABELS.get(method, method)
+
+
+def _main_table(res: Results, condition: str) -> tuple[str, list[str], list[str]]:
+    methods = res.methods([condition], GEOMETRY_METHODS)
+    shapes = res.common_shapes([condition], methods)
+    if not shapes:  # nothing complete yet: the methods that every shape has
+        shapes = res.shapes(condition)
+        methods = [m for m in methods if all((s, condition, m) in res.by_key for s in shapes)]
+    rows = [[_label(m), *[res.mean(shapes, condition, m, k) for k, _ in GEOMETRY_COLUMNS],
+             res.mean(shapes, condition, m, "seconds")] for m in methods]
+    text = markdown_table(["method", *[t for _, t in GEOMETRY_COLUMNS], "wall s"], rows)
+    return text, shapes, methods
+
+
+def _per_shape(res: Results, shapes, condition: str, methods, key: str) -> str:
+    rows = [[s, *[res.get(s, condition, m, key) for m in methods]] for s in shapes]
+    rows.append(["**mean**", *[res.mean(shapes, condition, m, key) for m in methods]])
+    return markdown_table(["shape", *methods], rows)
+
+
+def _poisson_settings(res: Results, conditions) -> str:
+    rows = []
+    for c in conditions:
+        wins = Counter(res.by_key[(s, c, "poisson")].get("setting") for s in res.shapes(c) if (s, c, "poisson") in res.by_key)
+        if not wins:
+            continue
+        per_shape = "; ".join(f"{s}: {res.by_key[(s, c, 'poisson')].get('setting')}"
+                              for s in res.shapes(c) if (s, c, "poisson") in res.by_key)
+        # the best single setting for the whole condition (mean F@1 over its shapes)
+        keys = [m for m in dict.fromkeys(m for (_, cc, m) in res.by_key if cc == c and m.startswith("poisson_k"))]
+        shapes = [s for s in res.shapes(c) if all((s, c, k) in res.by_key for k in keys)]
+        best = max(keys, key=lambda k: res.mean(shapes, c, k, "f1")) if keys and shapes else None
+        best_txt = f"{best.removeprefix('poisson_')} ({fmt(res.mean(shapes, c, best, 'f1'))})" if best else "–"
+        rows.append([c, per_shape, best_txt])
+    return markdown_table(["condition", "winning setting per shape", "best fixed setting (mean F@1 %)"], rows, 3)
+
+
+def _texture_table(res: Results, condition: str) -> str | None:
+    methods = res.methods([condition], TEXTURE_METHODS)
+    shapes = res.common_shapes([condition], methods)
+    shapes = [s for s in shapes if math.isfinite(res.get(s, condition, methods[0], "iou"))] if methods else []
+    if not shapes:
+        return None
+    rows = [[TEXTURE_LABELS[m], *[res.mean(shapes, condition, m, k) for k, _ in TEXTURE_COLUMNS]] for m in methods]
+    rows.append(["ground truth (NIQE of its renders)", None, None, None, res.mean(shapes, condition, methods[0], "niqe_gt")])
+    text = markdown_table(["texture", *[t for _, t in TEXTURE_COLUMNS]], rows)
+    text += f"\nShapes ({len(shapes)}): {', '.join(shapes)}. Per shape, PSNR (dB):\n\n"
+    return text + _per_shape(res, shapes, condition, methods, "psnr")
+
+
+def _sweep_table(res: Results, conditions, key: str) -> tuple[str, list[str], list[str], list[str]]:
+    conds = [c for c in conditions if any(cc == c for (_, cc, _) in res.by_key)]
+    methods = res.methods(conds, GEOMETRY_METHODS)
+    methods = [m for m in methods if all(any((s, c, m) in res.by_key for s in res.shapes()) for c in conds)]
+    shapes = res.common_shapes(conds, methods)
+    rows = [[_label(m), *[res.mean(shapes, c, m, key) for c in conds]] for m in methods]
+    return markdown_table(["method", *conds], rows), conds, methods, shapes
+
+
+def _plot_lines(res: Results, conds, methods, shapes, xkey: str, keys, path: Path, xlabel: str, log_x: bool) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    xs = [CONDITIONS[c].n_points if xkey == "n_points" else 100 * CONDITIONS[c].noise for c in conds]
+    order = sorted(range(len(xs)), key=lambda i: xs[i])
+    fig, axes = plt.subplots(1, len(keys), figsize=(5.2 * len(keys), 3.8))
+    axes = [axes] if len(keys) == 1 else list(axes)
+    for ax, (key, title) in zip(axes, keys, strict=True):
+        for m in methods:
+            ys = [res.mean(shapes, conds[i], m, key) for i in order]
+            style = "-o" if m in ("hybrid", "3d_only", "poisson") else "--."
+            ax.plot([xs[i] for i in order], ys, style, label=_label(m), lw=2 if m == "hybrid" else 1)
+        if log_x:
+            ax.set_xscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(title)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"mean over {len(shapes)} shapes: {', '.join(shapes)}", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _findings(res: Results, conditions) -> list[str]:
+    """Plain statements of where the hybrid beats the 3D-only ablation, the smoothers and Poisson."""
+    lines = []
+    for c in conditions:
+        shapes = [s for s in res.shapes(c) if (s, c, "hybrid") in res.by_key]
+        if not shapes:
+            continue
+        parts = []
+        for peer in ("3d_only", *SMOOTHERS, "poisson"):
+            both = [s for s in shapes if (s, c, peer) in res.by_key]
+            if not both:
+                continue
+            d = [res.get(s, c, "hybrid", "f1") - res.get(s, c, peer, "f1") for s in both]
+            wins = sum(1 for x in d if x > 0)
+            parts.append(f"{_label(peer)}: better on {wins}/{len(both)} shapes, mean ΔF@1 {nanmean(d):+.1f}")
+        lines.append(f"- **{c}** (hybrid vs …) " + "; ".join(parts) + ".")
+    return lines
+
+
+def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
+    """Write ``out/RESULTS.md`` and the PNG plots under ``out/results/``.
+
+    Args:
+        results: the JSON-lines file of :func:`dhsp_lite.bench.quality.run_quality`.
+        out: the docs folder.
+        preset: only records of this preset (None: the most common one in the file).
+
+    Returns:
+        The path of RESULTS.md.
+
+    Raises:
+        ValueError: if the file holds no records (of that preset).
+    """
+    records = read_records(results)
+    if preset is None and records:
+        preset = Counter(r.get("preset") for r in records).most_common(1)[0][0]
+    records = [r for r in records if r.get("preset") == preset]
+    if not records:
+        raise ValueError(f"{results}: no results{f' of preset {preset!r}' if preset else ''} to report")
+    res = Results(records)
+    out = Path(out)
+    plots = out / "results"
+    first = res.records[0] if res.records else records[0]
+    dates = sorted(r.get("date", "") for r in records)
+    commands = list(dict.fromkeys(r.get("command", "?") for r in records))
+    lines = [
+        "# dhsp-lite: quality benchmark",
+        "",
+        f"Generated {datetime.date.today().isoformat()} by `python -m dhsp_lite.bench report` from "
+        f"`{results}` ({len(res.records)} results, {len(res.errors)} failures). Scoring as in `EVALUATION.md` "
+        f"(GT frame with longest side 1; {_scoring(first)}).",
+        "",
+        f"- **preset**: `{preset}`",
+        f"- **machine**: {first.get('platform')}, {first.get('cpu_count')} CPUs ({first.get('processor')}), "
+        f"torch {first.get('torch')}, Python {first.get('python')}; one torch thread per case",
+        f"- **run**: {dates[0]} … {dates[-1]}; commands:",
+        *[f"  - `{c}`" for c in commands],
+        "- **wall s** is each method's own time on one core (the pipeline methods include their shared "
+        "3D-prior stage; the hybrid's excludes its texture stage). Cases ran two at a time on two "
+        "cores shared with other work, so times are upper bounds.",
+        "",
+    ]
+    conds_present = [c for c in CONDITIONS if c in {r["condition"] for r in res.records}]
+    main_text, main_shapes, main_methods = _main_table(res, "clean") if "clean" in conds_present else ("", [], [])
+    lines += ["## What this shows", ""]
+    lines += _findings(res, conds_present) or ["(no hybrid results yet)"]
+    lines += ["", "(ΔF@1 = hybrid − other, in F-score points, per shape then averaged; one seed per case, so a "
+              "difference of a few points on one or two shapes is not evidence. Tuned Poisson picks its best "
+              "setting per case with the ground truth, which no real user can: it is the strictest bar. "
+              "NIQE on renders is noisy: compare it with the ground truth's own NIQE in the texture tables.)", ""]
+    if main_text:
+        lines += ["## Main table: clean input (25k points)", "",
+                  f"Mean over {len(main_shapes)} shapes: {', '.join(main_shapes)}.", "", main_text,
+                  "F@1 % per shape:", "", _per_shape(res, main_shapes, "clean", main_methods, "f1"),
+                  "Chamfer distance per shape:", "", _per_shape(res, main_shapes, "clean", main_methods, "cd")]
+    lines += ["## Screened Poisson: which setting won", "",
+              "Tuned per case over `POISSON_SETTINGS` by F@1 % (an oracle choice: the strictest bar); "
+              "the last column is the best single setting for the whole condition.", "",
+              _poisson_settings(res, conds_present)]
+    for c in ("clean", "color10"):
+        tex = _texture_table(res, c) if c in conds_present else None
+        if tex:
+            lines += [f"## Texture ({c})", "", tex]
+    for title, conds, fname, xkey, xlabel, log_x in (
+        ("Robustness to position noise", NOISE_CONDITIONS, "fscore_vs_noise.png", "noise", "noise σ (% of longest side)", False),
+        ("Sparsity", SPARSITY_CONDITIONS, "sparsity.png", "n_points", "number of input points", True),
+    ):
+        present = [c for c in conds if c in conds_present]
+        if len(present) < 2:
+            continue
+        f_text, conds_used, methods, shapes = _sweep_table(res, present, "f1")
+        if not shapes:
+            continue
+        cd_text = _sweep_table(res, present, "cd")[0]
+        _plot_lines(res, conds_used, methods, shapes, xkey,
+                    [("f1", "F-score@1 %"), ("cd", "Chamfer distance")], plots / fname, xlabel, log_x)
+        lines += [f"## {title}", "", f"Mean over {len(shapes)} shapes: {', '.join(shapes)}.", "",
+                  "F@1 %:", "", f_text, "Chamfer distance:", "", cd_text,
+                  f"![{title}](results/{fname})", ""]
+        for c in conds_used:
+            if c != "clean":
+                lines += [f"F@1 % per shape, {c}:", "", _per_shape(res, shapes, c, methods, "f1")]
+    if res.errors:
+        lines += ["## Failures", ""] + [f"- {r['shape']}/{r['condition']}/{r['method']}: {r['error']}" for r in res.errors]
+    path = out / "RESULTS.md"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path

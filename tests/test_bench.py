@@ -1,0 +1,128 @@
+"""The quality benchmark harness, its resume, the report and the sweep table, at a tiny budget."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from dhsp_lite.bench.__main__ import main as bench_main
+from dhsp_lite.bench.quality import ScoreConfig, read_records, run_quality
+from dhsp_lite.bench.report import write_report
+from dhsp_lite.bench.tables import Table, markdown_table
+from dhsp_lite.config import load_preset
+
+METHODS = ("hull", "poisson", "3d_only", "p2m_s", "hybrid", "hybrid_vc")
+TINY_SCORE = ScoreConfig(n_samples=50_000, emd_samples=100, render_size=32, n_views=2, niqe_size=None)
+
+
+def tiny_preset():
+    ci = load_preset("ci")
+    return replace(
+        ci,
+        name="tiny",
+        n_points=1000,
+        prior3d=replace(ci.prior3d, init_faces=200, stage_faces=(200,), stage_steps=(4,), channels=8,
+                        res_blocks=1, n_samples=1000),
+        prior2d=replace(ci.prior2d, resolution=32, channels=8, depth=2, steps=3, iterations=1, cleanup_steps=2),
+        texture=replace(ci.texture, resolution=32, channels=8, depth=2, steps=3),
+    )
+
+
+@pytest.fixture(scope="module")
+def bench_run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("bench") / "results" / "quality.jsonl"
+    n = run_quality(tiny_preset(), [("sphere", "pts1k")], METHODS, jobs=1, results=path, score=TINY_SCORE,
+                    log=lambda m: None)
+    return path, n
+
+
+def test_one_case_writes_well_formed_json_lines(bench_run):
+    path, n = bench_run
+    lines = path.read_text().splitlines()
+    records = [json.loads(line) for line in lines]  # every line parses on its own
+    assert n == len(records)
+    by_method = {r["method"]: r for r in records}
+    assert set(METHODS) <= set(by_method)
+    assert not [r for r in records if "error" in r]
+    for m in ("hull", "poisson", "3d_only", "p2m_s", "hybrid"):
+        r = by_method[m]
+        assert (r["shape"], r["condition"], r["preset"], r["n_points"]) == ("sphere", "pts1k", "tiny", 1000)
+        assert 0.0 <= r["f1"] <= 100.0 and 0.0 <= r["f05"] <= r["f1"] + 1e-9
+        assert r["cd"] > 0 and 0.0 <= r["nc"] <= 1.0 and r["seconds"] >= 0
+    # every Poisson setting is kept, and the tuned entry is the best of them by F@1
+    settings = [r for r in records if r["method"].startswith("poisson_k")]
+    assert len(settings) >= 5
+    assert by_method["poisson"]["f1"] == pytest.approx(max(r["f1"] for r in settings))
+    assert by_method["poisson"]["setting"].startswith("k=")
+    # 1000 clean points on a sphere: tuned Poisson beats the 200-face convex hull it is compared with
+    assert by_method["poisson"]["f1"] > by_method["hull"]["f1"]
+    assert by_method["poisson"]["cd"] < by_method["hull"]["cd"]
+    # textured methods carry render scores; the vertex-colour baseline shares the hybrid's mesh
+    for m in ("hybrid", "hybrid_vc", "poisson"):
+        assert 0.5 < by_method[m]["iou"] <= 1.0 and math.isfinite(by_method[m]["psnr"])
+    assert "f1" not in by_method["hybrid_vc"]
+
+
+def test_resume_skips_finished_entries(bench_run):
+    path, _ = bench_run
+    before = path.read_text()
+    assert run_quality(tiny_preset(), [("sphere", "pts1k")], METHODS, results=path, score=TINY_SCORE,
+                       log=lambda m: None) == 0
+    assert path.read_text() == before
+    # drop the hull line: only it is run again
+    kept = [line for line in before.splitlines() if json.loads(line)["method"] != "hull"]
+    path.write_text("\n".join(kept) + "\n")
+    assert run_quality(tiny_preset(), [("sphere", "pts1k")], METHODS, results=path, score=TINY_SCORE,
+                       log=lambda m: None) == 1
+    assert [r["method"] for r in read_records(path)].count("hull") == 1
+
+
+def _synthetic(path: Path) -> None:
+    rows = []
+    for shape, base in (("a", 80.0), ("b", 60.0)):
+        for cond, drop in (("clean", 0.0), ("noise1", 10.0), ("noise2", 20.0), ("pts1k", 15.0)):
+            for method, bonus in (("poisson", 10.0), ("3d_only", 0.0), ("hybrid", 5.0)):
+                f1 = base - drop + bonus
+                rows.append({"shape": shape, "condition": cond, "method": method, "preset": "default",
+                             "f1": f1, "f05": f1 / 2, "cd": 1.0 / f1, "nc": 0.9, "emd": 0.05, "seconds": 1.0,
+                             "setting": "k=10, trim=0.0" if method == "poisson" else None,
+                             "date": "2026-01-01T00:00:00", "platform": "test", "cpu_count": 2, "torch": "x"})
+    rows.append({**rows[0], "method": "hull", "error": "ValueError: boom"})
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows) + '{"torn line')
+
+
+def test_report_renders_tables_from_synthetic_jsonl(tmp_path):
+    results = tmp_path / "results" / "quality.jsonl"
+    results.parent.mkdir()
+    _synthetic(results)
+    text = write_report(results, tmp_path).read_text()
+    # clean mean F@1: hybrid (85 + 65) / 2 = 75, Poisson 80, 3D-only 70
+    main = text.split("## Main table")[1].split("##")[0]
+    row = next(line for line in main.splitlines() if line.startswith("| hybrid"))
+    assert row.split("|")[2].strip() == "75.00"
+    assert "| screened Poisson, tuned | 80.00" in main
+    assert "better on 2/2 shapes, mean ΔF@1 +5.0" in text  # hybrid vs 3D-only
+    assert "better on 0/2 shapes, mean ΔF@1 -5.0" in text  # hybrid vs Poisson
+    assert "## Robustness to position noise" in text and "## Sparsity" in text
+    assert (tmp_path / "results" / "sparsity.png").stat().st_size > 1000
+    assert (tmp_path / "results" / "fscore_vs_noise.png").stat().st_size > 1000
+    assert "hull: ValueError: boom" in text
+
+
+def test_cli_rejects_unknown_names(capsys):
+    assert bench_main(["quality", "--shapes", "nope", "--conditions", "clean"]) == 2
+    assert "unknown shape" in capsys.readouterr().err
+    assert bench_main(["quality", "--shapes", "sphere", "--conditions", "dirty"]) == 2
+
+
+def test_table_means_and_markdown():
+    t = Table([{"config": "a", "shape": "x", "f1": 1.0}, {"config": "a", "shape": "y", "f1": 3.0},
+               {"config": "b", "shape": "x", "f1": float("nan")}], columns=["f1"])
+    assert t.mean() == {"a": {"f1": 2.0}, "b": {"f1": pytest.approx(float("nan"), nan_ok=True)}}
+    md = t.to_markdown()
+    assert "| a | 2 | 2.00 |" in md and "| b | 1 | – |" in md
+    assert markdown_table(["m", "v"], [["x", 0.01234]]).splitlines()[2] == "| x | 0.0123 |"
