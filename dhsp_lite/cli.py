@@ -30,6 +30,8 @@ def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> 
     p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")
     p.add_argument("--no-texture", action="store_true", help="geometry only, no texture stage")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default: torch's choice; 1 is faster on a busy 2-core machine)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,7 +64,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _settings(args: argparse.Namespace):
+    import torch
+
     from dhsp_lite.pipeline import RunSettings
+
+    if args.threads is not None:
+        if args.threads < 1:
+            raise InputError(f"--threads must be >= 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
 
     return RunSettings(
         preset=load_preset(args.preset),
