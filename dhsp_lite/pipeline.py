@@ -330,11 +330,12 @@ def reconstruct(
             from dhsp_lite.render import texture_metrics
 
             report["texture_metrics"] = texture_metrics(mesh, gt)
-    write_bytes_atomic(out_dir / "report.json", json.dumps(report, indent=1, default=_json_default).encode())
+    write_bytes_atomic(out_dir / "report.json", json.dumps(report, indent=1, default=json_default).encode())
     return report
 
 
-def _json_default(value):
+def json_default(value):
+    """``json.dumps`` fallback for NumPy scalars and arrays (anything else becomes a string)."""
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, np.ndarray):

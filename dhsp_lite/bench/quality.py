@@ -44,7 +44,6 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-import numpy as np
 import torch
 import trimesh
 
@@ -52,6 +51,7 @@ from dhsp_lite.bench.cases import get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, set_seed
 from dhsp_lite.io import PointCloud
 from dhsp_lite.metrics import geometry_metrics
+from dhsp_lite.pipeline import json_default
 
 #: Every method, in table order.
 METHODS: tuple[str, ...] = (
@@ -120,7 +120,7 @@ def machine_info() -> dict:
 def append_record(path: Path, record: dict) -> None:
     """Append one JSON line to ``path`` under an exclusive lock (safe across worker processes)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    line = json.dumps(record, default=_json_default, allow_nan=True) + "\n"
+    line = json.dumps(record, default=json_default, allow_nan=True) + "\n"
     with open(path, "a", encoding="utf-8") as fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
         try:
@@ -154,14 +154,6 @@ def done_keys(path: Path, preset_name: str | None = None) -> set[tuple[str, str,
         for r in read_records(path)
         if preset_name is None or r.get("preset") == preset_name
     }
-
-
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return str(value)
 
 
 # ----------------------------------------------------------------------------- one case
