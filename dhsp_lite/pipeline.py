@@ -241,6 +241,15 @@ def run_stages(
     return state
 
 
+def _start(pc: PointCloud, settings: RunSettings) -> tuple[RunSettings, State, Normalization]:
+    """Settings for this input (no texture without colors), the first state and the normalisation."""
+    if settings.texture and not pc.has_colors:
+        settings = dataclasses.replace(settings, texture=False)
+    set_seed(settings.seed)
+    points, colors, norm = prepare_input(pc, settings.preset.n_points, settings.seed)
+    return settings, State(points=points, colors=colors), norm
+
+
 def reconstruct_points(pc: PointCloud, settings: RunSettings, progress: bool = True) -> tuple[trimesh.Trimesh, State]:
     """Run the whole pipeline in memory (no files): checked cloud -> mesh in input coordinates.
 
@@ -252,11 +261,8 @@ def reconstruct_points(pc: PointCloud, settings: RunSettings, progress: bool = T
     Returns:
         The mesh (textured when the texture stage ran) and the final state.
     """
-    if settings.texture and not pc.has_colors:
-        settings = dataclasses.replace(settings, texture=False)
-    set_seed(settings.seed)
-    points, colors, norm = prepare_input(pc, settings.preset.n_points, settings.seed)
-    state = run_stages(State(points=points, colors=colors), settings, progress=progress)
+    settings, state, norm = _start(pc, settings)
+    state = run_stages(state, settings, progress=progress)
     return result_mesh(state, norm), state
 
 
@@ -289,22 +295,18 @@ def reconstruct(
     t_start = time.perf_counter()
     pc = read_point_cloud(input_path, drop_invalid=settings.drop_invalid)
     gt = read_mesh(gt_path) if gt_path is not None else None
-    if settings.texture and not pc.has_colors:
-        settings = dataclasses.replace(settings, texture=False)
+    settings, state, norm = _start(pc, settings)
     out_dir = Path(out_dir)
     ckpt_dir = out_dir / CHECKPOINT_DIR
-    set_seed(settings.seed)
-    points, colors, norm = prepare_input(pc, settings.preset.n_points, settings.seed)
     fingerprint = {
         "input": str(Path(input_path).resolve()),
         "n_input_points": len(pc),
         "settings": {**dataclasses.asdict(settings), "preset": dataclasses.asdict(settings.preset)},
     }
-    stages = build_stages(settings, progress=False)
-    state = State(points=points, colors=colors)
     first = 0
     if resume:
-        first, state = _resume(ckpt_dir, stages, fingerprint, state)
+        names = [name for name, _ in build_stages(settings, progress=False)]
+        first, state = _resume(ckpt_dir, names, fingerprint, state)
     else:
         ckpt_dir.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(ckpt_dir / "run.json", json.dumps(fingerprint, indent=1, default=str).encode())
@@ -343,7 +345,7 @@ def json_default(value):
     return str(value)
 
 
-def _resume(ckpt_dir: Path, stages: list[Stage], fingerprint: dict, fresh: State) -> tuple[int, State]:
+def _resume(ckpt_dir: Path, names: list[str], fingerprint: dict, fresh: State) -> tuple[int, State]:
     """Find the last finished stage; return (index of the next stage, its input state)."""
     run_file = ckpt_dir / "run.json"
     if not run_file.exists():
@@ -359,12 +361,11 @@ def _resume(ckpt_dir: Path, stages: list[Stage], fingerprint: dict, fresh: State
             "run without --resume (or into another folder)"
         )
     last = -1
-    for index, (name, _) in enumerate(stages):
+    for index, name in enumerate(names):
         if (ckpt_dir / f"{index:02d}_{name}.npz").exists():
             last = index
         else:
             break
     if last < 0:
         return 0, fresh
-    name = stages[last][0]
-    return last + 1, State.load(ckpt_dir / f"{last:02d}_{name}.npz")
+    return last + 1, State.load(ckpt_dir / f"{last:02d}_{names[last]}.npz")
