@@ -19,14 +19,17 @@ Usage::
     python benchmarks/bench_texture.py --shapes star kc_spot --out -   # print only
     python benchmarks/bench_texture.py --quick --out -       # ci-sized smoke run
 
-The CPU is shared with other work: wall times are printed per method and the load average is
-recorded.
+Every row goes to ``docs/results/texture.jsonl`` (with its date, command, load average and thread
+count) as soon as its shape is done, and a rerun skips the shapes already there (``--fresh``
+starts over), so the table can be built over several sessions; the markdown is rebuilt from all
+rows each time.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import json
 import os
 import platform
 import sys
@@ -58,6 +61,32 @@ SHARED_MESHES = {
     "gltf_duck": "gltf_duck/Duck.glb",
 }
 METHODS = ("dhsp-lite texture", "vertex colors (MeshCNN)", "Poisson vertex colors")
+ROWS = Path("docs/results/texture.jsonl")
+
+
+def read_rows(path: Path) -> list[dict]:
+    """Rows of earlier runs (empty when the file does not exist)."""
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def append_rows(path: Path, rows: list[dict]) -> None:
+    """Append rows as JSON lines, flushed to disk."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as fh:
+        for r in rows:
+            fh.write(json.dumps(r, default=float) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def _find_shared(name: str) -> Path | None:
@@ -167,20 +196,23 @@ def markdown(rows: list[dict], header: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _header(cmd: str, preset: str, tex_cfg, args: argparse.Namespace, max_faces: int, total: float, done: bool) -> str:
-    return "\n".join([
+def _header(rows: list[dict], preset: str, tex_cfg, args: argparse.Namespace, max_faces: int, done: bool) -> str:
+    runs = sorted({(r.get("date", "?"), r.get("command", "?"), r.get("load", float("nan")), r.get("threads", 0))
+                   for r in rows})  # fmt: skip
+    lines = [
         "# Texture quality: DIP texture vs vertex colors vs Poisson",
         "",
-        f"- command: `{cmd.strip()}`" + ("" if done else " (**partial: still running or interrupted**)"),
         f"- preset: `{preset}` TextureConfig ({tex_cfg.resolution}², {tex_cfg.channels} ch, depth "
         f"{tex_cfg.depth}, {tex_cfg.steps} steps, gutter {tex_cfg.gutter}); vertex colors {args.vc_steps} steps "
         f"(32 ch, 3 res blocks); {args.points} clean points; renders {args.views} views at {args.size}²",
         f"- geometry: texture and vertex colors paint the GT mesh (seams merged, decimated to {max_faces} faces "
         "when over 1.5x that); Poisson (depth 8, k = 10) builds its own",
-        f"- machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs (load average "
-        f"{os.getloadavg()[0]:.1f}), torch {torch.__version__}, {torch.get_num_threads()} threads",
-        f"- date: {_dt.date.today().isoformat()}; total wall time {total / 60:.1f} min",
-    ])  # fmt: skip
+        f"- machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}",
+        "- rows from `docs/results/texture.jsonl`; runs (date, command, load average at the shape's end, "
+        "torch threads):" + ("" if done else " (**the last run is partial: still running or interrupted**)"),
+    ]
+    lines += [f"  - {d}: `{c.strip()}` (load {ld:.1f}, {t} threads)" for d, c, ld, t in runs]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -194,7 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     parser.add_argument("--quick", action="store_true", help="ci texture, 2 shapes, 4 views at 128²")
-    parser.add_argument("--out", default="docs/TEXTURE_RESULTS.md", help="'-' prints only")
+    parser.add_argument("--out", default="docs/TEXTURE_RESULTS.md", help="'-' prints only (and keeps no rows)")
+    parser.add_argument("--rows", default=str(ROWS), help="JSON-lines file of all rows (resumed from)")
+    parser.add_argument("--fresh", action="store_true", help="ignore the rows already measured")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -204,24 +238,33 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.shapes, args.points, args.size, args.views, args.vc_steps = ["star", "torus"], 5000, 128, 4, 50
         tex_cfg = replace(tex_cfg, resolution=128, steps=100)
-    rows = []
-    t_all = time.perf_counter()
+    keep = args.out != "-"
+    rows_path = Path(args.rows)
+    rows = [] if args.fresh or not keep else [r for r in read_rows(rows_path) if r["shape"] in args.shapes]
+    done_shapes = {s for s in args.shapes if sum(r["shape"] == s for r in rows) >= len(METHODS)}
     cmd = "python benchmarks/bench_texture.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    names = list(args.shapes)
+    names = [n for n in args.shapes if n not in done_shapes]
+    if done_shapes:
+        print(f"already measured (skipped): {', '.join(sorted(done_shapes))}", flush=True)
+    text = markdown(rows, _header(rows, preset.name, tex_cfg, args, max_faces, True))
     for k, name in enumerate(names):
         gt = load_gt(name)
         if gt is None:
             print(f"{name}: not found, skipped", flush=True)
-        else:
-            print(f"{name}: {len(gt.faces)} GT faces", flush=True)
-            rows += run_shape(name, gt, args, tex_cfg, max_faces)
-        done = k + 1 == len(names)
-        text = markdown(rows, _header(cmd, preset.name, tex_cfg, args, max_faces, time.perf_counter() - t_all, done))
-        if args.out != "-":  # rewritten after every shape, so an interrupted run keeps what it measured
-            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.out).write_text(text)
+            continue
+        print(f"{name}: {len(gt.faces)} GT faces", flush=True)
+        new = run_shape(name, gt, args, tex_cfg, max_faces)
+        stamp = {"date": _dt.date.today().isoformat(), "command": cmd, "load": os.getloadavg()[0],
+                 "threads": torch.get_num_threads()}  # fmt: skip
+        new = [{**r, **stamp} for r in new]
+        rows = [r for r in rows if r["shape"] != name] + new
+        text = markdown(rows, _header(rows, preset.name, tex_cfg, args, max_faces, k + 1 == len(names)))
+        if keep:  # after every shape, so an interrupted run keeps what it measured
+            append_rows(rows_path, new)
+            write_atomic(Path(args.out), text)
     print(text)
-    if args.out != "-":
+    if keep:
+        write_atomic(Path(args.out), text)
         print(f"written {args.out}")
     return 0
 

@@ -12,8 +12,6 @@ import numpy as np
 import torch
 from matplotlib import colormaps
 from matplotlib.collections import PolyCollection
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from .uvmap import Atlas
 
@@ -123,13 +121,8 @@ def xyz_to_rgb(
 
 
 def face_charts(atlas: Atlas) -> np.ndarray:
-    """Chart index of every face (connected components of the atlas faces), shape (F,) int64."""
-    n = len(atlas.uv)
-    rows = atlas.faces[:, [0, 1, 2]].reshape(-1)
-    cols = atlas.faces[:, [1, 2, 0]].reshape(-1)
-    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
-    return labels[atlas.faces[:, 0]].astype(np.int64)
+    """Chart index of every face, shape (F,) int64 (see :meth:`dhsp_lite.uvmap.Atlas.face_charts`)."""
+    return atlas.face_charts()
 
 
 def draw_atlas(

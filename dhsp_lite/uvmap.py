@@ -77,6 +77,10 @@ class Atlas:
         """Number of charts (connected components of the atlas faces)."""
         return int(_chart_labels(self.faces, len(self.uv)).max() + 1) if len(self.faces) else 0
 
+    def face_charts(self) -> np.ndarray:
+        """Chart index of every face (connected components of the atlas faces), shape (F,) int64."""
+        return _chart_labels(self.faces, len(self.uv))[self.faces[:, 0]].astype(np.int64)
+
 
 @dataclass
 class SparseMap:

@@ -73,6 +73,19 @@ def test_make_atlas_fits_requested_resolution_and_gutter(res: int, pad: int) -> 
     assert covered == pytest.approx(pixels_per_triangle(atlas) * len(mesh.faces), rel=0.05)
 
 
+def test_face_charts_label_faces_by_connected_chart() -> None:
+    mesh = _torus()
+    atlas = make_atlas(mesh.vertices, mesh.faces, 128, 4)
+    charts = atlas.face_charts()
+    assert charts.shape == (len(mesh.faces),) and charts.dtype == np.int64
+    assert len(np.unique(charts)) == atlas.n_charts > 1
+    # Faces sharing an atlas vertex are in the same chart; faces of different charts share none.
+    for c in np.unique(charts)[:5]:
+        inside = np.unique(atlas.faces[charts == c])
+        outside = np.unique(atlas.faces[charts != c])
+        assert np.intersect1d(inside, outside).size == 0
+
+
 def test_make_atlas_rejects_bad_input() -> None:
     mesh = _sphere(1)
     with pytest.raises(ValueError, match="too small"):
