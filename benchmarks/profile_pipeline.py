@@ -35,10 +35,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: (group, substrings of "file:function") — first match wins; order matters.
 GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("nearest neighbours (scipy KD-tree)", ("cKDTree", "_ckdtree", "scipy/spatial")),
+    # scipy's KD-tree queries run in worker threads (``workers=2``): the main thread waits on a lock
+    ("nearest neighbours (scipy KD-tree)", ("cKDTree", "_ckdtree", "scipy/spatial", "'acquire' of '_thread.lock")),
     ("UV atlas (xatlas)", ("xatlas",)),
-    ("remeshing (pymeshlab)", ("pymeshlab", "meshing_", "generate_", "apply_filter")),
-    ("surface projection (trimesh/embree)", ("trimesh/proximity", "trimesh/triangles", "embree", "rtree")),
+    ("remeshing (pymeshlab, point-cloud-utils watertight)",
+     ("pymeshlab", "meshing_", "generate_", "apply_filter", "filter_function", "make_mesh_watertight")),
+    ("surface projection (closest points)",
+     ("closest_points_on_mesh", "trimesh/proximity", "trimesh/triangles", "embree", "rtree")),
     ("torch backward (autograd)", ("run_backward", "torch/autograd", "_engine_run_backward")),
     ("optimiser (Adam)", ("torch/optim",)),
     ("torch forward ops", ("torch/", "built-in method torch.", "torch._C", "of 'torch._C", "method 'index_", "'torch.")),
