@@ -43,6 +43,7 @@ import torch
 import trimesh
 
 from data_gen import SHAPES, make_shape, sample_colored_points
+from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.config import load_preset
 from dhsp_lite.export import textured_mesh
 from dhsp_lite.io import PointCloud, read_mesh
@@ -65,10 +66,11 @@ ROWS = Path("docs/results/texture.jsonl")
 
 
 def read_rows(path: Path) -> list[dict]:
-    """Rows of earlier runs (empty when the file does not exist)."""
+    """Rows of earlier runs, the last one per (shape, method) (empty when the file does not exist)."""
     if not path.exists():
         return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return list({(r["shape"], r["method"]): r for r in rows}.values())
 
 
 def append_rows(path: Path, rows: list[dict]) -> None:
@@ -79,14 +81,6 @@ def append_rows(path: Path, rows: list[dict]) -> None:
             fh.write(json.dumps(r, default=float) + "\n")
         fh.flush()
         os.fsync(fh.fileno())
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _find_shared(name: str) -> Path | None:
@@ -197,8 +191,10 @@ def markdown(rows: list[dict], header: str) -> str:
 
 
 def _header(rows: list[dict], preset: str, tex_cfg, args: argparse.Namespace, max_faces: int, done: bool) -> str:
-    runs = sorted({(r.get("date", "?"), r.get("command", "?"), r.get("load", float("nan")), r.get("threads", 0))
-                   for r in rows})  # fmt: skip
+    runs: dict[tuple, list[float]] = {}
+    for r in rows:
+        key = (r.get("date", "?"), r.get("command", "?"), r.get("threads", 0))
+        runs.setdefault(key, []).append(float(r.get("load", float("nan"))))
     lines = [
         "# Texture quality: DIP texture vs vertex colors vs Poisson",
         "",
@@ -208,10 +204,10 @@ def _header(rows: list[dict], preset: str, tex_cfg, args: argparse.Namespace, ma
         f"- geometry: texture and vertex colors paint the GT mesh (seams merged, decimated to {max_faces} faces "
         "when over 1.5x that); Poisson (depth 8, k = 10) builds its own",
         f"- machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}",
-        "- rows from `docs/results/texture.jsonl`; runs (date, command, load average at the shape's end, "
-        "torch threads):" + ("" if done else " (**the last run is partial: still running or interrupted**)"),
+        "- rows from `docs/results/texture.jsonl`; runs (date, command, highest load average at a shape's "
+        "end, torch threads):" + ("" if done else " (**the last run is partial: still running or interrupted**)"),
     ]
-    lines += [f"  - {d}: `{c.strip()}` (load {ld:.1f}, {t} threads)" for d, c, ld, t in runs]
+    lines += [f"  - {d}: `{c.strip()}` (load ≤ {max(ld):.1f}, {t} threads)" for (d, c, t), ld in sorted(runs.items())]
     return "\n".join(lines)
 
 
@@ -240,7 +236,8 @@ def main(argv: list[str] | None = None) -> int:
         tex_cfg = replace(tex_cfg, resolution=128, steps=100)
     keep = args.out != "-"
     rows_path = Path(args.rows)
-    rows = [] if args.fresh or not keep else [r for r in read_rows(rows_path) if r["shape"] in args.shapes]
+    # the table shows every shape measured so far; only the shapes asked for are (re)run
+    rows = [] if not keep else [r for r in read_rows(rows_path) if not (args.fresh and r["shape"] in args.shapes)]
     done_shapes = {s for s in args.shapes if sum(r["shape"] == s for r in rows) >= len(METHODS)}
     cmd = "python benchmarks/bench_texture.py " + " ".join(argv if argv is not None else sys.argv[1:])
     names = [n for n in args.shapes if n not in done_shapes]
@@ -261,10 +258,10 @@ def main(argv: list[str] | None = None) -> int:
         text = markdown(rows, _header(rows, preset.name, tex_cfg, args, max_faces, k + 1 == len(names)))
         if keep:  # after every shape, so an interrupted run keeps what it measured
             append_rows(rows_path, new)
-            write_atomic(Path(args.out), text)
+            write_keeping_notes(args.out, text)
     print(text)
     if keep:
-        write_atomic(Path(args.out), text)
+        write_keeping_notes(args.out, text)
         print(f"written {args.out}")
     return 0
 

@@ -12,7 +12,7 @@ import pytest
 from dhsp_lite.bench.__main__ import main as bench_main
 from dhsp_lite.bench.quality import ScoreConfig, read_records, run_quality
 from dhsp_lite.bench.report import write_report
-from dhsp_lite.bench.tables import Table, markdown_table
+from dhsp_lite.bench.tables import NOTES_MARKER, Table, markdown_table, write_keeping_notes
 from dhsp_lite.config import load_preset
 
 METHODS = ("hull", "poisson", "3d_only", "p2m_s", "hybrid", "hybrid_vc")
@@ -126,3 +126,15 @@ def test_table_means_and_markdown():
     md = t.to_markdown()
     assert "| a | 2 | 2.00 |" in md and "| b | 1 | – |" in md
     assert markdown_table(["m", "v"], [["x", 0.01234]]).splitlines()[2] == "| x | 0.0123 |"
+
+
+def test_write_keeping_notes_keeps_hand_written_part(tmp_path: Path) -> None:
+    path = tmp_path / "R.md"
+    write_keeping_notes(path, "# v1\n| a |\n")
+    assert path.read_text() == "# v1\n| a |\n"
+    path.write_text(path.read_text() + f"\n{NOTES_MARKER}\n\nThe hybrid wins because ...\n")
+    write_keeping_notes(path, "# v2\n| b |")
+    text = path.read_text()
+    assert text.startswith("# v2\n| b |\n") and "v1" not in text
+    assert text.endswith(f"{NOTES_MARKER}\n\nThe hybrid wins because ...\n")
+    assert not list(tmp_path.glob("*.tmp"))

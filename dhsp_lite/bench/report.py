@@ -13,7 +13,7 @@ from pathlib import Path
 
 from dhsp_lite.bench.cases import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS
 from dhsp_lite.bench.quality import GEOMETRY_METHODS, METHOD_LABELS, TEXTURE_METHODS, read_records
-from dhsp_lite.bench.tables import fmt, markdown_table, nanmean
+from dhsp_lite.bench.tables import fmt, markdown_table, nanmean, write_keeping_notes
 
 GEOMETRY_COLUMNS = (("f1", "F@1 % ↑"), ("f05", "F@0.5 % ↑"), ("cd", "CD ↓"), ("nc", "NC ↑"), ("emd", "EMD ↓"))
 TEXTURE_COLUMNS = (("psnr", "PSNR ↑"), ("ssim", "SSIM ↑"), ("iou", "IoU ↑"), ("niqe", "NIQE ↓"))
@@ -249,7 +249,4 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
                 lines += [f"F@1 % per shape, {c}:", "", _per_shape(res, shapes, c, methods, "f1")]
     if res.errors:
         lines += ["## Failures", ""] + [f"- {r['shape']}/{r['condition']}/{r['method']}: {r['error']}" for r in res.errors]
-    path = out / "RESULTS.md"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-    return path
+    return write_keeping_notes(out / "RESULTS.md", "\n".join(lines))

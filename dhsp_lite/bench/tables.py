@@ -3,7 +3,38 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
+from pathlib import Path
+
+#: Everything after this line in a generated markdown file is hand-written and kept on regeneration.
+NOTES_MARKER = "<!-- notes below are written by hand and kept when this file is regenerated -->"
+
+
+def write_keeping_notes(path: str | os.PathLike, text: str) -> Path:
+    """Write a generated markdown file atomically, keeping the hand-written notes of the old one.
+
+    The part of the existing file from :data:`NOTES_MARKER` on is appended to ``text``.
+
+    Args:
+        path: the markdown file.
+        text: the generated part.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    notes = ""
+    if path.exists():
+        old = path.read_text(encoding="utf-8")
+        at = old.find(NOTES_MARKER)
+        if at >= 0:
+            notes = "\n" + old[at:]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text.rstrip("\n") + "\n" + notes, encoding="utf-8")
+    os.replace(tmp, path)
+    return path
 
 
 def fmt(value, digits: int = 3) -> str:
