@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 
 from data_gen import make_shape, sample_colored_points
+from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.io import PointCloud
 from dhsp_lite.pipeline import RunSettings, reconstruct_points
@@ -136,11 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     ])
     print(text)
     if a.out != "-":
-        out = Path(a.out)
-        tmp = out.with_suffix(".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, out)
-        print(f"wrote {out}", file=sys.stderr)
+        print(f"wrote {write_keeping_notes(a.out, text)}", file=sys.stderr)
     return 0
 
 
