@@ -159,7 +159,29 @@ def _mc(
     m = ms.current_mesh()
     if m.face_number() == 0:
         raise ValueError(f"{filter_name} produced no surface (try a larger filter scale)")
-    return _to_trimesh(m, carry_colors(m.vertex_matrix(), pc))
+    return _finite_mesh(_to_trimesh(m, None), pc, filter_name)
+
+
+def _finite_mesh(mesh: trimesh.Trimesh, pc: PointCloud, what: str) -> trimesh.Trimesh:
+    """Drop the vertices marching cubes left non-finite (with their faces), then carry the colours.
+
+    The MLS projections can leave NaN vertices where the surface is undefined (seen with APSS on
+    o3d_sword); they would break every later KD-tree query.
+    """
+    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    finite = np.isfinite(vertices).all(axis=1)
+    if not finite.all():
+        faces = faces[finite[faces].all(axis=1)]
+        if len(faces) == 0:
+            raise ValueError(f"{what} produced no finite surface")
+        used, inverse = np.unique(faces.reshape(-1), return_inverse=True)
+        vertices, faces = vertices[used], inverse.reshape(-1, 3)
+        mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    colors = carry_colors(vertices, pc)
+    if colors is not None:
+        rgba = np.clip(np.round(np.hstack([colors[:, :3], np.ones((len(colors), 1))]) * 255.0), 0, 255)
+        mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=rgba.astype(np.uint8))
+    return mesh
 
 
 def mc_apss(

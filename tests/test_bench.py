@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from dhsp_lite.bench.__main__ import main as bench_main
-from dhsp_lite.bench.quality import ScoreConfig, read_records, run_quality
+from dhsp_lite.bench.quality import ScoreConfig, done_keys, read_records, run_quality
 from dhsp_lite.bench.report import write_report
 from dhsp_lite.bench.tables import NOTES_MARKER, Table, markdown_table, write_keeping_notes
 from dhsp_lite.config import load_preset
@@ -138,3 +138,17 @@ def test_write_keeping_notes_keeps_hand_written_part(tmp_path: Path) -> None:
     assert text.startswith("# v2\n| b |\n") and "v1" not in text
     assert text.endswith(f"{NOTES_MARKER}\n\nThe hybrid wins because ...\n")
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_failed_methods_are_retried_and_fixed_failures_not_reported(tmp_path: Path) -> None:
+    results = tmp_path / "results" / "quality.jsonl"
+    results.parent.mkdir()
+    _synthetic(results)  # holds a failed ("a", "clean", "hull")
+    assert ("a", "clean", "hybrid") in done_keys(results)
+    assert ("a", "clean", "hull") not in done_keys(results)  # a resumed grid runs it again
+    assert "## Failures" in write_report(results, tmp_path).read_text()
+    rows = [json.loads(line) for line in results.read_text().splitlines()[:1]]
+    with results.open("a") as fh:  # the retry succeeded
+        fh.write("\n" + json.dumps({**rows[0], "method": "hull"}) + "\n")
+    assert ("a", "clean", "hull") in done_keys(results)
+    assert "## Failures" not in write_report(results, tmp_path).read_text()

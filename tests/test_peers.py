@@ -102,6 +102,22 @@ def test_mls_marching_cubes(method):
     assert mesh.visual.kind == "vertex"
 
 
+def test_finite_mesh_drops_nan_vertices_and_their_faces():
+    from dhsp_lite.peers import _finite_mesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    v = sphere.vertices.copy()
+    v[[3, 7]] = np.nan
+    pc = PointCloud(sphere.vertices, np.tile([0.2, 0.4, 0.6], (len(sphere.vertices), 1)))
+    out = _finite_mesh(trimesh.Trimesh(v, sphere.faces, process=False), pc, "test")
+    assert np.isfinite(out.vertices).all()
+    n_bad_faces = np.isin(sphere.faces, [3, 7]).any(axis=1).sum()
+    assert len(out.faces) == len(sphere.faces) - n_bad_faces
+    assert len(out.vertices) == len(sphere.vertices) - 2
+    assert out.visual.kind == "vertex"
+    np.testing.assert_allclose(out.visual.vertex_colors[:, :3] / 255.0, np.tile([0.2, 0.4, 0.6], (len(out.vertices), 1)), atol=0.003)
+
+
 # ----------------------------------------------------------------------------- smoothing
 
 

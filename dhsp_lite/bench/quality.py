@@ -148,11 +148,14 @@ def read_records(path: Path) -> list[dict]:
 
 
 def done_keys(path: Path, preset_name: str | None = None) -> set[tuple[str, str, str]]:
-    """(shape, condition, method) triples already in ``path`` (of ``preset_name`` when given)."""
+    """(shape, condition, method) triples already in ``path`` (of ``preset_name`` when given).
+
+    A method that failed (its record holds ``error``) is not done: a resumed grid tries it again.
+    """
     return {
         (r["shape"], r["condition"], r["method"])
         for r in read_records(path)
-        if preset_name is None or r.get("preset") == preset_name
+        if "error" not in r and (preset_name is None or r.get("preset") == preset_name)
     }
 
 

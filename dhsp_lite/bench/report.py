@@ -26,8 +26,9 @@ class Results:
 
     def __init__(self, records: list[dict]):
         self.records = [r for r in records if "error" not in r and "skipped" not in r]
-        self.errors = [r for r in records if "error" in r]
         self.by_key = {(r["shape"], r["condition"], r["method"]): r for r in self.records}
+        # a failure that a later (resumed) run fixed is not reported
+        self.errors = [r for r in records if "error" in r and (r["shape"], r["condition"], r["method"]) not in self.by_key]
 
     def shapes(self, condition: str | None = None) -> list[str]:
         return list(dict.fromkeys(r["shape"] for r in self.records if condition in (None, r["condition"])))
