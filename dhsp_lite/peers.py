@@ -80,11 +80,10 @@ def carry_colors(vertices: np.ndarray, pc: PointCloud, k: int = 1) -> np.ndarray
     return pc.colors[idx] if k == 1 else pc.colors[idx].mean(axis=1)
 
 
-def _to_trimesh(m: pymeshlab.Mesh, colors: np.ndarray | None) -> trimesh.Trimesh:
+def _to_trimesh(vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None) -> trimesh.Trimesh:
+    """A trimesh of (V, 3) vertices and (F, 3) faces, with (V, 3) vertex colours in [0, 1] when given."""
     mesh = trimesh.Trimesh(
-        vertices=np.asarray(m.vertex_matrix(), dtype=np.float64),
-        faces=np.asarray(m.face_matrix(), dtype=np.int64),
-        process=False,
+        vertices=np.asarray(vertices, dtype=np.float64), faces=np.asarray(faces, dtype=np.int64), process=False
     )
     if colors is not None:
         rgba = np.clip(np.round(np.hstack([colors[:, :3], np.ones((len(colors), 1))]) * 255.0), 0, 255)
@@ -145,7 +144,7 @@ def screened_poisson(
         )
         if colors is None:
             colors = carry_colors(m.vertex_matrix(), pc)
-    mesh = _to_trimesh(m, colors)
+    mesh = _to_trimesh(m.vertex_matrix(), m.face_matrix(), colors)
     density = np.asarray(m.vertex_scalar_array(), dtype=np.float64)
     return trim_low_density(mesh, density, trim_fraction)
 
@@ -159,16 +158,16 @@ def _mc(
     m = ms.current_mesh()
     if m.face_number() == 0:
         raise ValueError(f"{filter_name} produced no surface (try a larger filter scale)")
-    return _finite_mesh(_to_trimesh(m, None), pc, filter_name)
+    return _finite_mesh(m.vertex_matrix(), m.face_matrix(), pc, filter_name)
 
 
-def _finite_mesh(mesh: trimesh.Trimesh, pc: PointCloud, what: str) -> trimesh.Trimesh:
-    """Drop the vertices marching cubes left non-finite (with their faces), then carry the colours.
+def _finite_mesh(vertices: np.ndarray, faces: np.ndarray, pc: PointCloud, what: str) -> trimesh.Trimesh:
+    """The mesh without the vertices marching cubes left non-finite (and their faces), coloured from ``pc``.
 
     The MLS projections can leave NaN vertices where the surface is undefined (seen with APSS on
     o3d_sword); they would break every later KD-tree query.
     """
-    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    vertices, faces = np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)
     finite = np.isfinite(vertices).all(axis=1)
     if not finite.all():
         faces = faces[finite[faces].all(axis=1)]
@@ -176,12 +175,7 @@ def _finite_mesh(mesh: trimesh.Trimesh, pc: PointCloud, what: str) -> trimesh.Tr
             raise ValueError(f"{what} produced no finite surface")
         used, inverse = np.unique(faces.reshape(-1), return_inverse=True)
         vertices, faces = vertices[used], inverse.reshape(-1, 3)
-        mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
-    colors = carry_colors(vertices, pc)
-    if colors is not None:
-        rgba = np.clip(np.round(np.hstack([colors[:, :3], np.ones((len(colors), 1))]) * 255.0), 0, 255)
-        mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=rgba.astype(np.uint8))
-    return mesh
+    return _to_trimesh(vertices, faces, carry_colors(vertices, pc))
 
 
 def mc_apss(

@@ -109,7 +109,7 @@ def test_finite_mesh_drops_nan_vertices_and_their_faces():
     v = sphere.vertices.copy()
     v[[3, 7]] = np.nan
     pc = PointCloud(sphere.vertices, np.tile([0.2, 0.4, 0.6], (len(sphere.vertices), 1)))
-    out = _finite_mesh(trimesh.Trimesh(v, sphere.faces, process=False), pc, "test")
+    out = _finite_mesh(v, sphere.faces, pc, "test")
     assert np.isfinite(out.vertices).all()
     n_bad_faces = np.isin(sphere.faces, [3, 7]).any(axis=1).sum()
     assert len(out.faces) == len(sphere.faces) - n_bad_faces
