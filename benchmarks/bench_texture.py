@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import json
 import os
 import platform
 import sys
@@ -43,6 +42,7 @@ import torch
 import trimesh
 
 from data_gen import SHAPES, make_shape, sample_colored_points
+from dhsp_lite.bench.quality import append_record, read_records
 from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.config import load_preset
 from dhsp_lite.export import textured_mesh
@@ -67,20 +67,7 @@ ROWS = Path("docs/results/texture.jsonl")
 
 def read_rows(path: Path) -> list[dict]:
     """Rows of earlier runs, the last one per (shape, method) (empty when the file does not exist)."""
-    if not path.exists():
-        return []
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    return list({(r["shape"], r["method"]): r for r in rows}.values())
-
-
-def append_rows(path: Path, rows: list[dict]) -> None:
-    """Append rows as JSON lines, flushed to disk."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a") as fh:
-        for r in rows:
-            fh.write(json.dumps(r, default=float) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
+    return list({(r["shape"], r["method"]): r for r in read_records(path)}.values())
 
 
 def _find_shared(name: str) -> Path | None:
@@ -257,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
         rows = [r for r in rows if r["shape"] != name] + new
         text = markdown(rows, _header(rows, preset.name, tex_cfg, args, max_faces, k + 1 == len(names)))
         if keep:  # after every shape, so an interrupted run keeps what it measured
-            append_rows(rows_path, new)
+            for r in new:
+                append_record(rows_path, r)
             write_keeping_notes(args.out, text)
     print(text)
     if keep:
