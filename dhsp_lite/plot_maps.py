@@ -18,7 +18,6 @@ from .uvmap import Atlas
 __all__ = [
     "MAP_EXTENT",
     "draw_atlas",
-    "face_charts",
     "map_bounds",
     "show_count",
     "show_map",
@@ -120,11 +119,6 @@ def xyz_to_rgb(
     return rgb
 
 
-def face_charts(atlas: Atlas) -> np.ndarray:
-    """Chart index of every face, shape (F,) int64 (see :meth:`dhsp_lite.uvmap.Atlas.face_charts`)."""
-    return atlas.face_charts()
-
-
 def draw_atlas(
     ax,
     atlas: Atlas,
@@ -151,7 +145,7 @@ def draw_atlas(
     if mask is not None:
         ax.imshow(np.where(mask, 0.55, 1.0), cmap="gray", vmin=0, vmax=1, extent=MAP_EXTENT,
                   origin="upper", interpolation="nearest")
-    charts = face_charts(atlas)
+    charts = atlas.face_charts()
     colors = colormaps[cmap](charts % colormaps[cmap].N)
     colors[:, 3] = alpha
     ax.add_collection(
