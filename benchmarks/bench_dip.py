@@ -37,6 +37,7 @@ import torch
 import torch.nn.functional as F
 import trimesh
 
+from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.dip import SkipNet, make_input_noise
 from dhsp_lite.uvmap import (
     make_atlas,
@@ -177,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         f"- torch {torch.__version__} (default {torch.get_num_threads()} threads), CPU: {platform.processor() or platform.machine()}"
         f" ({os.cpu_count()} cores)",
         f"- load average at start (1/5/15 min): {load_before[0]:.2f} / {load_before[1]:.2f} / {load_before[2]:.2f}"
-        " -- other helpers share these cores, so timings are upper bounds",
+        " -- above ~0.5 other processes share these cores and timings are upper bounds",
         "",
     ]
     print("\n".join(lines), flush=True)
@@ -248,11 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     load_after = os.getloadavg()
     lines.append(f"Load average at the end: {load_after[0]:.2f} / {load_after[1]:.2f} / {load_after[2]:.2f}.")
     if args.out != "-":
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text("\n".join(lines) + "\n")
-        tmp.replace(out)
+        out = write_keeping_notes(args.out, "\n".join(lines) + "\n")
         print(f"\nwritten {out}")
     return 0
 
