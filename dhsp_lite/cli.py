@@ -15,7 +15,7 @@ import time
 import warnings
 from pathlib import Path
 
-from dhsp_lite.config import PRESET_NAMES, load_preset
+from dhsp_lite.config import INIT_KINDS, PRESET_NAMES, load_preset, with_init
 from dhsp_lite.io import InputError
 
 EXIT_BAD_INPUT = 2
@@ -25,6 +25,9 @@ EXIT_INTERRUPTED = 130
 def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> None:
     p.add_argument("--preset", choices=PRESET_NAMES, default=default_preset,
                    help="stage sizes (default: $DHSP_PRESET, else 'default')")
+    p.add_argument("--init", choices=INIT_KINDS, default="hull",
+                   help="3D prior start mesh: hull (the paper's convex hull, default) or wrap (an alpha wrap "
+                        "that keeps holes and cavities: torus-like or cup-like objects)")
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")
@@ -74,7 +77,7 @@ def _settings(args: argparse.Namespace):
         torch.set_num_threads(args.threads)
 
     return RunSettings(
-        preset=load_preset(args.preset),
+        preset=with_init(load_preset(args.preset), args.init),
         device=args.device,
         seed=args.seed,
         prior2d=not args.no_prior2d,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 import random
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -25,7 +25,10 @@ class Prior3DConfig:
     """Settings of the 3D self-prior (MeshCNN-style network fitted with Chamfer).
 
     Attributes:
-        init_faces: face count of the remeshed convex hull the fit starts from.
+        init: start mesh: ``"hull"`` (the paper's convex hull) or ``"wrap"`` (an alpha wrap of
+            the points, which keeps holes and cavities wider than ~2 % of the size: see
+            :func:`dhsp_lite.remesh.alpha_wrap_mesh`).
+        init_faces: face count of the start mesh.
         stage_faces: face count of the mesh at each coarse-to-fine stage; the
             first stage uses ``init_faces`` and every later one is a watertight
             remesh of the previous result decimated to this count.
@@ -39,6 +42,7 @@ class Prior3DConfig:
         watertight_resolution: octree resolution of the watertight remesh.
     """
 
+    init: str = "hull"
     init_faces: int = 2000
     stage_faces: tuple[int, ...] = (2000, 4000)
     stage_steps: tuple[int, ...] = (300, 200)
@@ -210,6 +214,27 @@ def load_preset(name: str | None = None) -> Preset:
     if name not in presets:
         raise ValueError(f"unknown preset {name!r}: choose one of {', '.join(PRESET_NAMES)}")
     return presets[name]
+
+
+#: Start meshes of the 3D prior (``Prior3DConfig.init``).
+INIT_KINDS: tuple[str, ...] = ("hull", "wrap")
+
+
+def with_init(preset: Preset, init: str) -> Preset:
+    """``preset`` with the 3D prior starting from ``init`` (``"hull"`` or ``"wrap"``).
+
+    The name gains ``+wrap`` for the alpha-wrap start (``"default+wrap"``), so benchmark records
+    of the two starts stay apart; ``"hull"`` returns ``preset`` unchanged.
+
+    Raises:
+        ValueError: on an unknown ``init``.
+    """
+    if init not in INIT_KINDS:
+        raise ValueError(f"unknown init {init!r}: choose from {', '.join(INIT_KINDS)}")
+    if init == preset.prior3d.init:
+        return preset
+    name = preset.name.split("+")[0] + ("" if init == "hull" else f"+{init}")
+    return replace(preset, name=name, prior3d=replace(preset.prior3d, init=init))
 
 
 def set_seed(seed: int) -> None:

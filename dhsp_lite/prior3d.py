@@ -32,7 +32,7 @@ from tqdm.auto import tqdm
 from .config import Prior3DConfig, pick_device
 from .losses import chamfer_kdtree, edge_loss
 from .meshnet import PriorNet, build_edge_topology, edge_to_vertex, random_edge_input, vertex_degrees
-from .remesh import convex_hull_mesh, watertight_remesh
+from .remesh import check_points, initial_mesh, watertight_remesh
 from .sampling import sample_surface_points
 
 __all__ = ["Prior3DResult", "MeshPriorModel", "split_into_parts", "fit_stage", "fit_prior3d"]
@@ -196,15 +196,6 @@ class MeshPriorModel(nn.Module):
         return self.base + total / self.cover.unsqueeze(1)
 
 
-def _check_points(points: np.ndarray) -> np.ndarray:
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 4:
-        raise ValueError(f"points must be (N, 3) with N >= 4, got shape {points.shape}")
-    if not np.isfinite(points).all():
-        raise ValueError("points contain NaN or infinite values")
-    return points
-
-
 def fit_stage(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -251,7 +242,7 @@ def fit_stage(
         ValueError: on bad input (shapes, a non-manifold mesh, negative steps).
     """
     start = time.perf_counter()
-    points = _check_points(points)
+    points = check_points(points)
     faces = np.asarray(faces, dtype=np.int64)
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
@@ -330,8 +321,8 @@ def fit_prior3d(
 ) -> Prior3DResult:
     """Coarse-to-fine 3D self-prior fit of a mesh to a point cloud.
 
-    Stage 0 starts from ``init`` or the convex hull of the points remeshed to
-    ``cfg.init_faces`` faces; stage ``s > 0`` starts from
+    Stage 0 starts from ``init`` or :func:`~dhsp_lite.remesh.initial_mesh` of kind
+    ``cfg.init`` (the convex hull, or an alpha wrap) with ``cfg.init_faces`` faces; stage ``s > 0`` starts from
     :func:`~dhsp_lite.remesh.watertight_remesh` of the previous result to
     ``cfg.stage_faces[s]`` faces (resolution ``cfg.watertight_resolution``).
     Each stage runs :func:`fit_stage` for ``cfg.stage_steps[s]`` steps with a new
@@ -357,14 +348,14 @@ def fit_prior3d(
         ValueError: on bad input or inconsistent ``cfg`` stage lists.
     """
     start = time.perf_counter()
-    points = _check_points(points)
+    points = check_points(points)
     if len(cfg.stage_steps) != len(cfg.stage_faces) or not cfg.stage_steps:
         raise ValueError(
             f"cfg.stage_steps ({len(cfg.stage_steps)}) and cfg.stage_faces ({len(cfg.stage_faces)}) "
             "must be non-empty and of the same length"
         )
     if init is None:
-        vertices, faces = convex_hull_mesh(points, cfg.init_faces)
+        vertices, faces = initial_mesh(points, cfg.init_faces, cfg.init)
     else:
         vertices, faces = np.asarray(init[0], dtype=np.float64), np.asarray(init[1], dtype=np.int64)
     tree = cKDTree(points)

@@ -1,10 +1,10 @@
-"""Meshes for the 3D self-prior: hull init, watertight remesh, decimation, subdivision.
+"""Meshes for the 3D self-prior: hull or alpha-wrap init, watertight remesh, decimation, subdivision.
 
 Every function returns a closed 2-manifold triangle mesh (each edge on exactly
 two faces, checked with :func:`dhsp_lite.meshnet.build_edge_topology`) or
 raises ``RuntimeError`` after its repair attempts fail. Libraries: trimesh
 (convex hull, subdivision), pymeshlab (isotropic remeshing, quadric edge-collapse
-decimation, repairs) and point-cloud-utils (``make_mesh_watertight``, the
+decimation, repairs, CGAL's alpha wrapping) and point-cloud-utils (``make_mesh_watertight``, the
 Manifold algorithm of Huang et al. 2018).
 """
 
@@ -14,18 +14,33 @@ import numpy as np
 import point_cloud_utils as pcu
 import pymeshlab
 import trimesh
+from scipy.spatial import cKDTree
 
+from .config import INIT_KINDS
 from .meshnet import build_edge_topology
 
 __all__ = [
+    "check_points",
     "is_closed_manifold",
     "target_edge_length",
     "convex_hull_mesh",
+    "alpha_wrap_mesh",
+    "initial_mesh",
     "isotropic_remesh",
     "decimate",
     "watertight_remesh",
     "subdivide",
 ]
+
+
+def check_points(points: np.ndarray) -> np.ndarray:
+    """``points`` as a finite (N, 3) float64 array with N >= 4; ``ValueError`` otherwise."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 4:
+        raise ValueError(f"points must be (N, 3) with N >= 4, got shape {points.shape}")
+    if not np.isfinite(points).all():
+        raise ValueError("points contain NaN or infinite values")
+    return points
 
 
 def _check_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -207,11 +222,7 @@ def convex_hull_mesh(points: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.n
         ValueError: on bad or degenerate (flat) input.
         RuntimeError: if remeshing fails to give a closed manifold.
     """
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 4:
-        raise ValueError(f"points must be (N, 3) with N >= 4, got shape {points.shape}")
-    if not np.isfinite(points).all():
-        raise ValueError("points contain NaN or infinite values")
+    points = check_points(points)
     try:
         with np.errstate(invalid="ignore", divide="ignore"):
             hull = trimesh.convex.convex_hull(points)
@@ -230,6 +241,94 @@ def convex_hull_mesh(points: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.n
     if mesh.volume < 0:
         f = f[:, ::-1].copy()
     return v, f
+
+
+def alpha_wrap_mesh(
+    points: np.ndarray,
+    n_faces: int,
+    alpha: float | None = None,
+    offset: float | None = None,
+    spacing_factor: float = 4.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A watertight wrap of the points that keeps their holes (genus), remeshed to ``n_faces``.
+
+    CGAL's *alpha wrapping* (pymeshlab ``generate_alpha_wrap``) shrink-wraps the points from
+    outside with a ball of size ``alpha`` that cannot pass between points closer than that, and
+    leaves the surface ``offset`` outside them. Unlike the convex hull it opens tunnels (a torus's
+    hole, a mug's handle) and cavities (the inside of a cup) wider than ``alpha``, so the 3D prior
+    starts with the right topology instead of having to pull a genus-0 surface into them.
+    The wrap is then remeshed isotropically to about ``n_faces`` triangles.
+
+    Args:
+        points: (N, 3) points (N >= 4).
+        n_faces: wanted face count (>= 20).
+        alpha: ball size in the points' units; None: the larger of 2 % of the bounding-box
+            diagonal and ``spacing_factor`` times the mean nearest-neighbour spacing (so that
+            sparse clouds are not wrapped point by point).
+        offset: distance of the wrap outside the points; None: ``alpha / 4``.
+        spacing_factor: see ``alpha``.
+
+    Returns:
+        (vertices (V, 3) float64, faces (F, 3) int64), closed, manifold, outward-oriented.
+
+    Raises:
+        ValueError: on bad input (shape, non-finite values, non-positive alpha or offset).
+        RuntimeError: if the wrap or its remesh is not a closed manifold.
+    """
+    points = check_points(points)
+    if n_faces < 20:
+        raise ValueError(f"n_faces must be >= 20, got {n_faces}")
+    diag = float(np.linalg.norm(np.ptp(points, axis=0)))
+    if not diag > 0:
+        raise ValueError("the points have no extent")
+    if alpha is None:
+        dist, _ = cKDTree(points).query(points, k=2)
+        alpha = max(0.02 * diag, spacing_factor * float(dist[:, 1].mean()))
+    if offset is None:
+        offset = alpha / 4.0
+    if not (alpha > 0 and offset > 0):
+        raise ValueError(f"alpha and offset must be > 0, got {alpha} and {offset}")
+    # pymeshlab's filter crashes on a mesh without faces: give every point a tiny triangle
+    n = len(points)
+    eps = 1e-6 * diag
+    soup_v = np.concatenate([points, points + [eps, 0.0, 0.0], points + [0.0, eps, 0.0]])
+    soup_f = np.stack([np.arange(n), np.arange(n) + n, np.arange(n) + 2 * n], axis=1)
+    ms = _meshset(soup_v, soup_f)
+    ms.generate_alpha_wrap(
+        alpha=pymeshlab.PercentageValue(100.0 * alpha / diag),
+        offset=pymeshlab.PercentageValue(100.0 * offset / diag),
+    )
+    _clean(ms)
+    v, f = _current(ms)
+    if not is_closed_manifold(v, f):
+        raise RuntimeError("the alpha wrap is not a closed 2-manifold mesh")
+    v, f = isotropic_remesh(v, f, n_faces)
+    if len(f) > 1.1 * n_faces:
+        v, f = decimate(v, f, n_faces)
+    if trimesh.Trimesh(v, f, process=False).volume < 0:
+        f = f[:, ::-1].copy()
+    return v, f
+
+
+def initial_mesh(points: np.ndarray, n_faces: int, kind: str = "hull") -> tuple[np.ndarray, np.ndarray]:
+    """The 3D prior's start mesh: ``"hull"`` (the paper's convex hull) or ``"wrap"`` (alpha wrap).
+
+    Args:
+        points: (N, 3) points.
+        n_faces: wanted face count.
+        kind: one of :data:`INIT_KINDS`.
+
+    Returns:
+        (vertices (V, 3) float64, faces (F, 3) int64), closed and manifold.
+
+    Raises:
+        ValueError: on an unknown ``kind`` or bad points.
+    """
+    if kind == "hull":
+        return convex_hull_mesh(points, n_faces)
+    if kind == "wrap":
+        return alpha_wrap_mesh(points, n_faces)
+    raise ValueError(f"unknown init {kind!r}: choose from {', '.join(INIT_KINDS)}")
 
 
 def watertight_remesh(

@@ -56,3 +56,15 @@ def test_console_script_exit_code(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr.strip().endswith(f"dhsp-lite: error: {path}: 3 points, at least 4 are needed")
+
+
+def test_init_option_reaches_the_preset() -> None:
+    from dhsp_lite.cli import _settings, build_parser
+
+    args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "ci", "--init", "wrap"])
+    preset = _settings(args).preset
+    assert preset.prior3d.init == "wrap" and preset.name == "ci+wrap"
+    args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "ci"])
+    assert _settings(args).preset.prior3d.init == "hull"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--init", "sphere"])

@@ -11,13 +11,15 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from dhsp_lite.config import load_preset
+from dhsp_lite.config import load_preset, with_init
 from dhsp_lite.losses import chamfer_kdtree, edge_loss
 from dhsp_lite.meshnet import build_edge_topology
 from dhsp_lite.prior3d import MeshPriorModel, fit_prior3d, fit_stage, split_into_parts
 from dhsp_lite.remesh import (
+    alpha_wrap_mesh,
     convex_hull_mesh,
     decimate,
+    initial_mesh,
     is_closed_manifold,
     subdivide,
     watertight_remesh,
@@ -197,3 +199,65 @@ def test_fit_prior3d_ci_preset_beats_hull_on_nonconvex_shape() -> None:
     assert {h["stage"] for h in res.history} == {0, 1}
     f1 = fscore(_mesh_samples(res.vertices, res.faces), gt, 0.01)
     assert f1 >= 88.0 and f1 >= hull_f1 + 15.0, (hull_f1, f1)
+
+
+def _torus_points(n: int, seed: int) -> np.ndarray:
+    return trimesh.sample.sample_surface(trimesh.creation.torus(0.35, 0.15), n, seed=seed)[0]
+
+
+def test_alpha_wrap_keeps_the_hole_the_hull_fills() -> None:
+    """Torus, 5000 points: the wrap has genus 1 (Euler 0), the hull genus 0.
+
+    Measured: 1012 faces, F@1 % 85.6 (hull 71.9), vertices at most 0.027 from a point (alpha
+    = 0.029: 2 % of the diagonal), 1 s.
+    """
+    pts = _torus_points(5000, 0)
+    gt = _torus_points(30000, 1)
+    v, f = alpha_wrap_mesh(pts, 1000)
+    mesh = trimesh.Trimesh(v, f, process=False)
+    assert is_closed_manifold(v, f) and abs(len(f) - 1000) <= 150
+    assert mesh.euler_number == 0 and mesh.volume > 0
+    hv, hf = initial_mesh(pts, 1000, "hull")
+    assert trimesh.Trimesh(hv, hf, process=False).euler_number == 2
+    assert cKDTree(pts).query(v)[0].max() < 0.03
+    f_wrap, f_hull = fscore(_mesh_samples(v, f), gt, 0.01), fscore(_mesh_samples(hv, hf), gt, 0.01)
+    assert f_wrap > f_hull + 8.0, (f_wrap, f_hull)
+
+
+def test_alpha_wrap_and_init_reject_bad_input() -> None:
+    pts = _torus_points(500, 0)
+    with pytest.raises(ValueError, match="NaN"):
+        alpha_wrap_mesh(np.r_[pts, [[np.nan, 0.0, 0.0]]], 200)
+    with pytest.raises(ValueError, match="shape"):
+        alpha_wrap_mesh(pts[:, :2], 200)
+    with pytest.raises(ValueError, match="alpha"):
+        alpha_wrap_mesh(pts, 200, alpha=-1.0)
+    with pytest.raises(ValueError, match="unknown init"):
+        initial_mesh(pts, 200, "sphere")
+    with pytest.raises(ValueError, match="unknown init"):
+        with_init(load_preset("ci"), "sphere")
+
+
+def test_with_init_renames_the_preset() -> None:
+    ci = load_preset("ci")
+    wrap = with_init(ci, "wrap")
+    assert wrap.name == "ci+wrap" and wrap.prior3d.init == "wrap"
+    assert wrap.prior3d.stage_faces == ci.prior3d.stage_faces
+    assert with_init(ci, "hull") is ci
+    assert with_init(wrap, "hull").name == "ci" and with_init(wrap, "hull").prior3d.init == "hull"
+
+
+def test_fit_from_alpha_wrap_reconstructs_a_torus() -> None:
+    """ci preset, 5000 torus points, init ``wrap``: genus 1 kept through the watertight remesh.
+
+    Measured (one thread): F@1 % 96.6, 17 s on a loaded 2-core machine (the hull start: ~52 at
+    this preset, ``dhsp-lite reconstruct --preset ci``). Asserted: >= 90.
+    """
+    pts = _torus_points(5000, 0)
+    gt = _torus_points(30000, 1)
+    cfg = with_init(load_preset("ci"), "wrap").prior3d
+    res = fit_prior3d(pts, cfg, seed=0, progress=False)
+    assert is_closed_manifold(res.vertices, res.faces)
+    assert trimesh.Trimesh(res.vertices, res.faces, process=False).euler_number == 0
+    f1 = fscore(_mesh_samples(res.vertices, res.faces), gt, 0.01)
+    assert f1 >= 90.0, f1

@@ -33,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     q = sub.add_parser("quality", help="run the quality benchmark (appends to OUT/results/quality.jsonl)")
     q.add_argument("--preset", default="default", help="ci, default or paper")
+    q.add_argument("--init", default="hull", choices=("hull", "wrap"),
+                   help="3D prior start; wrap records are kept under the preset name '<preset>+wrap'")
     q.add_argument("--shapes", default="all", help="comma-separated shapes, or 'all' (data_gen + shared meshes)")
     q.add_argument("--conditions", default="clean", help=f"comma-separated, or 'all': {', '.join(CONDITIONS)}")
     q.add_argument("--grid", action="append", default=[], metavar="SHAPES/CONDITIONS",
@@ -54,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     results = out / "results" / "quality.jsonl"
     if args.command == "quality":
         from dhsp_lite.bench.quality import METHODS, plan_cases, run_quality
-        from dhsp_lite.config import load_preset
+        from dhsp_lite.config import load_preset, with_init
 
         warnings.filterwarnings("ignore")
         shapes_all, conds_all = available_shapes(), list(CONDITIONS)
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
                 s, c = g.split("/", 1)
                 grids.append((_names(s, shapes_all, "shape(s)"), _names(c, conds_all, "condition(s)")))
             methods = _names(args.methods, list(METHODS), "method(s)")
-            preset = load_preset(args.preset)
+            preset = with_init(load_preset(args.preset), args.init)
         except (argparse.ArgumentTypeError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
