@@ -12,7 +12,7 @@ import pytest
 from dhsp_lite.bench.__main__ import main as bench_main
 from dhsp_lite.bench.quality import ScoreConfig, done_keys, read_records, run_quality
 from dhsp_lite.bench.report import write_report
-from dhsp_lite.bench.tables import NOTES_MARKER, Table, markdown_table, write_keeping_notes
+from dhsp_lite.bench.tables import NOTES_MARKER, Table, fmt, markdown_table, write_keeping_notes
 from dhsp_lite.config import load_preset
 
 METHODS = ("hull", "poisson", "3d_only", "p2m_s", "hybrid", "hybrid_vc")
@@ -111,6 +111,23 @@ def test_report_renders_tables_from_synthetic_jsonl(tmp_path):
     assert (tmp_path / "results" / "sparsity.png").stat().st_size > 1000
     assert (tmp_path / "results" / "fscore_vs_noise.png").stat().st_size > 1000
     assert "hull: ValueError: boom" in text
+
+
+def test_report_compares_hull_and_wrap_starts(tmp_path):
+    results = tmp_path / "results" / "quality.jsonl"
+    results.parent.mkdir()
+    _synthetic(results)
+    base = [json.loads(line) for line in results.read_text().splitlines()[:-1]]
+    torus_3d = next(r for r in base if r["method"] == "3d_only" and r["condition"] == "clean")
+    wrap = {**torus_3d, "preset": "default+wrap", "f1": 99.5}
+    with results.open("a") as fh:  # after the torn line: append_record's own line ending
+        fh.write("\n" + json.dumps(wrap) + "\n")
+    text = write_report(results, tmp_path, preset="default").read_text()
+    section = text.split("## Start mesh: convex hull vs alpha wrap")[1].split("##")[0]
+    row = next(line for line in section.splitlines() if line.startswith(f"| {torus_3d['shape']} | clean"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[4] == fmt(torus_3d["f1"]) and cells[5] == "99.50"
+    assert "preset**: `default`" in text  # the wrap records stay out of the main tables
 
 
 def test_cli_rejects_unknown_names(capsys):

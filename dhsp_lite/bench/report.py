@@ -165,6 +165,25 @@ def _findings(res: Results, conditions) -> list[str]:
     return lines
 
 
+def _init_table(base: Results, wrap: Results) -> str | None:
+    """Hull start vs alpha-wrap start (records of ``<preset>+wrap``), on the cases both have."""
+    rows = []
+    for shape, cond, method in wrap.by_key:
+        if method not in ("3d_only", "hybrid") or (shape, cond, method) not in base.by_key:
+            continue
+        row = [shape, cond, _label(method), base.get(shape, cond, "hull", "f1")]
+        for key in ("f1", "f05", "cd", "nc"):
+            row += [base.get(shape, cond, method, key), wrap.get(shape, cond, method, key)]
+        rows.append(row)
+    if not rows:
+        return None
+    rows.sort(key=lambda r: (r[0], r[1], r[2]))
+    header = ["shape", "condition", "method", "hull F@1"]
+    for name in ("F@1 % ↑", "F@0.5 % ↑", "CD ↓", "NC ↑"):
+        header += [f"{name} hull start", "wrap start"]
+    return markdown_table(header, rows, align_right_from=3)
+
+
 def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
     """Write ``out/RESULTS.md`` and the PNG plots under ``out/results/``.
 
@@ -248,6 +267,14 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         for c in conds_used:
             if c != "clean":
                 lines += [f"F@1 % per shape, {c}:", "", _per_shape(res, shapes, c, methods, "f1")]
+    wrap_records = [r for r in read_records(results) if r.get("preset") == f"{preset}+wrap"]
+    init_text = _init_table(res, Results(wrap_records)) if wrap_records else None
+    if init_text:
+        lines += ["## Start mesh: convex hull vs alpha wrap", "",
+                  f"`--init wrap` (preset `{preset}+wrap`, `dhsp_lite.remesh.alpha_wrap_mesh`) starts the 3D prior "
+                  "from an alpha wrap of the points, which keeps holes and cavities, instead of the paper's "
+                  "convex hull; everything else equal (same seed, steps and faces). `hull F@1` is the hull "
+                  "itself.", "", init_text]
     if res.errors:
         lines += ["## Failures", ""] + [f"- {r['shape']}/{r['condition']}/{r['method']}: {r['error']}" for r in res.errors]
     return write_keeping_notes(out / "RESULTS.md", "\n".join(lines))
