@@ -130,6 +130,25 @@ def test_report_compares_hull_and_wrap_starts(tmp_path):
     assert "preset**: `default`" in text  # the wrap records stay out of the main tables
 
 
+def test_a_condition_on_three_shapes_gets_its_own_main_table(tmp_path):
+    results = tmp_path / "results" / "quality.jsonl"
+    results.parent.mkdir()
+    _synthetic(results)
+    first = json.loads(results.read_text().splitlines()[0])
+    extra = [{**first, "shape": "c", "condition": "noise1", "method": m, "f1": f1, "cd": 1.0 / f1}
+             for m, f1 in (("poisson", 95.0), ("3d_only", 85.0), ("hybrid", 90.0))]
+    with results.open("a") as fh:
+        fh.write("\n" + "".join(json.dumps(r) + "\n" for r in extra))
+    text = write_report(results, tmp_path).read_text()
+    assert "## Main table: pts1k" not in text  # two shapes only
+    section = text.split("## Main table: noise1 (25,000 points, position noise σ 1 % of the longest side)")[1]
+    section = section.split("\n## ")[0]
+    assert "Mean over 3 shapes: a, b, c." in section
+    row = next(line for line in section.splitlines() if line.startswith("| hybrid"))
+    assert row.split("|")[2].strip() == fmt((75.0 + 55.0 + 90.0) / 3)
+    assert "Normal consistency per shape:" in section
+
+
 def test_cli_rejects_unknown_names(capsys):
     assert bench_main(["quality", "--shapes", "nope", "--conditions", "clean"]) == 2
     assert "unknown shape" in capsys.readouterr().err

@@ -11,7 +11,7 @@ import math
 from collections import Counter
 from pathlib import Path
 
-from dhsp_lite.bench.cases import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS
+from dhsp_lite.bench.cases import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS, get_condition
 from dhsp_lite.bench.quality import GEOMETRY_METHODS, METHOD_LABELS, TEXTURE_METHODS, read_records
 from dhsp_lite.bench.tables import fmt, markdown_table, nanmean, write_keeping_notes
 
@@ -71,6 +71,12 @@ def _main_table(res: Results, condition: str) -> tuple[str, list[str], list[str]
              res.mean(shapes, condition, m, "seconds")] for m in methods]
     text = markdown_table(["method", *[t for _, t in GEOMETRY_COLUMNS], "wall s"], rows)
     return text, shapes, methods
+
+
+def _describe(condition: str) -> str:
+    c = get_condition(condition)
+    text = f"{c.n_points:,} points, position noise σ {100 * c.noise:g} % of the longest side"
+    return text + (f", colour noise σ {c.color_noise:g}" if c.color_noise else "")
 
 
 def _per_shape(res: Results, shapes, condition: str, methods, key: str) -> str:
@@ -240,6 +246,16 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
                   f"Mean over {len(main_shapes)} shapes: {', '.join(main_shapes)}.", "", main_text,
                   "F@1 % per shape:", "", _per_shape(res, main_shapes, "clean", main_methods, "f1"),
                   "Chamfer distance per shape:", "", _per_shape(res, main_shapes, "clean", main_methods, "cd")]
+    for c in conds_present:
+        if c == "clean":
+            continue
+        c_text, c_shapes, c_methods = _main_table(res, c)
+        if len(c_shapes) >= 3:  # a condition measured on many shapes gets its own main table
+            lines += [f"## Main table: {c} ({_describe(c)})", "",
+                      f"Mean over {len(c_shapes)} shapes: {', '.join(c_shapes)}.", "", c_text,
+                      "F@1 % per shape:", "", _per_shape(res, c_shapes, c, c_methods, "f1"),
+                      "Chamfer distance per shape:", "", _per_shape(res, c_shapes, c, c_methods, "cd"),
+                      "Normal consistency per shape:", "", _per_shape(res, c_shapes, c, c_methods, "nc")]
     lines += ["## Screened Poisson: which setting won", "",
               "Tuned per case over `POISSON_SETTINGS` by F@1 % (an oracle choice: the strictest bar); "
               "the last column is the best single setting for the whole condition.", "",
