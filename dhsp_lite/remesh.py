@@ -207,6 +207,16 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.
     raise RuntimeError(f"decimation to {n_faces} faces did not give a closed 2-manifold mesh")
 
 
+def _even_outward(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """A start mesh remeshed to about ``n_faces`` even triangles (decimated when 10 % over), facing out."""
+    v, f = isotropic_remesh(vertices, faces, n_faces)
+    if len(f) > 1.1 * n_faces:
+        v, f = decimate(v, f, n_faces)
+    if trimesh.Trimesh(v, f, process=False).volume < 0:
+        f = f[:, ::-1].copy()
+    return v, f
+
+
 def convex_hull_mesh(points: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     """Convex hull of the points, remeshed to about ``n_faces`` even triangles.
 
@@ -234,13 +244,7 @@ def convex_hull_mesh(points: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.n
         volume = float(hull.volume)
     if not volume > 1e-12 * float(np.ptp(points, axis=0).max()) ** 3:
         raise ValueError("the convex hull of the points has no volume (the points are coplanar)")
-    v, f = isotropic_remesh(hull.vertices, hull.faces, n_faces)
-    if len(f) > 1.1 * n_faces:
-        v, f = decimate(v, f, n_faces)
-    mesh = trimesh.Trimesh(v, f, process=False)
-    if mesh.volume < 0:
-        f = f[:, ::-1].copy()
-    return v, f
+    return _even_outward(hull.vertices, hull.faces, n_faces)
 
 
 def alpha_wrap_mesh(
@@ -302,12 +306,7 @@ def alpha_wrap_mesh(
     v, f = _current(ms)
     if not is_closed_manifold(v, f):
         raise RuntimeError("the alpha wrap is not a closed 2-manifold mesh")
-    v, f = isotropic_remesh(v, f, n_faces)
-    if len(f) > 1.1 * n_faces:
-        v, f = decimate(v, f, n_faces)
-    if trimesh.Trimesh(v, f, process=False).volume < 0:
-        f = f[:, ::-1].copy()
-    return v, f
+    return _even_outward(v, f, n_faces)
 
 
 def initial_mesh(points: np.ndarray, n_faces: int, kind: str = "hull") -> tuple[np.ndarray, np.ndarray]:

@@ -15,6 +15,7 @@ import warnings
 from pathlib import Path
 
 from dhsp_lite.bench.cases import CONDITIONS, available_shapes
+from dhsp_lite.config import INIT_KINDS
 
 
 def _names(text: str, allowed: list[str], what: str) -> list[str]:
@@ -33,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     q = sub.add_parser("quality", help="run the quality benchmark (appends to OUT/results/quality.jsonl)")
     q.add_argument("--preset", default="default", help="ci, default or paper")
-    q.add_argument("--init", default="hull", choices=("hull", "wrap"),
+    q.add_argument("--init", default="hull", choices=INIT_KINDS,
                    help="3D prior start; wrap records are kept under the preset name '<preset>+wrap'")
     q.add_argument("--shapes", default="all", help="comma-separated shapes, or 'all' (data_gen + shared meshes)")
     q.add_argument("--conditions", default="clean", help=f"comma-separated, or 'all': {', '.join(CONDITIONS)}")

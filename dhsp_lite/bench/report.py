@@ -204,10 +204,10 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
     Raises:
         ValueError: if the file holds no records (of that preset).
     """
-    records = read_records(results)
-    if preset is None and records:
-        preset = Counter(r.get("preset") for r in records).most_common(1)[0][0]
-    records = [r for r in records if r.get("preset") == preset]
+    all_records = read_records(results)
+    if preset is None and all_records:
+        preset = Counter(r.get("preset") for r in all_records).most_common(1)[0][0]
+    records = [r for r in all_records if r.get("preset") == preset]
     if not records:
         raise ValueError(f"{results}: no results{f' of preset {preset!r}' if preset else ''} to report")
     res = Results(records)
@@ -283,7 +283,7 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         for c in conds_used:
             if c != "clean":
                 lines += [f"F@1 % per shape, {c}:", "", _per_shape(res, shapes, c, methods, "f1")]
-    wrap_records = [r for r in read_records(results) if r.get("preset") == f"{preset}+wrap"]
+    wrap_records = [r for r in all_records if r.get("preset") == f"{preset}+wrap"]
     init_text = _init_table(res, Results(wrap_records)) if wrap_records else None
     if init_text:
         lines += ["## Start mesh: convex hull vs alpha wrap", "",
