@@ -41,12 +41,13 @@ import pymeshlab
 import torch
 import trimesh
 
-from data_gen import SHAPES, make_shape, sample_colored_points
+from data_gen import SHAPES, sample_colored_points
+from dhsp_lite.bench.cases import load_gt as bench_load_gt
 from dhsp_lite.bench.quality import append_record, read_records
 from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.config import load_preset
 from dhsp_lite.export import textured_mesh
-from dhsp_lite.io import PointCloud, read_mesh
+from dhsp_lite.io import PointCloud
 from dhsp_lite.peers import screened_poisson
 from dhsp_lite.remesh import decimate
 from dhsp_lite.render import texture_metrics
@@ -54,13 +55,8 @@ from dhsp_lite.texture import fit_texture
 from dhsp_lite.uvmap import make_atlas
 from dhsp_lite.vertex_color import fit_vertex_colors, vertex_colored_mesh
 
-SHARED = Path("/work/shared/data")
-SHARED_MESHES = {
-    "kc_spot": "kc_spot/spot_triangulated.obj",
-    "kc_bob": "kc_bob/bob_tri.obj",
-    "trimesh_capsule": "trimesh_capsule/capsule.obj",
-    "gltf_duck": "gltf_duck/Duck.glb",
-}
+#: Shared meshes with a texture, scored beside the data_gen shapes.
+SHARED_MESHES = ("kc_spot", "kc_bob", "trimesh_capsule", "gltf_duck")
 METHODS = ("dhsp-lite texture", "vertex colors (MeshCNN)", "Poisson vertex colors")
 ROWS = Path("docs/results/texture.jsonl")
 
@@ -70,23 +66,12 @@ def read_rows(path: Path) -> list[dict]:
     return list({(r["shape"], r["method"]): r for r in read_records(path)}.values())
 
 
-def _find_shared(name: str) -> Path | None:
-    folder = SHARED / name
-    if not folder.is_dir():
-        return None
-    want = folder / SHARED_MESHES[name]
-    if want.exists():
-        return want
-    found = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".obj", ".glb", ".gltf"))
-    return found[0] if found else None
-
-
 def load_gt(name: str) -> trimesh.Trimesh | None:
-    """A data_gen shape or a shared textured mesh (None when missing)."""
-    if name in SHAPES:
-        return make_shape(name)
-    path = _find_shared(name)
-    return None if path is None else read_mesh(path)
+    """A data_gen shape or a shared textured mesh (None when the shared file is missing)."""
+    try:
+        return bench_load_gt(name)
+    except ValueError:
+        return None
 
 
 def paint_mesh(gt: trimesh.Trimesh, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
