@@ -78,6 +78,11 @@ class Prior2DConfig:
         residual: the network predicts an offset map added to the current
             mesh's own position map (False: positions directly, as the paper).
         output_scale: factor on the network output in the residual mode.
+        max_move: vertices the 2D step would move farther than this many mean
+            edge lengths keep their position and are left to the 3D cleanup
+            (None: no limit, as the paper). Guards against the few spikes a
+            sparse XYZ map can leave (measured: 1k points, see docs/RESULTS.md).
+            Applies when ``subdivide`` is 0.
     """
 
     resolution: int = 256
@@ -95,6 +100,7 @@ class Prior2DConfig:
     subdivide: int = 0
     residual: bool = True
     output_scale: float = 0.1
+    max_move: float | None = None
 
 
 @dataclass(frozen=True)

@@ -53,6 +53,7 @@ class Refine2DResult:
         history: DIP loss per step.
         snapshots: DIP step -> (3, H, W) map.
         seconds: wall time.
+        n_kept: vertices left in place by ``Prior2DConfig.max_move``.
     """
 
     vertices: np.ndarray
@@ -64,6 +65,7 @@ class Refine2DResult:
     history: list[float] = field(default_factory=list)
     snapshots: dict[int, torch.Tensor] = field(default_factory=dict)
     seconds: float = 0.0
+    n_kept: int = 0
 
 
 def sparse_xyz_map(
@@ -135,9 +137,11 @@ def refine_2d(
     if cfg.subdivide > 0:
         v, f = map_to_subdivided_mesh(dense, atlas, vertices, faces, cfg.subdivide)
         v, f = decimate(v, f, len(faces))
+        n_kept = 0
     else:
         v = map_to_vertices(dense, atlas, len(vertices)).numpy().astype(np.float64)
         f = np.asarray(faces)
+        v, n_kept = limit_moves(vertices, faces, v, cfg.max_move)
     return Refine2DResult(
         vertices=v,
         faces=f,
@@ -148,7 +152,42 @@ def refine_2d(
         history=dip.history,
         snapshots={k: t.detach().cpu() for k, t in dip.snapshots.items()},
         seconds=time.perf_counter() - t0,
+        n_kept=n_kept,
     )
+
+
+def limit_moves(
+    vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, max_move: float | None
+) -> tuple[np.ndarray, int]:
+    """Undo the moves longer than ``max_move`` mean edge lengths.
+
+    Args:
+        vertices: (V, 3) positions before the 2D step.
+        faces: (F, 3) faces (for the mean edge length).
+        moved: (V, 3) positions after it.
+        max_move: the limit in mean edge lengths (None: no limit).
+
+    Returns:
+        (V, 3) positions, the far movers reset to ``vertices``, and how many were reset.
+
+    Raises:
+        ValueError: for a non-positive ``max_move`` or mismatched shapes.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    moved = np.asarray(moved, dtype=np.float64)
+    if max_move is None:
+        return moved, 0
+    if max_move <= 0:
+        raise ValueError(f"max_move must be > 0 (mean edge lengths) or None, got {max_move}")
+    if moved.shape != vertices.shape:
+        raise ValueError(f"moved must have the shape of vertices {vertices.shape}, got {moved.shape}")
+    faces = np.asarray(faces)
+    edges = vertices[faces] - vertices[np.roll(faces, -1, axis=1)]  # (F, 3, 3)
+    limit = max_move * float(np.linalg.norm(edges, axis=2).mean())
+    far = np.linalg.norm(moved - vertices, axis=1) > limit
+    out = moved.copy()
+    out[far] = vertices[far]
+    return out, int(far.sum())
 
 
 @dataclass
@@ -201,6 +240,7 @@ def hybrid_iteration(
         after_2d = (vertices.copy(), faces.copy())
         record["dip_losses"] = ref.history
         record["seconds_2d"] = ref.seconds
+        record["moves_undone"] = ref.n_kept
     t0 = time.perf_counter()
     clean = fit_stage(
         vertices, faces, points, preset.prior2d.cleanup_steps, preset.prior3d,
