@@ -78,11 +78,12 @@ class Prior2DConfig:
         residual: the network predicts an offset map added to the current
             mesh's own position map (False: positions directly, as the paper).
         output_scale: factor on the network output in the residual mode.
-        max_move: vertices the 2D step would move farther than this many mean
-            edge lengths keep their position and are left to the 3D cleanup
-            (None: no limit, as the paper). Guards against the few spikes a
-            sparse XYZ map can leave (measured: 1k points, see docs/RESULTS.md).
-            Applies when ``subdivide`` is 0.
+        max_move: when reading the dense map back, atlas copies of a vertex
+            whose reading lies farther than this many mean edge lengths from the
+            vertex are ignored, and a vertex with none left keeps its position
+            for the 3D cleanup (None: no limit, as the paper). Guards against the
+            few seam copies a sparse XYZ map reads far off the surface. Applies
+            when ``subdivide`` is 0.
     """
 
     resolution: int = 256

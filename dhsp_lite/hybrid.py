@@ -36,6 +36,7 @@ from dhsp_lite.uvmap import (
     mesh_to_map,
     points_uv,
     project_points,
+    sample_map,
 )
 
 
@@ -139,9 +140,8 @@ def refine_2d(
         v, f = decimate(v, f, len(faces))
         n_kept = 0
     else:
-        v = map_to_vertices(dense, atlas, len(vertices)).numpy().astype(np.float64)
+        v, n_kept = map_to_vertices_limited(dense, atlas, vertices, faces, cfg.max_move)
         f = np.asarray(faces)
-        v, n_kept = limit_moves(vertices, faces, v, cfg.max_move)
     return Refine2DResult(
         vertices=v,
         faces=f,
@@ -156,38 +156,50 @@ def refine_2d(
     )
 
 
-def limit_moves(
-    vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, max_move: float | None
+def map_to_vertices_limited(
+    image: torch.Tensor, atlas: Atlas, vertices: np.ndarray, faces: np.ndarray, max_move: float | None
 ) -> tuple[np.ndarray, int]:
-    """Undo the moves longer than ``max_move`` mean edge lengths.
+    """Read the dense map at every atlas vertex, ignoring the copies that jump too far.
+
+    Like :func:`dhsp_lite.uvmap.map_to_vertices` (seam copies averaged), but an
+    atlas copy whose reading lies farther than ``max_move`` mean edge lengths
+    from the vertex's current position is left out of the mean, and a vertex
+    with no copy left keeps its position (the 3D cleanup handles it). On a
+    sparse map a few seam copies, mostly on charts of one or two triangles, read
+    values far off the surface; one such copy in the mean is enough to spike
+    the vertex.
 
     Args:
-        vertices: (V, 3) positions before the 2D step.
+        image: (3, H, W) dense XYZ map.
+        atlas: the atlas of the mesh.
+        vertices: (V, 3) current positions.
         faces: (F, 3) faces (for the mean edge length).
-        moved: (V, 3) positions after it.
-        max_move: the limit in mean edge lengths (None: no limit).
+        max_move: the limit in mean edge lengths (None: plain ``map_to_vertices``).
 
     Returns:
-        (V, 3) positions, the far movers reset to ``vertices``, and how many were reset.
+        (V, 3) new positions and the number of vertices left in place.
 
     Raises:
-        ValueError: for a non-positive ``max_move`` or mismatched shapes.
+        ValueError: for a non-positive ``max_move``.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
-    moved = np.asarray(moved, dtype=np.float64)
     if max_move is None:
-        return moved, 0
+        return map_to_vertices(image, atlas, len(vertices)).numpy().astype(np.float64), 0
     if max_move <= 0:
         raise ValueError(f"max_move must be > 0 (mean edge lengths) or None, got {max_move}")
-    if moved.shape != vertices.shape:
-        raise ValueError(f"moved must have the shape of vertices {vertices.shape}, got {moved.shape}")
     faces = np.asarray(faces)
     edges = vertices[faces] - vertices[np.roll(faces, -1, axis=1)]  # (F, 3, 3)
     limit = max_move * float(np.linalg.norm(edges, axis=2).mean())
-    far = np.linalg.norm(moved - vertices, axis=1) > limit
-    out = moved.copy()
-    out[far] = vertices[far]
-    return out, int(far.sum())
+    uv = torch.as_tensor(atlas.uv, dtype=image.dtype, device=image.device)
+    reads = sample_map(image, uv).detach().cpu().numpy().astype(np.float64)  # (Va, 3)
+    ok = np.linalg.norm(reads - vertices[atlas.vmapping], axis=1) <= limit
+    total = np.zeros_like(vertices)
+    np.add.at(total, atlas.vmapping[ok], reads[ok])
+    count = np.bincount(atlas.vmapping[ok], minlength=len(vertices)).astype(np.float64)
+    out = vertices.copy()
+    has = count > 0
+    out[has] = total[has] / count[has, None]
+    return out, int((~has).sum())
 
 
 @dataclass

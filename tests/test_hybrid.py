@@ -1,4 +1,4 @@
-"""Tests of dhsp_lite.hybrid: the limit on how far the 2D step may move a vertex."""
+"""Tests of dhsp_lite.hybrid: reading the dense map back with a limit on how far a copy may jump."""
 
 from __future__ import annotations
 
@@ -6,59 +6,76 @@ import dataclasses
 
 import numpy as np
 import pytest
+import torch
 import trimesh
 
 from dhsp_lite.config import load_preset
-from dhsp_lite.hybrid import limit_moves, refine_2d
+from dhsp_lite.hybrid import map_to_vertices_limited, refine_2d
+from dhsp_lite.uvmap import _uv_to_pixel, make_atlas, map_to_vertices, mesh_to_map
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-def _sphere() -> trimesh.Trimesh:
-    return trimesh.creation.icosphere(subdivisions=2, radius=0.4)
+def _sphere() -> tuple[np.ndarray, np.ndarray, float]:
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.4)
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces), float(mesh.edges_unique_length.mean())
 
 
-def test_limit_moves_resets_only_the_far_movers() -> None:
-    mesh = _sphere()
+def _own_map(v: np.ndarray, f: np.ndarray):
+    atlas = make_atlas(v, f, 256, 4)
+    image = torch.as_tensor(mesh_to_map(v, atlas), dtype=torch.float32).permute(2, 0, 1).contiguous()
+    return atlas, image
+
+
+def test_limited_read_drops_the_copy_that_jumps() -> None:
+    v, f, edge = _sphere()
+    atlas, image = _own_map(v, f)
+    # the mesh's own map reads back to the mesh, with or without the limit
+    for limit in (None, 1.0):
+        out, kept = map_to_vertices_limited(image, atlas, v, f, limit)
+        assert kept == 0
+        assert np.abs(out - v).max() < 1e-3
+    # corrupt the pixels under one copy of a seam vertex: the plain mean spikes, the limited read does not
+    copies = np.bincount(atlas.vmapping, minlength=len(v))
+    target = int(np.flatnonzero(copies >= 2)[0])
+    copy = int(np.flatnonzero(atlas.vmapping == target)[0])
+    x, y = np.round(_uv_to_pixel(atlas.uv[copy : copy + 1], atlas.resolution)[0]).astype(int)
+    bad = image.clone()
+    bad[:, max(y - 1, 0) : y + 2, max(x - 1, 0) : x + 2] += 5.0
+    plain = map_to_vertices(bad, atlas, len(v)).numpy()
+    assert np.linalg.norm(plain[target] - v[target]) > 1.0
+    out, kept = map_to_vertices_limited(bad, atlas, v, f, 1.0)
+    assert np.linalg.norm(out - v, axis=1).max() <= edge + 1e-6
+    assert np.linalg.norm(out[target] - v[target]) < 1e-3
+    # a vertex all of whose copies jump keeps its position and is counted
+    out, kept = map_to_vertices_limited(image + 5.0, atlas, v, f, 1.0)
+    assert kept == len(v) and np.array_equal(out, v)
+
+
+def test_limited_read_rejects_a_bad_limit() -> None:
+    v, f, _ = _sphere()
+    atlas, image = _own_map(v, f)
+    with pytest.raises(ValueError, match="max_move"):
+        map_to_vertices_limited(image, atlas, v, f, 0.0)
+
+
+def test_refine_2d_max_move_bounds_every_move() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.4)
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     edge = float(mesh.edges_unique_length.mean())
-    moved = v.copy()
-    moved[0] += [0.5 * edge, 0, 0]  # within 1 edge length: kept
-    moved[1] += [0, 3.0 * edge, 0]  # beyond: reset
-    moved[2] -= [0, 0, 1.5 * edge]  # beyond: reset
-    out, n = limit_moves(v, f, moved, max_move=1.0)
-    assert n == 2
-    np.testing.assert_allclose(out[0], moved[0])
-    np.testing.assert_allclose(out[1:3], v[1:3])
-    np.testing.assert_allclose(out[3:], v[3:])
-    same, n0 = limit_moves(v, f, moved, max_move=None)
-    assert n0 == 0 and np.array_equal(same, moved)
-
-
-def test_limit_moves_rejects_bad_input() -> None:
-    mesh = _sphere()
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    with pytest.raises(ValueError, match="max_move"):
-        limit_moves(v, f, v, max_move=0.0)
-    with pytest.raises(ValueError, match="shape"):
-        limit_moves(v, f, v[:-1], max_move=1.0)
-
-
-def test_refine_2d_max_move_keeps_vertices_and_counts_them() -> None:
-    mesh = _sphere()
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     rng = np.random.default_rng(0)
     points = mesh.sample(800, seed=0) * 1.05 + 0.002 * rng.standard_normal((800, 3))
     cfg = load_preset("ci").prior2d
     free = refine_2d(v, f, points, cfg, seed=0, progress=False)
     moves = np.linalg.norm(free.vertices - v, axis=1)
     assert free.n_kept == 0 and moves.max() > 0
-    edge = float(mesh.edges_unique_length.mean())
-    # a limit just below the largest move resets at least that vertex, and nothing else moves farther
-    limit = 0.99 * moves.max() / edge
+    limit = 0.9 * moves.max() / edge
     guarded = refine_2d(v, f, points, dataclasses.replace(cfg, max_move=limit), seed=0, progress=False)
     g_moves = np.linalg.norm(guarded.vertices - v, axis=1)
-    assert guarded.n_kept == int((moves > limit * edge).sum()) >= 1
     assert g_moves.max() <= limit * edge + 1e-9
-    kept = moves <= limit * edge
-    np.testing.assert_allclose(guarded.vertices[kept], free.vertices[kept], atol=1e-6)
+    assert not np.allclose(guarded.vertices, free.vertices)
+    # a vertex with one atlas copy that moved less than the limit moves exactly as without it
+    one_copy = np.bincount(guarded.atlas.vmapping, minlength=len(v)) == 1
+    same = one_copy & (moves <= limit * edge)
+    assert same.sum() > len(v) // 4
+    np.testing.assert_allclose(guarded.vertices[same], free.vertices[same], atol=1e-6)
