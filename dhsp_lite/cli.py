@@ -13,6 +13,7 @@ import sys
 import tempfile
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 from dhsp_lite.config import INIT_KINDS, PRESET_NAMES, load_preset, with_init
@@ -28,6 +29,10 @@ def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> 
     p.add_argument("--init", choices=INIT_KINDS, default="hull",
                    help="3D prior start mesh: hull (the paper's convex hull, default) or wrap (an alpha wrap "
                         "that keeps holes and cavities: torus-like or cup-like objects)")
+    p.add_argument("--max-move", type=float, default=None, metavar="N",
+                   help="2D step: ignore the seam copies of a vertex whose map reading jumps more than N mean "
+                        "edge lengths (1 helps sparse scans, see docs/HYBRID_VARIANTS.md; default: off, as "
+                        "the paper)")
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")
@@ -76,8 +81,14 @@ def _settings(args: argparse.Namespace):
             raise InputError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
 
+    preset = with_init(load_preset(args.preset), args.init)
+    max_move = getattr(args, "max_move", None)
+    if max_move is not None:
+        if not max_move > 0:
+            raise InputError(f"--max-move must be > 0 (mean edge lengths), got {max_move}")
+        preset = replace(preset, prior2d=replace(preset.prior2d, max_move=max_move))
     return RunSettings(
-        preset=with_init(load_preset(args.preset), args.init),
+        preset=preset,
         device=args.device,
         seed=args.seed,
         prior2d=not args.no_prior2d,

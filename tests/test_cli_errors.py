@@ -68,3 +68,16 @@ def test_init_option_reaches_the_preset() -> None:
     assert _settings(args).preset.prior3d.init == "hull"
     with pytest.raises(SystemExit):
         build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--init", "sphere"])
+
+
+def test_max_move_option_reaches_the_preset() -> None:
+    from dhsp_lite.cli import _settings, build_parser
+    from dhsp_lite.io import InputError
+
+    args = build_parser().parse_args(["demo", "--preset", "ci", "--max-move", "1.5"])
+    assert _settings(args).preset.prior2d.max_move == 1.5
+    args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "ci"])
+    assert _settings(args).preset.prior2d.max_move is None
+    args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--max-move", "0"])
+    with pytest.raises(InputError, match="max-move"):
+        _settings(args)
