@@ -113,6 +113,23 @@ def test_report_renders_tables_from_synthetic_jsonl(tmp_path):
     assert "hull: ValueError: boom" in text
 
 
+def test_report_keeps_thinly_measured_conditions_out_of_the_sweeps(tmp_path):
+    results = tmp_path / "results" / "quality.jsonl"
+    results.parent.mkdir()
+    rows = []
+    for shape, cond in [(s, c) for s in "abc" for c in ("clean", "noise1")] + [("a", "noise05")]:
+        for method in ("poisson", "3d_only", "hybrid"):
+            rows.append({"shape": shape, "condition": cond, "method": method, "preset": "default", "f1": 50.0,
+                         "f05": 25.0, "cd": 0.02, "nc": 0.9, "emd": 0.05, "seconds": 1.0,
+                         "date": "2026-01-01T00:00:00", "platform": "test", "cpu_count": 2, "torch": "x"})
+    results.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    text = write_report(results, tmp_path).read_text()
+    sweep = text.split("## Robustness to position noise")[1].split("\n## ")[0]
+    assert "Mean over 3 shapes: a, b, c." in sweep
+    assert "| noise05 |" not in sweep and "| method | clean | noise1 |" in sweep
+    assert "fewer than 3 shapes so far): noise05 (a)." in sweep
+
+
 def test_report_compares_hull_and_wrap_starts(tmp_path):
     results = tmp_path / "results" / "quality.jsonl"
     results.parent.mkdir()

@@ -50,6 +50,11 @@ class Results:
         return nanmean([self.get(s, condition, method, key) for s in shapes])
 
 
+#: A sweep condition joins the robustness / sparsity tables once it is measured on this many shapes
+#: (or on every shape measured clean, if fewer).
+MIN_SWEEP_SHAPES = 3
+
+
 def _scoring(rec: dict) -> str:
     sc = rec.get("scoring") or {"n_samples": 100_000, "emd_samples": 2000, "render_size": 256, "n_views": 16,
                                 "niqe_size": 384}
@@ -269,6 +274,10 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         ("Sparsity", SPARSITY_CONDITIONS, "sparsity.png", "n_points", "number of input points", True),
     ):
         present = [c for c in conds if c in conds_present]
+        # a condition measured on few shapes would shrink the whole table to those shapes: list it apart
+        floor = min(MIN_SWEEP_SHAPES, len(res.shapes("clean")))
+        thin = [c for c in present if c != "clean" and len(res.shapes(c)) < floor]
+        present = [c for c in present if c not in thin]
         if len(present) < 2:
             continue
         f_text, conds_used, methods, shapes = _sweep_table(res, present, "f1")
@@ -280,6 +289,10 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         lines += [f"## {title}", "", f"Mean over {len(shapes)} shapes: {', '.join(shapes)}.", "",
                   "F@1 %:", "", f_text, "Chamfer distance:", "", cd_text,
                   f"![{title}](results/{fname})", ""]
+        if thin:
+            lines += ["Not in this table (measured on fewer than "
+                      f"{MIN_SWEEP_SHAPES} shapes so far): "
+                      + ", ".join(f"{c} ({', '.join(res.shapes(c))})" for c in thin) + ".", ""]
         for c in conds_used:
             if c != "clean":
                 lines += [f"F@1 % per shape, {c}:", "", _per_shape(res, shapes, c, methods, "f1")]
