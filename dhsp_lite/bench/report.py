@@ -55,6 +55,15 @@ class Results:
 MIN_SWEEP_SHAPES = 3
 
 
+def _cpu_models(records: list[dict]) -> dict[str, int]:
+    """How many results each CPU model produced (older records, without the field: 'not recorded')."""
+    counts: dict[str, int] = {}
+    for r in records:
+        key = r.get("cpu_model", "not recorded")
+        counts[key] = counts.get(key, 0) + 1
+    return counts
+
+
 def _scoring(rec: dict) -> str:
     sc = rec.get("scoring") or {"n_samples": 100_000, "emd_samples": 2000, "render_size": 256, "n_views": 16,
                                 "niqe_size": 384}
@@ -231,6 +240,7 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         f"- **preset**: `{preset}`",
         f"- **machine**: {first.get('platform')}, {first.get('cpu_count')} CPUs ({first.get('processor')}), "
         f"torch {first.get('torch')}, Python {first.get('python')}; one torch thread per case",
+        "- **CPU models**: " + "; ".join(f"{m}: {n} results" for m, n in _cpu_models(res.records).items()),
         f"- **run**: {dates[0]} … {dates[-1]}; commands:",
         *[f"  - `{c}`" for c in commands],
         "- **wall s** is each method's own time on one core (the pipeline methods include their shared "
