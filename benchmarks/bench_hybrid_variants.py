@@ -27,7 +27,6 @@ import argparse
 import copy
 import dataclasses
 import datetime as _dt
-import platform
 import sys
 import time
 from pathlib import Path
@@ -37,7 +36,7 @@ import torch
 from tqdm.auto import tqdm
 
 from dhsp_lite.bench.cases import get_condition, load_gt, make_input
-from dhsp_lite.bench.quality import append_record, read_records
+from dhsp_lite.bench.quality import append_record, cpu_model, read_records
 from dhsp_lite.bench.tables import fmt, markdown_table, write_keeping_notes
 from dhsp_lite.config import Preset, load_preset, set_seed
 from dhsp_lite.hybrid import hybrid_iteration
@@ -177,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--cases must be shape/condition pairs, got {args.cases!r}")
         variants = [(v, *parse_variant(v, preset)) for v in args.variants.split(",")]
         done = {(r["shape"], r["condition"], r["variant"], r["preset"], r["seed"]) for r in read_records(RECORDS)}
-        machine = f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch thread(s)"
+        machine = f"{cpu_model()}, {torch.get_num_threads()} torch thread(s)"
         command = "python benchmarks/bench_hybrid_variants.py " + " ".join(argv if argv is not None else sys.argv[1:])
         for shape, condition in cases:
             todo = [v for v in variants if (shape, condition, v[0], preset.name, args.seed) not in done]
