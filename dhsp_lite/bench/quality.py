@@ -123,7 +123,21 @@ def machine_info() -> dict:
         "cpu_count": os.cpu_count(),
         "torch": torch.__version__,
         "python": platform.python_version(),
+        "libraries": library_versions(),
     }
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of the numeric libraries a result depends on (results differ across them)."""
+    from importlib import metadata
+
+    out = {}
+    for name in ("numpy", "scipy", "trimesh", "pymeshlab", "point-cloud-utils", "xatlas", "embreex"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "missing"
+    return out
 
 
 # ----------------------------------------------------------------------------- results file
