@@ -139,9 +139,9 @@ def report(records: list[dict]) -> str:
         )
         undone = sum(i.get("moves_undone", 0) for i in its)
         spike = max((i.get("max_move", 0.0) for i in its), default=0.0)
-        rows.append([r["shape"], r["condition"], r["variant"], r["f1_start"], per_iter, r["f1"], r["cd"],
+        rows.append([r["shape"], r["condition"], r["variant"], r["seed"], r["f1_start"], per_iter, r["f1"], r["cd"],
                      spike if any("max_move" in i for i in its) else None, undone, r["seconds"]])
-    header = ["shape", "condition", "variant", "F@1 start", "F@1 per iteration (after 2D / after cleanup)",
+    header = ["shape", "condition", "variant", "seed", "F@1 start", "F@1 per iteration (after 2D / after cleanup)",
               "F@1 end", "CD end", "largest 2D move", "vertices kept", "s"]
     first = records[0] if records else {}
     return "\n".join([
@@ -153,8 +153,8 @@ def report(records: list[dict]) -> str:
         "3D ↔ 2D iterations; `3d` is the 3D-only ablation (cleanups only), `base` the preset unchanged. "
         "F@1 % and Chamfer after the 2D step / after the 3D cleanup of each iteration. `largest 2D move` is "
         "the longest vertex move of any 2D step (unit frame: the input's longest side is 1); `vertices kept` "
-        "counts the vertices `max_move` left in place, over all iterations. One seed.", "",
-        markdown_table(header, rows, 3), "",
+        "counts the vertices `max_move` left in place (no copy within the limit), over all iterations.", "",
+        markdown_table(header, rows, 4), "",
     ])
 
 
