@@ -35,13 +35,9 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "BENCH_PRIOR3D.md"
 
 
 def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+    from dhsp_lite.bench.quality import cpu_model  # imported here: the timed child processes skip it
+
+    return cpu_model()
 
 
 def run_one(
