@@ -117,8 +117,10 @@ def test_report_keeps_thinly_measured_conditions_out_of_the_sweeps(tmp_path):
     results = tmp_path / "results" / "quality.jsonl"
     results.parent.mkdir()
     rows = []
-    for shape, cond in [(s, c) for s in "abc" for c in ("clean", "noise1")] + [("a", "noise05")]:
-        for method in ("poisson", "3d_only", "hybrid"):
+    cases = [(s, c) for s in "abc" for c in ("clean", "noise1")] + [("a", "noise05")]
+    for shape, cond in cases + [("b", "noise05"), ("c", "noise05")]:
+        # b and c at noise05 are partial (peers only, a case still running): they do not count
+        for method in ("poisson", "3d_only", "hybrid") if (shape, cond) in cases else ("poisson",):
             rows.append({"shape": shape, "condition": cond, "method": method, "preset": "default", "f1": 50.0,
                          "f05": 25.0, "cd": 0.02, "nc": 0.9, "emd": 0.05, "seconds": 1.0,
                          "date": "2026-01-01T00:00:00", "platform": "test", "cpu_count": 2, "torch": "x"})

@@ -286,7 +286,10 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         present = [c for c in conds if c in conds_present]
         # a condition measured on few shapes would shrink the whole table to those shapes: list it apart
         floor = min(MIN_SWEEP_SHAPES, len(res.shapes("clean")))
-        thin = [c for c in present if c != "clean" and len(res.shapes(c)) < floor]
+        def complete(c: str) -> list[str]:
+            return res.common_shapes([c], res.methods([c], GEOMETRY_METHODS))
+
+        thin = [c for c in present if c != "clean" and len(complete(c)) < floor]
         present = [c for c in present if c not in thin]
         if len(present) < 2:
             continue
@@ -302,7 +305,7 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         if thin:
             lines += ["Not in this table (measured on fewer than "
                       f"{MIN_SWEEP_SHAPES} shapes so far): "
-                      + ", ".join(f"{c} ({', '.join(res.shapes(c))})" for c in thin) + ".", ""]
+                      + ", ".join(f"{c} ({', '.join(complete(c)) or 'none complete'})" for c in thin) + ".", ""]
         for c in conds_used:
             if c != "clean":
                 lines += [f"F@1 % per shape, {c}:", "", _per_shape(res, shapes, c, methods, "f1")]
