@@ -286,8 +286,10 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         present = [c for c in conds if c in conds_present]
         # a condition measured on few shapes would shrink the whole table to those shapes: list it apart
         floor = min(MIN_SWEEP_SHAPES, len(res.shapes("clean")))
-        def complete(c: str) -> list[str]:
-            return res.common_shapes([c], res.methods([c], GEOMETRY_METHODS))
+        sweep_methods = res.methods(present, GEOMETRY_METHODS)
+
+        def complete(c: str, methods: list[str] = sweep_methods) -> list[str]:
+            return res.common_shapes([c], methods)
 
         thin = [c for c in present if c != "clean" and len(complete(c)) < floor]
         present = [c for c in present if c not in thin]
