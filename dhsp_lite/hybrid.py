@@ -37,6 +37,7 @@ from dhsp_lite.uvmap import (
     points_uv,
     project_points,
     sample_map,
+    seam_mean,
 )
 
 
@@ -191,15 +192,12 @@ def map_to_vertices_limited(
     edges = vertices[faces] - vertices[np.roll(faces, -1, axis=1)]  # (F, 3, 3)
     limit = max_move * float(np.linalg.norm(edges, axis=2).mean())
     uv = torch.as_tensor(atlas.uv, dtype=image.dtype, device=image.device)
-    reads = sample_map(image, uv).detach().cpu().numpy().astype(np.float64)  # (Va, 3)
-    ok = np.linalg.norm(reads - vertices[atlas.vmapping], axis=1) <= limit
-    total = np.zeros_like(vertices)
-    np.add.at(total, atlas.vmapping[ok], reads[ok])
-    count = np.bincount(atlas.vmapping[ok], minlength=len(vertices)).astype(np.float64)
-    out = vertices.copy()
+    reads = sample_map(image, uv).detach().cpu().double()  # (Va, 3)
+    current = torch.from_numpy(vertices)
+    ok = torch.linalg.vector_norm(reads - current[atlas.vmapping], dim=1) <= limit
+    mean, count = seam_mean(reads, atlas.vmapping, len(vertices), keep=ok)
     has = count > 0
-    out[has] = total[has] / count[has, None]
-    return out, int((~has).sum())
+    return torch.where(has[:, None], mean, current).numpy(), int((~has).sum())
 
 
 @dataclass

@@ -49,6 +49,7 @@ __all__ = [
     "rasterize_sparse",
     "resolution_for",
     "sample_map",
+    "seam_mean",
     "subdivide_with_atlas",
 ]
 
@@ -499,6 +500,30 @@ def sample_map(image: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     return out[0, :, 0, :].transpose(0, 1)
 
 
+def seam_mean(
+    values: torch.Tensor, vmapping: np.ndarray, n_vertices: int, keep: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Average per-atlas-vertex values over the copies of each mesh vertex.
+
+    Args:
+        values: (Va, C) one value per atlas vertex.
+        vmapping: (Va,) mesh-vertex index of every atlas vertex (``Atlas.vmapping``).
+        n_vertices: number of mesh vertices V.
+        keep: optional (Va,) bool, the copies to average (default: all).
+
+    Returns:
+        (V, C) means (zeros for vertices without a kept copy) and (V,) the number of copies averaged.
+    """
+    idx = torch.as_tensor(vmapping, dtype=torch.long, device=values.device)
+    if keep is not None:
+        idx, values = idx[keep], values[keep]
+    out = torch.zeros(n_vertices, values.shape[1], dtype=values.dtype, device=values.device)
+    out.index_add_(0, idx, values)
+    cnt = torch.zeros(n_vertices, dtype=values.dtype, device=values.device)
+    cnt.index_add_(0, idx, torch.ones_like(idx, dtype=values.dtype))
+    return out / cnt.clamp_min(1.0).unsqueeze(1), cnt
+
+
 def map_to_vertices(image: torch.Tensor, atlas: Atlas, n_vertices: int) -> torch.Tensor:
     """Read a dense map at every atlas vertex and average the seam copies.
 
@@ -511,13 +536,7 @@ def map_to_vertices(image: torch.Tensor, atlas: Atlas, n_vertices: int) -> torch
         (V, C) per-vertex values (zeros for vertices without an atlas copy).
     """
     uv = torch.as_tensor(atlas.uv, dtype=image.dtype, device=image.device)
-    vals = sample_map(image, uv)
-    idx = torch.as_tensor(atlas.vmapping, dtype=torch.long, device=image.device)
-    out = torch.zeros(n_vertices, vals.shape[1], dtype=vals.dtype, device=vals.device)
-    out.index_add_(0, idx, vals)
-    cnt = torch.zeros(n_vertices, dtype=vals.dtype, device=vals.device)
-    cnt.index_add_(0, idx, torch.ones_like(idx, dtype=vals.dtype))
-    return out / cnt.clamp_min(1.0).unsqueeze(1)
+    return seam_mean(sample_map(image, uv), atlas.vmapping, n_vertices)[0]
 
 
 def mesh_to_map(vertices: np.ndarray, atlas: Atlas, fill: str = "extrapolate") -> np.ndarray:
