@@ -41,7 +41,7 @@ from dhsp_lite.bench.tables import fmt, markdown_table, write_keeping_notes
 from dhsp_lite.config import Preset, load_preset, set_seed
 from dhsp_lite.hybrid import hybrid_iteration
 from dhsp_lite.metrics import geometry_metrics
-from dhsp_lite.pipeline import RunSettings, State, build_stages, prepare_input, result_mesh
+from dhsp_lite.pipeline import RunSettings, State, prepare_input, result_mesh, run_stages
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "docs" / "results" / "hybrid_variants.jsonl"
@@ -87,17 +87,11 @@ def stage0(shape: str, condition: str, preset: Preset, seed: int, cache: Path) -
     if path.exists():
         state = State.load(path)
         return state, norm, float(state.log[0]["seconds"])
-    state = State(points=points, colors=None)
-    _, run = build_stages(RunSettings(preset=preset, device="cpu", seed=seed, texture=False), progress=False)[0]
-    stage_seed = seed * 1000
-    set_seed(stage_seed)
-    t0 = time.perf_counter()
-    record = run(state, stage_seed)
-    seconds = time.perf_counter() - t0
-    state.log.append({"stage": "prior3d", "seconds": seconds, **record})
+    settings = RunSettings(preset=preset, device="cpu", seed=seed, texture=False)
+    state = run_stages(State(points=points, colors=None), settings, until=1, progress=False)
     cache.mkdir(parents=True, exist_ok=True)
     state.save(path)
-    return state, norm, seconds
+    return state, norm, float(state.log[0]["seconds"])
 
 
 def run_variant(state: State, norm, gt, preset: Preset, prior2d: bool, seed: int) -> dict:

@@ -211,6 +211,7 @@ def run_stages(
     ckpt_dir: Path | None = None,
     first: int = 0,
     progress: bool = True,
+    until: int | None = None,
 ) -> State:
     """Run the stages of ``settings`` on ``state`` from stage ``first`` on.
 
@@ -220,13 +221,15 @@ def run_stages(
         ckpt_dir: where to save each finished stage (None: keep nothing).
         first: index of the first stage to run.
         progress: show progress bars.
+        until: index of the first stage not to run (None: run to the end).
 
     Returns:
         The final state (the same object, updated).
     """
     stages = build_stages(settings, progress=progress)
-    overall = tqdm(total=len(stages), initial=first, desc="dhsp-lite", disable=not progress, unit="stage")
-    for index in range(first, len(stages)):
+    stop = len(stages) if until is None else min(until, len(stages))
+    overall = tqdm(total=stop, initial=first, desc="dhsp-lite", disable=not progress, unit="stage")
+    for index in range(first, stop):
         name, run = stages[index]
         overall.set_postfix_str(name)
         stage_seed = settings.seed * 1000 + index

@@ -203,20 +203,14 @@ def _scores(
 
 def _pipeline_states(pc: PointCloud, preset: Preset, seed: int, want_3d: bool, want_hybrid: bool, progress: bool):
     """Stage 0 once, then the 3D-only and the hybrid branches from copies of its state."""
-    from dhsp_lite.pipeline import RunSettings, State, build_stages, prepare_input, run_stages
+    from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_stages
 
     textured = pc.colors is not None
     hyb = RunSettings(preset=preset, device="cpu", seed=seed, prior2d=True, texture=textured)
     only = RunSettings(preset=preset, device="cpu", seed=seed, prior2d=False, texture=False)
     set_seed(seed)
     points, colors, norm = prepare_input(pc, preset.n_points, seed)
-    state = State(points=points, colors=colors)
-    name, stage0 = build_stages(hyb, progress=progress)[0]
-    stage_seed = seed * 1000
-    set_seed(stage_seed)
-    t0 = time.perf_counter()
-    record = stage0(state, stage_seed)
-    state.log.append({"stage": name, "seconds": time.perf_counter() - t0, **record})
+    state = run_stages(State(points=points, colors=colors), hyb, until=1, progress=progress)
     out = {"norm": norm, "prior3d_seconds": state.log[0]["seconds"]}
     if want_3d:
         out["3d_only"] = run_stages(copy.deepcopy(state), only, first=1, progress=progress)
