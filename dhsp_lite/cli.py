@@ -82,11 +82,10 @@ def _settings(args: argparse.Namespace):
         torch.set_num_threads(args.threads)
 
     preset = with_init(load_preset(args.preset), args.init)
-    max_move = getattr(args, "max_move", None)
-    if max_move is not None:
-        if not max_move > 0:
-            raise InputError(f"--max-move must be > 0 (mean edge lengths), got {max_move}")
-        preset = replace(preset, prior2d=replace(preset.prior2d, max_move=max_move))
+    if args.max_move is not None:
+        if not args.max_move > 0:
+            raise InputError(f"--max-move must be > 0 (mean edge lengths), got {args.max_move}")
+        preset = replace(preset, prior2d=replace(preset.prior2d, max_move=args.max_move))
     return RunSettings(
         preset=preset,
         device=args.device,

@@ -55,13 +55,9 @@ class Results:
 MIN_SWEEP_SHAPES = 3
 
 
-def _cpu_models(records: list[dict]) -> dict[str, int]:
+def _cpu_models(records: list[dict]) -> Counter:
     """How many results each CPU model produced (older records, without the field: 'not recorded')."""
-    counts: dict[str, int] = {}
-    for r in records:
-        key = r.get("cpu_model", "not recorded")
-        counts[key] = counts.get(key, 0) + 1
-    return counts
+    return Counter(r.get("cpu_model", "not recorded") for r in records)
 
 
 def _scoring(rec: dict) -> str:
@@ -287,11 +283,8 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         # a condition measured on few shapes would shrink the whole table to those shapes: list it apart
         floor = min(MIN_SWEEP_SHAPES, len(res.shapes("clean")))
         sweep_methods = res.methods(present, GEOMETRY_METHODS)
-
-        def complete(c: str, methods: list[str] = sweep_methods) -> list[str]:
-            return res.common_shapes([c], methods)
-
-        thin = [c for c in present if c != "clean" and len(complete(c)) < floor]
+        complete = {c: res.common_shapes([c], sweep_methods) for c in present}
+        thin = [c for c in present if c != "clean" and len(complete[c]) < floor]
         present = [c for c in present if c not in thin]
         if len(present) < 2:
             continue
@@ -307,7 +300,7 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         if thin:
             lines += ["Not in this table (measured on fewer than "
                       f"{MIN_SWEEP_SHAPES} shapes so far): "
-                      + ", ".join(f"{c} ({', '.join(complete(c)) or 'none complete'})" for c in thin) + ".", ""]
+                      + ", ".join(f"{c} ({', '.join(complete[c]) or 'none complete'})" for c in thin) + ".", ""]
         for c in conds_used:
             if c != "clean":
                 lines += [f"F@1 % per shape, {c}:", "", _per_shape(res, shapes, c, methods, "f1")]
