@@ -15,7 +15,7 @@ from dhsp_lite.bench.report import write_report
 from dhsp_lite.bench.tables import NOTES_MARKER, Table, fmt, markdown_table, write_keeping_notes
 from dhsp_lite.config import load_preset
 
-METHODS = ("hull", "poisson", "3d_only", "p2m_s", "hybrid", "hybrid_vc")
+METHODS = ("hull", "poisson", "3d_only", "p2m_s", "hybrid", "hybrid_vc", "hybrid_mm1")
 TINY_SCORE = ScoreConfig(n_samples=50_000, emd_samples=100, render_size=32, n_views=2, niqe_size=None)
 
 
@@ -65,6 +65,11 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
     for m in ("hybrid", "hybrid_vc", "poisson"):
         assert 0.5 < by_method[m]["iou"] <= 1.0 and math.isfinite(by_method[m]["psnr"])
     assert "f1" not in by_method["hybrid_vc"]
+    # the max_move variant: geometry only, one undone-move count per hybrid iteration
+    mm = by_method["hybrid_mm1"]
+    assert 0.0 <= mm["f1"] <= 100.0 and mm["max_move"] == 1.0 and "psnr" not in mm
+    assert len(mm["moves_undone"]) == tiny_preset().prior2d.iterations
+    assert mm["prior3d_seconds"] == by_method["hybrid"]["prior3d_seconds"]  # one shared stage 0
 
 
 def test_resume_skips_finished_entries(bench_run):
@@ -79,6 +84,50 @@ def test_resume_skips_finished_entries(bench_run):
     assert run_quality(tiny_preset(), [("sphere", "pts1k")], METHODS, results=path, score=TINY_SCORE,
                        log=lambda m: None) == 1
     assert [r["method"] for r in read_records(path)].count("hull") == 1
+
+
+def test_resume_is_per_seed(tmp_path: Path) -> None:
+    path = tmp_path / "quality.jsonl"
+    rows = [{"shape": "a", "condition": "clean", "method": "hull", "preset": "tiny"},  # no seed field: seed 0
+            {"shape": "a", "condition": "clean", "method": "hybrid", "preset": "tiny", "seed": 1},
+            {"shape": "b", "condition": "clean", "method": "hull", "preset": "tiny", "seed": 1, "error": "x"}]
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert done_keys(path, "tiny", 0) == {("a", "clean", "hull")}
+    assert done_keys(path, "tiny", 1) == {("a", "clean", "hybrid")}
+    assert done_keys(path, "tiny") == {("a", "clean", "hull"), ("a", "clean", "hybrid")}
+
+
+def test_report_variant_section_and_seed_spread(tmp_path: Path) -> None:
+    results = tmp_path / "results" / "quality.jsonl"
+    results.parent.mkdir()
+    _synthetic(results)
+    base = [json.loads(line) for line in results.read_text().splitlines()[:-1]]
+    extra = []
+    for r in base:
+        if r["method"] == "hybrid" and r["condition"] in ("clean", "pts1k") and "error" not in r:
+            # the variant: +3 over the hybrid on shape a, -1 on shape b
+            extra.append({**r, "method": "hybrid_mm1", "f1": r["f1"] + (3.0 if r["shape"] == "a" else -1.0)})
+        if r["shape"] == "a" and r["condition"] == "clean" and r["method"] in ("3d_only", "hybrid"):
+            extra.append({**r, "seed": 1, "f1": r["f1"] - 4.0})  # a second seed, 4 points lower
+    with results.open("a") as fh:
+        fh.write("\n" + "".join(json.dumps(r) + "\n" for r in extra))
+    text = write_report(results, tmp_path).read_text()
+    main = text.split("## Main table")[1].split("\n## ")[0]
+    assert "max_move" not in main  # the variant stays out of the main table
+    row = next(line for line in main.splitlines() if line.startswith("| hybrid"))
+    assert row.split("|")[2].strip() == "75.00"  # seed 0 only: (85 + 65) / 2
+    section = text.split("## Variant: hybrid, max_move=1")[1].split("\n## ")[0]
+    clean = next(line for line in section.splitlines() if line.startswith("| clean |"))
+    cells = [c.strip() for c in clean.split("|")[1:-1]]
+    # 3D only (80 + 60) / 2 = 70, hybrid 75, variant (88 + 64) / 2 = 76; ahead of hybrid on a only
+    assert cells[1:5] == ["2", "70.00", "75.00", "76.00"] and cells[8:] == ["1/2", "2/2"]
+    assert "| noise1 |" not in section  # no variant there
+    spread = text.split("## Seed spread")[1].split("\n## ")[0]
+    hyb = next(line for line in spread.splitlines() if "| hybrid (dhsp-lite) |" in line)
+    cells = [c.strip() for c in hyb.split("|")[1:-1]]
+    assert cells[:5] == ["a", "clean", "hybrid (dhsp-lite)", "0, 1", "85.00 / 81.00"]
+    assert float(cells[5]) == pytest.approx(83.0) and float(cells[6]) == pytest.approx(math.sqrt(8.0), abs=0.01)
+    assert sum("| a | clean |" in line for line in spread.splitlines()) == 2  # 3D only and hybrid
 
 
 def _synthetic(path: Path) -> None:

@@ -18,7 +18,11 @@ Methods (keys of the results):
 - ``p2m_s``: ``3d_only`` + one HC-Laplacian pass; ``3d_taubin``: + Taubin (10 passes);
   ``3d_knn``: vertices moved to the mean of their 30 nearest input points;
 - ``hybrid``: the 3D prior + K hybrid iterations, textured by the DIP texture stage;
-- ``hybrid_vc``: the hybrid mesh coloured by the vertex-colour network (texture baseline).
+- ``hybrid_vc``: the hybrid mesh coloured by the vertex-colour network (texture baseline);
+- ``hybrid_mm1``: the hybrid with ``Prior2DConfig.max_move = 1`` (a seam copy of a vertex reading the
+  dense map more than one mean edge length away is left out), geometry only. A variant, not a peer:
+  it is kept out of the main tables (:data:`VARIANT_METHODS`) and compared with ``hybrid`` and
+  ``3d_only`` in a section of its own.
 
 Results are appended (under a file lock) to a JSON-lines file as soon as each method is scored;
 a rerun skips the (shape, condition, method) triples already there. A method that fails is
@@ -56,11 +60,16 @@ from dhsp_lite.pipeline import json_default
 #: Every method, in table order.
 METHODS: tuple[str, ...] = (
     "hull", "poisson", "apss", "rimls", "3d_only", "p2m_s", "3d_taubin", "3d_knn", "hybrid", "hybrid_vc",
+    "hybrid_mm1",
 )
+#: Variants of the hybrid, reported apart from the main tables.
+VARIANT_METHODS: tuple[str, ...] = ("hybrid_mm1",)
+#: ``max_move`` of the ``hybrid_mm1`` variant, in mean edge lengths.
+VARIANT_MAX_MOVE = 1.0
 #: Methods whose texture is scored (hybrid: DIP texture; hybrid_vc: vertex-colour network; poisson: vertex colours).
 TEXTURE_METHODS: tuple[str, ...] = ("hybrid", "hybrid_vc", "poisson")
 #: Methods scored on geometry (hybrid_vc has the hybrid's geometry).
-GEOMETRY_METHODS: tuple[str, ...] = tuple(m for m in METHODS if m != "hybrid_vc")
+GEOMETRY_METHODS: tuple[str, ...] = tuple(m for m in METHODS if m != "hybrid_vc" and m not in VARIANT_METHODS)
 #: Human-readable names for the tables.
 METHOD_LABELS: dict[str, str] = {
     "hull": "convex hull (start)",
@@ -73,6 +82,7 @@ METHOD_LABELS: dict[str, str] = {
     "3d_knn": "3D only + kNN mean",
     "hybrid": "hybrid (dhsp-lite)",
     "hybrid_vc": "hybrid mesh + vertex-colour net",
+    "hybrid_mm1": "hybrid, max_move=1",
 }
 DEFAULT_RESULTS = Path("docs/results/quality.jsonl")
 
@@ -173,15 +183,18 @@ def read_records(path: Path) -> list[dict]:
     return out
 
 
-def done_keys(path: Path, preset_name: str | None = None) -> set[tuple[str, str, str]]:
-    """(shape, condition, method) triples already in ``path`` (of ``preset_name`` when given).
+def done_keys(path: Path, preset_name: str | None = None, seed: int | None = None) -> set[tuple[str, str, str]]:
+    """(shape, condition, method) triples already in ``path`` (of ``preset_name`` and ``seed`` when given).
 
     A method that failed (its record holds ``error``) is not done: a resumed grid tries it again.
+    A record without a ``seed`` field counts as seed 0.
     """
     return {
         (r["shape"], r["condition"], r["method"])
         for r in read_records(path)
-        if "error" not in r and (preset_name is None or r.get("preset") == preset_name)
+        if "error" not in r
+        and (preset_name is None or r.get("preset") == preset_name)
+        and (seed is None or r.get("seed", 0) == seed)
     }
 
 
@@ -201,8 +214,8 @@ def _scores(
     return out
 
 
-def _pipeline_states(pc: PointCloud, preset: Preset, seed: int, want_3d: bool, want_hybrid: bool, progress: bool):
-    """Stage 0 once, then the 3D-only and the hybrid branches from copies of its state."""
+def _pipeline_states(pc: PointCloud, preset: Preset, seed: int, branches: Iterable[str], progress: bool):
+    """Stage 0 once, then each wanted branch (``3d_only``, ``hybrid``, ``hybrid_mm1``) from a copy of its state."""
     from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_stages
 
     textured = pc.colors is not None
@@ -212,10 +225,13 @@ def _pipeline_states(pc: PointCloud, preset: Preset, seed: int, want_3d: bool, w
     points, colors, norm = prepare_input(pc, preset.n_points, seed)
     state = run_stages(State(points=points, colors=colors), hyb, until=1, progress=progress)
     out = {"norm": norm, "prior3d_seconds": state.log[0]["seconds"]}
-    if want_3d:
-        out["3d_only"] = run_stages(copy.deepcopy(state), only, first=1, progress=progress)
-    if want_hybrid:
-        out["hybrid"] = run_stages(copy.deepcopy(state), hyb, first=1, progress=progress)
+    limited = RunSettings(
+        preset=dataclasses.replace(preset, prior2d=dataclasses.replace(preset.prior2d, max_move=VARIANT_MAX_MOVE)),
+        device="cpu", seed=seed, prior2d=True, texture=False,
+    )
+    for name, settings in (("3d_only", only), ("hybrid", hyb), ("hybrid_mm1", limited)):
+        if name in branches:
+            out[name] = run_stages(copy.deepcopy(state), settings, first=1, progress=progress)
     return out
 
 
@@ -352,11 +368,13 @@ def run_case(
     # --- the pipeline: 3D prior once, then 3D-only and hybrid branches
     want_3d = any(m in methods for m in ("3d_only", "p2m_s", "3d_taubin", "3d_knn"))
     want_h = any(m in methods for m in ("hybrid", "hybrid_vc"))
-    if not (want_3d or want_h):
+    want_mm = "hybrid_mm1" in methods
+    if not (want_3d or want_h or want_mm):
         return records
     from dhsp_lite.pipeline import result_mesh
 
-    branches = _pipeline_states(pc, preset, seed, want_3d, want_h, progress)
+    wanted = [name for name, want in (("3d_only", want_3d), ("hybrid", want_h), ("hybrid_mm1", want_mm)) if want]
+    branches = _pipeline_states(pc, preset, seed, wanted, progress)
     norm, t_prior = branches["norm"], branches["prior3d_seconds"]
     if want_3d:
         from dhsp_lite.smoothing import hc_laplacian, knn_mean, taubin
@@ -410,6 +428,16 @@ def run_case(
                 emit("hybrid_vc", secs, _scores(mesh, gt, score, False, True, seed), faces=len(state.faces),
                      texture_seconds=secs)
             run_safely("hybrid_vc", vertex_colors)
+    if want_mm:
+        def limited():
+            state = branches["hybrid_mm1"]
+            mesh = result_mesh(state, norm)
+            keep["hybrid_mm1"] = mesh
+            undone = [s.get("moves_undone", 0) for s in state.log if s["stage"].startswith("hybrid")]
+            emit("hybrid_mm1", t_prior + _stage_seconds(state, "hybrid"), _scores(mesh, gt, score, True, False, seed),
+                 faces=len(state.faces), prior3d_seconds=t_prior, max_move=VARIANT_MAX_MOVE,
+                 moves_undone=[int(u) for u in undone])
+        run_safely("hybrid_mm1", limited)
     return records
 
 
@@ -475,7 +503,7 @@ def run_quality(
     """
     methods = list(methods)
     results = Path(results)
-    skip = done_keys(results, preset.name)
+    skip = done_keys(results, preset.name, seed)
     todo = [(s, c) for s, c in cases if any((s, c, m) not in skip for m in methods)]
     log(f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run with {jobs} job(s)")
     extra = {"command": " ".join(["python -m dhsp_lite.bench", *sys.argv[1:]])}

@@ -1,7 +1,8 @@
 """``docs/RESULTS.md`` and the plots, from the JSON lines of the quality benchmark.
 
 Means are taken over the shapes that have every method of the table (so that a mean never
-mixes shape sets); the number of shapes is given with each table.
+mixes shape sets); the number of shapes is given with each table. The tables hold one seed (the
+most common one); cases run with more seeds get a table of their spread.
 """
 
 from __future__ import annotations
@@ -12,7 +13,14 @@ from collections import Counter
 from pathlib import Path
 
 from dhsp_lite.bench.cases import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS, get_condition
-from dhsp_lite.bench.quality import GEOMETRY_METHODS, METHOD_LABELS, TEXTURE_METHODS, read_records
+from dhsp_lite.bench.quality import (
+    GEOMETRY_METHODS,
+    METHOD_LABELS,
+    TEXTURE_METHODS,
+    VARIANT_MAX_MOVE,
+    VARIANT_METHODS,
+    read_records,
+)
 from dhsp_lite.bench.tables import fmt, markdown_table, nanmean, write_keeping_notes
 
 GEOMETRY_COLUMNS = (("f1", "F@1 % ↑"), ("f05", "F@0.5 % ↑"), ("cd", "CD ↓"), ("nc", "NC ↑"), ("emd", "EMD ↓"))
@@ -181,6 +189,62 @@ def _findings(res: Results, conditions) -> list[str]:
     return lines
 
 
+def _variant_section(res: Results, conditions) -> list[str]:
+    """The hybrid variants against ``hybrid`` and ``3d_only``, on the cases that have all three."""
+    lines = []
+    for variant in VARIANT_METHODS:
+        summary, per_shape = [], []
+        for c in conditions:
+            shapes = [s for s in res.shapes(c) if all((s, c, m) in res.by_key for m in ("3d_only", "hybrid", variant))]
+            if not shapes:
+                continue
+            f = {m: [res.get(s, c, m, "f1") for s in shapes] for m in ("3d_only", "hybrid", variant)}
+            beats = [sum(1 for a, b in zip(f[variant], f[m], strict=True) if a > b) for m in ("hybrid", "3d_only")]
+            summary.append([c, len(shapes), *[nanmean(f[m]) for m in ("3d_only", "hybrid", variant)],
+                            *[res.mean(shapes, c, m, "cd") for m in ("3d_only", "hybrid", variant)],
+                            f"{beats[0]}/{len(shapes)}", f"{beats[1]}/{len(shapes)}"])
+            per_shape += [[s, c, *[f[m][i] for m in ("3d_only", "hybrid", variant)]] for i, s in enumerate(shapes)]
+        if not summary:
+            continue
+        name = _label(variant)
+        lines += [f"## Variant: {name}", "",
+                  f"`{variant}` is the hybrid with `Prior2DConfig.max_move = {VARIANT_MAX_MOVE:g}` (`--max-move "
+                  f"{VARIANT_MAX_MOVE:g}`): reading the dense map back, an atlas copy of a vertex more than "
+                  f"{VARIANT_MAX_MOVE:g} mean edge length from it is left out of the seam mean (geometry only, "
+                  "same stage-0 state, seeds and budgets as `hybrid` and `3d_only`). Means over the shapes "
+                  "that have all three.", "",
+                  markdown_table(["condition", "shapes", "F@1 3D only", "F@1 hybrid", f"F@1 {variant}",
+                                  "CD 3D only", "CD hybrid", f"CD {variant}", "ahead of hybrid",
+                                  "ahead of 3D only"], summary),
+                  "F@1 % per case:", "",
+                  markdown_table(["shape", "condition", "3D only", "hybrid", variant], per_shape, 2)]
+    return lines
+
+
+def _seed_table(records: list[dict]) -> str | None:
+    """F@1 % per seed for every (shape, condition, method) measured with more than one seed."""
+    by: dict[tuple[str, str, str], dict[int, float]] = {}
+    for r in records:
+        if "error" in r or "skipped" in r or r.get("f1") is None:
+            continue
+        by.setdefault((r["shape"], r["condition"], r["method"]), {})[int(r.get("seed", 0))] = float(r["f1"])
+    rows = []
+    for (shape, cond, method), per_seed in by.items():
+        if len(per_seed) < 2 or method.startswith("poisson_k"):
+            continue
+        values = [per_seed[k] for k in sorted(per_seed)]
+        mean = sum(values) / len(values)
+        sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1))
+        rows.append([shape, cond, _label(method), ", ".join(str(k) for k in sorted(per_seed)),
+                     " / ".join(fmt(v) for v in values), mean, sd, min(values), max(values)])
+    if not rows:
+        return None
+    order = {m: i for i, m in enumerate(METHOD_LABELS.values())}
+    rows.sort(key=lambda r: (r[0], r[1], order.get(r[2], 99)))
+    return markdown_table(["shape", "condition", "method", "seeds", "F@1 % per seed", "mean", "sd", "min", "max"],
+                          rows, 5)
+
+
 def _init_table(base: Results, wrap: Results) -> str | None:
     """Hull start vs alpha-wrap start (records of ``<preset>+wrap``), on the cases both have."""
     rows = []
@@ -200,13 +264,15 @@ def _init_table(base: Results, wrap: Results) -> str | None:
     return markdown_table(header, rows, align_right_from=3)
 
 
-def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
+def write_report(results: Path, out: Path, preset: str | None = None, seed: int | None = None) -> Path:
     """Write ``out/RESULTS.md`` and the PNG plots under ``out/results/``.
 
     Args:
         results: the JSON-lines file of :func:`dhsp_lite.bench.quality.run_quality`.
         out: the docs folder.
         preset: only records of this preset (None: the most common one in the file).
+        seed: the seed of the tables (None: the most common one of the preset; a record without
+            a seed is seed 0). Every seed goes into the seed-spread table.
 
     Returns:
         The path of RESULTS.md.
@@ -217,9 +283,14 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
     all_records = read_records(results)
     if preset is None and all_records:
         preset = Counter(r.get("preset") for r in all_records).most_common(1)[0][0]
-    records = [r for r in all_records if r.get("preset") == preset]
-    if not records:
+    every_seed = [r for r in all_records if r.get("preset") == preset]
+    if not every_seed:
         raise ValueError(f"{results}: no results{f' of preset {preset!r}' if preset else ''} to report")
+    if seed is None:
+        seed = Counter(r.get("seed", 0) for r in every_seed).most_common(1)[0][0]
+    records = [r for r in every_seed if r.get("seed", 0) == seed]
+    if not records:
+        raise ValueError(f"{results}: no results of preset {preset!r} with seed {seed}")
     res = Results(records)
     out = Path(out)
     plots = out / "results"
@@ -233,7 +304,7 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         f"`{results}` ({len(res.records)} results, {len(res.errors)} failures). Scoring as in `EVALUATION.md` "
         f"(GT frame with longest side 1; {_scoring(first)}).",
         "",
-        f"- **preset**: `{preset}`",
+        f"- **preset**: `{preset}`; **seed** {seed} in every table but the seed spread",
         f"- **machine**: {first.get('platform')}, {first.get('cpu_count')} CPUs ({first.get('processor')}), "
         f"torch {first.get('torch')}, Python {first.get('python')}; one torch thread per case",
         "- **CPU models**: " + "; ".join(f"{m}: {n} results" for m, n in _cpu_models(res.records).items()),
@@ -304,7 +375,14 @@ def write_report(results: Path, out: Path, preset: str | None = None) -> Path:
         for c in conds_used:
             if c != "clean":
                 lines += [f"F@1 % per shape, {c}:", "", _per_shape(res, shapes, c, methods, "f1")]
-    wrap_records = [r for r in all_records if r.get("preset") == f"{preset}+wrap"]
+    lines += _variant_section(res, conds_present)
+    seeds = _seed_table(every_seed)
+    if seeds:
+        lines += ["## Seed spread", "",
+                  "Cases run with more than one seed (`--seed`): the seed changes the input sample and every "
+                  "network's start. A difference between two methods smaller than this spread is not evidence.",
+                  "", seeds]
+    wrap_records = [r for r in all_records if r.get("preset") == f"{preset}+wrap" and r.get("seed", 0) == seed]
     init_text = _init_table(res, Results(wrap_records)) if wrap_records else None
     if init_text:
         lines += ["## Start mesh: convex hull vs alpha wrap", "",
