@@ -176,19 +176,31 @@ def build_stages(settings: RunSettings, progress: bool = True) -> list[Stage]:
     return stages
 
 
-def _versions() -> dict:
-    import scipy
-    import xatlas  # noqa: F401
+#: The libraries a result depends on numerically (results differ across their versions).
+NUMERIC_LIBRARIES: tuple[str, ...] = ("numpy", "scipy", "trimesh", "pymeshlab", "point-cloud-utils", "xatlas", "embreex")
 
+
+def library_versions() -> dict[str, str]:
+    """Installed versions of :data:`NUMERIC_LIBRARIES` (``"missing"`` for one not installed)."""
+    from importlib import metadata
+
+    out = {}
+    for name in NUMERIC_LIBRARIES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "missing"
+    return out
+
+
+def _versions() -> dict:
     from dhsp_lite import __version__
 
     return {
         "dhsp_lite": __version__,
         "python": platform.python_version(),
         "torch": torch.__version__,
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "trimesh": trimesh.__version__,
+        **library_versions(),
         "machine": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
     }
 

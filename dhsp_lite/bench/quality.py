@@ -55,7 +55,7 @@ from dhsp_lite.bench.cases import get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, set_seed
 from dhsp_lite.io import PointCloud
 from dhsp_lite.metrics import geometry_metrics
-from dhsp_lite.pipeline import json_default
+from dhsp_lite.pipeline import json_default, library_versions
 
 #: Every method, in table order.
 METHODS: tuple[str, ...] = (
@@ -135,19 +135,6 @@ def machine_info() -> dict:
         "python": platform.python_version(),
         "libraries": library_versions(),
     }
-
-
-def library_versions() -> dict[str, str]:
-    """Versions of the numeric libraries a result depends on (results differ across them)."""
-    from importlib import metadata
-
-    out = {}
-    for name in ("numpy", "scipy", "trimesh", "pymeshlab", "point-cloud-utils", "xatlas", "embreex"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "missing"
-    return out
 
 
 # ----------------------------------------------------------------------------- results file
