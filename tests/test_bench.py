@@ -256,3 +256,26 @@ def test_failed_methods_are_retried_and_fixed_failures_not_reported(tmp_path: Pa
         fh.write("\n" + json.dumps({**rows[0], "method": "hull"}) + "\n")
     assert ("a", "clean", "hull") in done_keys(results)
     assert "## Failures" not in write_report(results, tmp_path).read_text()
+
+
+def test_report_compares_texture_with_and_without_colour_noise(tmp_path: Path) -> None:
+    results = tmp_path / "results" / "quality.jsonl"
+    results.parent.mkdir()
+    rows = []
+    for shape in ("a", "b"):
+        for cond, psnr_drop in (("clean", 0.0), ("color10", 1.0)):
+            for method, psnr in (("poisson", 24.0), ("3d_only", None), ("hybrid", 22.0)):
+                rec = {"shape": shape, "condition": cond, "method": method, "preset": "default", "f1": 80.0,
+                       "f05": 40.0, "cd": 0.01, "nc": 0.9, "emd": 0.05, "seconds": 1.0,
+                       "date": "2026-01-01T00:00:00", "platform": "test", "cpu_count": 2, "torch": "x"}
+                if psnr is not None:  # Poisson's colours lose 3 dB more than the DIP texture
+                    drop = psnr_drop * (4.0 if method == "poisson" else 1.0)
+                    rec.update(psnr=psnr - drop, ssim=0.8, iou=0.99, niqe=10.0, niqe_gt=20.0)
+                rows.append(rec)
+    results.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    text = write_report(results, tmp_path).read_text()
+    section = text.split("Colour noise, same shapes (2: a, b), clean vs color10:")[1].split("\n## ")[0]
+    cells = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+             for line in section.splitlines() if line.startswith("| ") and "---" not in line}
+    assert cells["Poisson vertex colours"][:3] == ["24.00", "20.00", "-4.00"]
+    assert cells["hybrid: DIP texture"][:3] == ["22.00", "21.00", "-1.00"]

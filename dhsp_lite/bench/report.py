@@ -133,6 +133,26 @@ def _texture_table(res: Results, condition: str) -> str | None:
     return text + _per_shape(res, shapes, condition, methods, "psnr")
 
 
+def _texture_noise_table(res: Results, noisy: str = "color10", clean: str = "clean") -> str | None:
+    """Texture scores with and without colour noise, on the shapes that have both."""
+    methods = [m for m in res.methods([clean, noisy], TEXTURE_METHODS)
+               if all(any((s, c, m) in res.by_key for s in res.shapes()) for c in (clean, noisy))]
+    shapes = [s for s in res.common_shapes([clean, noisy], methods)
+              if all(math.isfinite(res.get(s, c, m, "psnr")) for c in (clean, noisy) for m in methods)]
+    if not shapes:
+        return None
+    rows = []
+    for m in methods:
+        row = [TEXTURE_LABELS[m]]
+        for key in ("psnr", "ssim"):
+            a, b = res.mean(shapes, clean, m, key), res.mean(shapes, noisy, m, key)
+            row += [a, b, b - a]
+        rows.append(row)
+    text = markdown_table(["texture", f"PSNR {clean}", f"PSNR {noisy}", "Δ PSNR", f"SSIM {clean}", f"SSIM {noisy}",
+                           "Δ SSIM"], rows)
+    return f"Colour noise, same shapes ({len(shapes)}: {', '.join(shapes)}), {clean} vs {noisy}:\n\n" + text
+
+
 def _sweep_table(res: Results, conditions, key: str) -> tuple[str, list[str], list[str], list[str]]:
     conds = [c for c in conditions if any(cc == c for (_, cc, _) in res.by_key)]
     methods = res.methods(conds, GEOMETRY_METHODS)
@@ -346,6 +366,9 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
         tex = _texture_table(res, c) if c in conds_present else None
         if tex:
             lines += [f"## Texture ({c})", "", tex]
+    drop = _texture_noise_table(res) if {"clean", "color10"} <= set(conds_present) else None
+    if drop:
+        lines += [drop]
     for title, conds, fname, xkey, xlabel, log_x in (
         ("Robustness to position noise", NOISE_CONDITIONS, "fscore_vs_noise.png", "noise", "noise σ (% of longest side)", False),
         ("Sparsity", SPARSITY_CONDITIONS, "sparsity.png", "n_points", "number of input points", True),
