@@ -95,13 +95,23 @@ def test_resume_is_per_seed(tmp_path: Path) -> None:
     assert done_keys(path, "tiny", 0) == {("a", "clean", "hull")}
     assert done_keys(path, "tiny", 1) == {("a", "clean", "hybrid")}
     assert done_keys(path, "tiny") == {("a", "clean", "hull"), ("a", "clean", "hybrid")}
+    # --same-machine: a record of another CPU model, or of none, is not done
+    with path.open("a") as fh:
+        fh.write(json.dumps({"shape": "c", "condition": "clean", "method": "hull", "preset": "tiny",
+                             "cpu_model": "CPU X"}) + "\n")
+    assert done_keys(path, "tiny", 0, cpu="CPU X") == {("c", "clean", "hull")}
+    assert done_keys(path, "tiny", 0, cpu="CPU Y") == set()
 
 
 def test_report_variant_section_and_seed_spread(tmp_path: Path) -> None:
     results = tmp_path / "results" / "quality.jsonl"
     results.parent.mkdir()
     _synthetic(results)
-    base = [json.loads(line) for line in results.read_text().splitlines()[:-1]]
+    base = [{**json.loads(line), "cpu_model": "CPU X"} for line in results.read_text().splitlines()[:-1]]
+    base.append({**base[0], "shape": "c", "method": "3d_only", "cpu_model": "CPU Y"})  # another machine
+    base += [{**r, "shape": "c"} for r in base if r["shape"] == "a" and r["condition"] == "clean"
+             and r["method"] == "hybrid"]
+    results.write_text("".join(json.dumps(r) + "\n" for r in base))
     extra = []
     for r in base:
         if r["method"] == "hybrid" and r["condition"] in ("clean", "pts1k") and "error" not in r:
@@ -122,6 +132,7 @@ def test_report_variant_section_and_seed_spread(tmp_path: Path) -> None:
     # 3D only (80 + 60) / 2 = 70, hybrid 75, variant (88 + 64) / 2 = 76; ahead of hybrid on a only
     assert cells[1:5] == ["2", "70.00", "75.00", "76.00"] and cells[8:] == ["1/2", "2/2"]
     assert "| noise1 |" not in section  # no variant there
+    assert "| c |" not in section  # its 3D-only record was made on another CPU model
     spread = text.split("## Seed spread")[1].split("\n## ")[0]
     hyb = next(line for line in spread.splitlines() if "| hybrid (dhsp-lite) |" in line)
     cells = [c.strip() for c in hyb.split("|")[1:-1]]
@@ -221,6 +232,23 @@ def test_cli_rejects_unknown_names(capsys):
     assert bench_main(["quality", "--shapes", "nope", "--conditions", "clean"]) == 2
     assert "unknown shape" in capsys.readouterr().err
     assert bench_main(["quality", "--shapes", "sphere", "--conditions", "dirty"]) == 2
+
+
+def test_cli_passes_seed_and_same_machine(monkeypatch, tmp_path):
+    import dhsp_lite.bench.quality as quality
+
+    seen = {}
+
+    def fake_run_quality(preset, cases, methods, **kw):
+        seen.update(kw, cases=cases, methods=methods)
+        return 0
+
+    monkeypatch.setattr(quality, "run_quality", fake_run_quality)
+    argv = ["quality", "--grid", "sphere/pts1k", "--methods", "hybrid_mm1", "--seed", "2", "--out", str(tmp_path)]
+    assert bench_main([*argv, "--same-machine"]) == 0
+    assert seen["same_machine"] is True and seen["seed"] == 2 and seen["methods"] == ["hybrid_mm1"]
+    assert seen["cases"] == [("sphere", "pts1k")]
+    assert bench_main(argv) == 0 and seen["same_machine"] is False
 
 
 def test_table_means_and_markdown():

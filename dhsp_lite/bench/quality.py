@@ -170,11 +170,14 @@ def read_records(path: Path) -> list[dict]:
     return out
 
 
-def done_keys(path: Path, preset_name: str | None = None, seed: int | None = None) -> set[tuple[str, str, str]]:
-    """(shape, condition, method) triples already in ``path`` (of ``preset_name`` and ``seed`` when given).
+def done_keys(
+    path: Path, preset_name: str | None = None, seed: int | None = None, cpu: str | None = None
+) -> set[tuple[str, str, str]]:
+    """(shape, condition, method) triples already in ``path`` (of ``preset_name``, ``seed``, ``cpu`` when given).
 
     A method that failed (its record holds ``error``) is not done: a resumed grid tries it again.
-    A record without a ``seed`` field counts as seed 0.
+    A record without a ``seed`` field counts as seed 0; with ``cpu`` given, a record made on another
+    CPU model, or one that does not name its CPU, is not done either (results differ across machines).
     """
     return {
         (r["shape"], r["condition"], r["method"])
@@ -182,6 +185,7 @@ def done_keys(path: Path, preset_name: str | None = None, seed: int | None = Non
         if "error" not in r
         and (preset_name is None or r.get("preset") == preset_name)
         and (seed is None or r.get("seed", 0) == seed)
+        and (cpu is None or r.get("cpu_model") == cpu)
     }
 
 
@@ -472,6 +476,7 @@ def run_quality(
     seed: int = 0,
     score: ScoreConfig | None = None,
     log=print,
+    same_machine: bool = False,
 ) -> int:
     """Run every case not yet (fully) in ``results``, one process per case when ``jobs`` > 1.
 
@@ -484,13 +489,15 @@ def run_quality(
         seed: seed.
         score: scoring sizes (None: :func:`score_config_for` the preset).
         log: where progress lines go.
+        same_machine: count as done only the records made on this CPU model (:func:`cpu_model`), so
+            that cases first run elsewhere are run again here; the report keeps the newest record.
 
     Returns:
         Number of new records written.
     """
     methods = list(methods)
     results = Path(results)
-    skip = done_keys(results, preset.name, seed)
+    skip = done_keys(results, preset.name, seed, cpu_model() if same_machine else None)
     todo = [(s, c) for s, c in cases if any((s, c, m) not in skip for m in methods)]
     log(f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run with {jobs} job(s)")
     extra = {"command": " ".join(["python -m dhsp_lite.bench", *sys.argv[1:]])}

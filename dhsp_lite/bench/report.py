@@ -63,7 +63,7 @@ class Results:
 MIN_SWEEP_SHAPES = 3
 
 
-def _cpu_models(records: list[dict]) -> Counter:
+def _cpu_models(records) -> Counter:
     """How many results each CPU model produced (older records, without the field: 'not recorded')."""
     return Counter(r.get("cpu_model", "not recorded") for r in records)
 
@@ -209,13 +209,20 @@ def _findings(res: Results, conditions) -> list[str]:
     return lines
 
 
+def _same_machine(res: Results, shape: str, condition: str, methods) -> bool:
+    """Whether the case has every method, all made on one named CPU model."""
+    recs = [res.by_key.get((shape, condition, m)) for m in methods]
+    models = {r.get("cpu_model") for r in recs if r is not None}
+    return None not in recs and len(models) == 1 and None not in models
+
+
 def _variant_section(res: Results, conditions) -> list[str]:
     """The hybrid variants against ``hybrid`` and ``3d_only``, on the cases that have all three."""
     lines = []
     for variant in VARIANT_METHODS:
         summary, per_shape = [], []
         for c in conditions:
-            shapes = [s for s in res.shapes(c) if all((s, c, m) in res.by_key for m in ("3d_only", "hybrid", variant))]
+            shapes = [s for s in res.shapes(c) if _same_machine(res, s, c, ("3d_only", "hybrid", variant))]
             if not shapes:
                 continue
             f = {m: [res.get(s, c, m, "f1") for s in shapes] for m in ("3d_only", "hybrid", variant)}
@@ -232,7 +239,7 @@ def _variant_section(res: Results, conditions) -> list[str]:
                   f"{VARIANT_MAX_MOVE:g}`): reading the dense map back, an atlas copy of a vertex more than "
                   f"{VARIANT_MAX_MOVE:g} mean edge length from it is left out of the seam mean (geometry only, "
                   "same stage-0 state, seeds and budgets as `hybrid` and `3d_only`). Means over the shapes "
-                  "that have all three.", "",
+                  "that have all three, made on one CPU model (results differ across machines).", "",
                   markdown_table(["condition", "shapes", "F@1 3D only", "F@1 hybrid", f"F@1 {variant}",
                                   "CD 3D only", "CD hybrid", f"CD {variant}", "ahead of hybrid",
                                   "ahead of 3D only"], summary),
@@ -321,13 +328,14 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
         "# dhsp-lite: quality benchmark",
         "",
         f"Generated {datetime.date.today().isoformat()} by `python -m dhsp_lite.bench report` from "
-        f"`{results}` ({len(res.records)} results, {len(res.errors)} failures). Scoring as in `EVALUATION.md` "
+        f"`{results}` ({len(res.by_key)} results, {len(res.records) - len(res.by_key)} older ones superseded by a "
+        f"rerun, {len(res.errors)} failures). Scoring as in `EVALUATION.md` "
         f"(GT frame with longest side 1; {_scoring(first)}).",
         "",
         f"- **preset**: `{preset}`; **seed** {seed} in every table but the seed spread",
         f"- **machine**: {first.get('platform')}, {first.get('cpu_count')} CPUs ({first.get('processor')}), "
         f"torch {first.get('torch')}, Python {first.get('python')}; one torch thread per case",
-        "- **CPU models**: " + "; ".join(f"{m}: {n} results" for m, n in _cpu_models(res.records).items()),
+        "- **CPU models**: " + "; ".join(f"{m}: {n} results" for m, n in _cpu_models(res.by_key.values()).items()),
         f"- **run**: {dates[0]} … {dates[-1]}; commands:",
         *[f"  - `{c}`" for c in commands],
         "- **wall s** is each method's own time on one core (the pipeline methods include their shared "
