@@ -85,6 +85,11 @@ def _settings(args: argparse.Namespace):
     if args.max_move is not None:
         if not args.max_move > 0:
             raise InputError(f"--max-move must be > 0 (mean edge lengths), got {args.max_move}")
+        if preset.prior2d.subdivide > 0:
+            raise InputError(
+                f"--max-move applies when the map is read at the mesh's own vertices; preset "
+                f"{preset.name!r} reads it on a subdivided mesh (subdivide={preset.prior2d.subdivide})"
+            )
         preset = replace(preset, prior2d=replace(preset.prior2d, max_move=args.max_move))
     return RunSettings(
         preset=preset,

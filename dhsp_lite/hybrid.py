@@ -55,7 +55,8 @@ class Refine2DResult:
         history: DIP loss per step.
         snapshots: DIP step -> (3, H, W) map.
         seconds: wall time.
-        n_kept: vertices left in place by ``Prior2DConfig.max_move``.
+        n_kept: vertices left in place by ``Prior2DConfig.max_move`` (every copy dropped).
+        n_dropped: atlas copies left out of their vertex's seam mean by ``max_move``.
     """
 
     vertices: np.ndarray
@@ -68,6 +69,7 @@ class Refine2DResult:
     snapshots: dict[int, torch.Tensor] = field(default_factory=dict)
     seconds: float = 0.0
     n_kept: int = 0
+    n_dropped: int = 0
 
 
 def sparse_xyz_map(
@@ -118,7 +120,16 @@ def refine_2d(
 
     Returns:
         :class:`Refine2DResult`.
+
+    Raises:
+        ValueError: ``cfg.max_move`` set together with ``cfg.subdivide`` (the limit applies to the
+            read at the mesh's own vertices only).
     """
+    if cfg.max_move is not None and cfg.subdivide > 0:
+        raise ValueError(
+            f"max_move={cfg.max_move} applies when the map is read at the mesh's own vertices; "
+            f"it cannot be combined with subdivide={cfg.subdivide}"
+        )
     t0 = time.perf_counter()
     dev = pick_device(device)
     atlas, uv = sparse_xyz_map(vertices, faces, points, cfg.resolution, cfg.padding)
@@ -139,9 +150,9 @@ def refine_2d(
     if cfg.subdivide > 0:
         v, f = map_to_subdivided_mesh(dense, atlas, vertices, faces, cfg.subdivide)
         v, f = decimate(v, f, len(faces))
-        n_kept = 0
+        n_kept = n_dropped = 0
     else:
-        v, n_kept = map_to_vertices_limited(dense, atlas, vertices, faces, cfg.max_move)
+        v, n_kept, n_dropped = map_to_vertices_limited(dense, atlas, vertices, faces, cfg.max_move)
         f = np.asarray(faces)
     return Refine2DResult(
         vertices=v,
@@ -154,12 +165,13 @@ def refine_2d(
         snapshots={k: t.detach().cpu() for k, t in dip.snapshots.items()},
         seconds=time.perf_counter() - t0,
         n_kept=n_kept,
+        n_dropped=n_dropped,
     )
 
 
 def map_to_vertices_limited(
     image: torch.Tensor, atlas: Atlas, vertices: np.ndarray, faces: np.ndarray, max_move: float | None
-) -> tuple[np.ndarray, int]:
+) -> tuple[np.ndarray, int, int]:
     """Read the dense map at every atlas vertex, ignoring the copies that jump too far.
 
     Like :func:`dhsp_lite.uvmap.map_to_vertices` (seam copies averaged), but an
@@ -178,14 +190,15 @@ def map_to_vertices_limited(
         max_move: the limit in mean edge lengths (None: plain ``map_to_vertices``).
 
     Returns:
-        (V, 3) new positions and the number of vertices left in place.
+        (V, 3) new positions, the number of vertices left in place and the number of atlas
+        copies left out.
 
     Raises:
         ValueError: for a non-positive ``max_move``.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     if max_move is None:
-        return map_to_vertices(image, atlas, len(vertices)).numpy().astype(np.float64), 0
+        return map_to_vertices(image, atlas, len(vertices)).numpy().astype(np.float64), 0, 0
     if max_move <= 0:
         raise ValueError(f"max_move must be > 0 (mean edge lengths) or None, got {max_move}")
     faces = np.asarray(faces)
@@ -197,7 +210,7 @@ def map_to_vertices_limited(
     ok = torch.linalg.vector_norm(reads - current[atlas.vmapping], dim=1) <= limit
     mean, count = seam_mean(reads, atlas.vmapping, len(vertices), keep=ok)
     has = count > 0
-    return torch.where(has[:, None], mean, current).numpy(), int((~has).sum())
+    return torch.where(has[:, None], mean, current).numpy(), int((~has).sum()), int((~ok).sum())
 
 
 @dataclass
@@ -251,6 +264,7 @@ def hybrid_iteration(
         record["dip_losses"] = ref.history
         record["seconds_2d"] = ref.seconds
         record["moves_undone"] = ref.n_kept
+        record["copies_dropped"] = ref.n_dropped
     t0 = time.perf_counter()
     clean = fit_stage(
         vertices, faces, points, preset.prior2d.cleanup_steps, preset.prior3d,

@@ -68,7 +68,7 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
     # the max_move variant: geometry only, one undone-move count per hybrid iteration
     mm = by_method["hybrid_mm1"]
     assert 0.0 <= mm["f1"] <= 100.0 and mm["max_move"] == 1.0 and "psnr" not in mm
-    assert len(mm["moves_undone"]) == tiny_preset().prior2d.iterations
+    assert len(mm["moves_undone"]) == len(mm["copies_dropped"]) == tiny_preset().prior2d.iterations
     assert mm["prior3d_seconds"] == by_method["hybrid"]["prior3d_seconds"]  # one shared stage 0
 
 

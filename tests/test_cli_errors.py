@@ -81,3 +81,6 @@ def test_max_move_option_reaches_the_preset() -> None:
     args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--max-move", "0"])
     with pytest.raises(InputError, match="max-move"):
         _settings(args)
+    args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "paper", "--max-move", "1"])
+    with pytest.raises(InputError, match="subdivided"):
+        _settings(args)

@@ -32,8 +32,8 @@ def test_limited_read_drops_the_copy_that_jumps() -> None:
     atlas, image = _own_map(v, f)
     # the mesh's own map reads back to the mesh, with or without the limit
     for limit in (None, 1.0):
-        out, kept = map_to_vertices_limited(image, atlas, v, f, limit)
-        assert kept == 0
+        out, kept, dropped = map_to_vertices_limited(image, atlas, v, f, limit)
+        assert kept == dropped == 0
         assert np.abs(out - v).max() < 1e-3
     # corrupt the pixels under one copy of a seam vertex: the plain mean spikes, the limited read does not
     copies = np.bincount(atlas.vmapping, minlength=len(v))
@@ -44,12 +44,13 @@ def test_limited_read_drops_the_copy_that_jumps() -> None:
     bad[:, max(y - 1, 0) : y + 2, max(x - 1, 0) : x + 2] += 5.0
     plain = map_to_vertices(bad, atlas, len(v)).numpy()
     assert np.linalg.norm(plain[target] - v[target]) > 1.0
-    out, kept = map_to_vertices_limited(bad, atlas, v, f, 1.0)
+    out, kept, dropped = map_to_vertices_limited(bad, atlas, v, f, 1.0)
+    assert dropped >= 1 and kept == 0  # the spiking copy is dropped, its vertex reads its other copies
     assert np.linalg.norm(out - v, axis=1).max() <= edge + 1e-6
     assert np.linalg.norm(out[target] - v[target]) < 1e-3
     # a vertex all of whose copies jump keeps its position and is counted
-    out, kept = map_to_vertices_limited(image + 5.0, atlas, v, f, 1.0)
-    assert kept == len(v) and np.array_equal(out, v)
+    out, kept, dropped = map_to_vertices_limited(image + 5.0, atlas, v, f, 1.0)
+    assert kept == len(v) and dropped == len(atlas.vmapping) and np.array_equal(out, v)
 
 
 def test_limited_read_rejects_a_bad_limit() -> None:
@@ -79,3 +80,11 @@ def test_refine_2d_max_move_bounds_every_move() -> None:
     same = one_copy & (moves <= limit * edge)
     assert same.sum() > len(v) // 4
     np.testing.assert_allclose(guarded.vertices[same], free.vertices[same], atol=1e-6)
+    assert free.n_dropped == 0 and guarded.n_dropped >= 1
+
+
+def test_refine_2d_refuses_max_move_with_subdivision() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=1, radius=0.4)
+    cfg = dataclasses.replace(load_preset("ci").prior2d, max_move=1.0, subdivide=1)
+    with pytest.raises(ValueError, match="subdivide"):
+        refine_2d(np.asarray(mesh.vertices), np.asarray(mesh.faces), mesh.sample(100, seed=0), cfg, progress=False)

@@ -424,10 +424,11 @@ def run_case(
             state = branches["hybrid_mm1"]
             mesh = result_mesh(state, norm)
             keep["hybrid_mm1"] = mesh
-            undone = [s.get("moves_undone", 0) for s in state.log if s["stage"].startswith("hybrid")]
+            iters = [s for s in state.log if s["stage"].startswith("hybrid")]
             emit("hybrid_mm1", t_prior + _stage_seconds(state, "hybrid"), _scores(mesh, gt, score, True, False, seed),
                  faces=len(state.faces), prior3d_seconds=t_prior, max_move=VARIANT_MAX_MOVE,
-                 moves_undone=[int(u) for u in undone])
+                 moves_undone=[int(s.get("moves_undone", 0)) for s in iters],
+                 copies_dropped=[int(s.get("copies_dropped", 0)) for s in iters])
         run_safely("hybrid_mm1", limited)
     return records
 
