@@ -119,6 +119,7 @@ def test_report_variant_section_and_seed_spread(tmp_path: Path) -> None:
             extra.append({**r, "method": "hybrid_mm1", "f1": r["f1"] + (3.0 if r["shape"] == "a" else -1.0)})
         if r["shape"] == "a" and r["condition"] == "clean" and r["method"] in ("3d_only", "hybrid"):
             extra.append({**r, "seed": 1, "f1": r["f1"] - 4.0})  # a second seed, 4 points lower
+            extra.append({**r, "seed": 2, "f1": 0.0, "cpu_model": "CPU Y"})  # another machine: not mixed in
     with results.open("a") as fh:
         fh.write("\n" + "".join(json.dumps(r) + "\n" for r in extra))
     text = write_report(results, tmp_path).read_text()
@@ -136,8 +137,8 @@ def test_report_variant_section_and_seed_spread(tmp_path: Path) -> None:
     spread = text.split("## Seed spread")[1].split("\n## ")[0]
     hyb = next(line for line in spread.splitlines() if "| hybrid (dhsp-lite) |" in line)
     cells = [c.strip() for c in hyb.split("|")[1:-1]]
-    assert cells[:5] == ["a", "clean", "hybrid (dhsp-lite)", "0, 1", "85.00 / 81.00"]
-    assert float(cells[5]) == pytest.approx(83.0) and float(cells[6]) == pytest.approx(math.sqrt(8.0), abs=0.01)
+    assert cells[:6] == ["a", "clean", "hybrid (dhsp-lite)", "CPU X", "0, 1", "85.00 / 81.00"]
+    assert float(cells[6]) == pytest.approx(83.0) and float(cells[7]) == pytest.approx(math.sqrt(8.0), abs=0.01)
     assert sum("| a | clean |" in line for line in spread.splitlines()) == 2  # 3D only and hybrid
 
 

@@ -249,27 +249,28 @@ def _variant_section(res: Results, conditions) -> list[str]:
 
 
 def _seed_table(records: list[dict]) -> str | None:
-    """F@1 % per seed for every (shape, condition, method) measured with more than one seed."""
-    by: dict[tuple[str, str, str], dict[int, float]] = {}
+    """F@1 % per seed for every (shape, condition, method) measured with more than one seed on one CPU model."""
+    by: dict[tuple[str, str, str, str], dict[int, float]] = {}
     for r in records:
         if "error" in r or "skipped" in r or r.get("f1") is None:
             continue
-        by.setdefault((r["shape"], r["condition"], r["method"]), {})[int(r.get("seed", 0))] = float(r["f1"])
+        key = (r["shape"], r["condition"], r["method"], r.get("cpu_model", "not recorded"))
+        by.setdefault(key, {})[int(r.get("seed", 0))] = float(r["f1"])
     rows = []
-    for (shape, cond, method), per_seed in by.items():
+    for (shape, cond, method, cpu), per_seed in by.items():
         if len(per_seed) < 2 or method.startswith("poisson_k"):
             continue
         values = [per_seed[k] for k in sorted(per_seed)]
         mean = sum(values) / len(values)
         sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1))
-        rows.append([shape, cond, _label(method), ", ".join(str(k) for k in sorted(per_seed)),
+        rows.append([shape, cond, _label(method), cpu, ", ".join(str(k) for k in sorted(per_seed)),
                      " / ".join(fmt(v) for v in values), mean, sd, min(values), max(values)])
     if not rows:
         return None
     order = {m: i for i, m in enumerate(METHOD_LABELS.values())}
-    rows.sort(key=lambda r: (r[0], r[1], order.get(r[2], 99)))
-    return markdown_table(["shape", "condition", "method", "seeds", "F@1 % per seed", "mean", "sd", "min", "max"],
-                          rows, 5)
+    rows.sort(key=lambda r: (r[0], r[1], order.get(r[2], 99), r[3]))
+    return markdown_table(["shape", "condition", "method", "CPU model", "seeds", "F@1 % per seed", "mean", "sd",
+                           "min", "max"], rows, 6)
 
 
 def _init_table(base: Results, wrap: Results) -> str | None:
@@ -410,8 +411,9 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
     seeds = _seed_table(every_seed)
     if seeds:
         lines += ["## Seed spread", "",
-                  "Cases run with more than one seed (`--seed`): the seed changes the input sample and every "
-                  "network's start. A difference between two methods smaller than this spread is not evidence.",
+                  "Cases run with more than one seed (`--seed`) on one CPU model: the seed changes the input "
+                  "sample and every network's start. A difference between two methods smaller than this spread "
+                  "is not evidence.",
                   "", seeds]
     wrap_records = [r for r in all_records if r.get("preset") == f"{preset}+wrap" and r.get("seed", 0) == seed]
     init_text = _init_table(res, Results(wrap_records)) if wrap_records else None
