@@ -48,6 +48,7 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
     by_method = {r["method"]: r for r in records}
     assert set(METHODS) <= set(by_method)
     assert not [r for r in records if "error" in r]
+    assert {r["torch_threads"] for r in records} == {1}  # jobs=1 runs with one torch thread too
     for m in ("hull", "poisson", "3d_only", "p2m_s", "hybrid"):
         r = by_method[m]
         assert (r["shape"], r["condition"], r["preset"], r["n_points"]) == ("sphere", "pts1k", "tiny", 1000)

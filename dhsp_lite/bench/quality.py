@@ -125,12 +125,13 @@ def cpu_model() -> str:
 
 
 def machine_info() -> dict:
-    """Platform, CPU model and count and library versions, stored with every result."""
+    """Platform, CPU model and count, torch threads and library versions, stored with every result."""
     return {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "cpu_model": cpu_model(),
         "cpu_count": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
         "torch": torch.__version__,
         "python": platform.python_version(),
         "libraries": library_versions(),
@@ -485,7 +486,8 @@ def run_quality(
         preset: stage sizes.
         cases: (shape, condition) pairs, most important first.
         methods: methods to run.
-        jobs: worker processes (each with one torch thread); 1 runs in this process.
+        jobs: worker processes (each with one torch thread); 1 runs in this process, also with one
+            torch thread (restored afterwards).
         results: the JSON-lines file (appended to; resumed from).
         seed: seed.
         score: scoring sizes (None: :func:`score_config_for` the preset).
@@ -506,11 +508,16 @@ def run_quality(
     total = 0
     t_start = time.perf_counter()
     if jobs <= 1:
-        for a in args:
-            shape, cond, n, secs, err = _job(a)
-            total += n
-            log(f"[{time.perf_counter() - t_start:7.0f} s] {shape}/{cond}: {n} records in {secs:.0f} s"
-                + (f"  ERROR {err}" if err else ""))
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)  # one torch thread per case, as in the worker processes
+        try:
+            for a in args:
+                shape, cond, n, secs, err = _job(a)
+                total += n
+                log(f"[{time.perf_counter() - t_start:7.0f} s] {shape}/{cond}: {n} records in {secs:.0f} s"
+                    + (f"  ERROR {err}" if err else ""))
+        finally:
+            torch.set_num_threads(threads)
         return total
     with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
         futures = [pool.submit(_job, a) for a in args]
