@@ -83,14 +83,10 @@ def _settings(args: argparse.Namespace):
 
     preset = with_init(load_preset(args.preset), args.init)
     if args.max_move is not None:
-        if not args.max_move > 0:
-            raise InputError(f"--max-move must be > 0 (mean edge lengths), got {args.max_move}")
-        if preset.prior2d.subdivide > 0:
-            raise InputError(
-                f"--max-move applies when the map is read at the mesh's own vertices; preset "
-                f"{preset.name!r} reads it on a subdivided mesh (subdivide={preset.prior2d.subdivide})"
-            )
-        preset = replace(preset, prior2d=replace(preset.prior2d, max_move=args.max_move))
+        try:  # Prior2DConfig checks the value and that the preset reads at the mesh's own vertices
+            preset = replace(preset, prior2d=replace(preset.prior2d, max_move=args.max_move))
+        except ValueError as exc:
+            raise InputError(f"--max-move with preset {preset.name!r}: {exc}") from None
     return RunSettings(
         preset=preset,
         device=args.device,

@@ -82,8 +82,8 @@ class Prior2DConfig:
             whose reading lies farther than this many mean edge lengths from the
             vertex are ignored, and a vertex with none left keeps its position
             for the 3D cleanup (None: no limit, as the paper). Guards against the
-            few seam copies a sparse XYZ map reads far off the surface. Applies
-            when ``subdivide`` is 0.
+            few seam copies a sparse XYZ map reads far off the surface. Must be
+            > 0, and None when ``subdivide`` > 0 (``ValueError`` otherwise).
     """
 
     resolution: int = 256
@@ -102,6 +102,17 @@ class Prior2DConfig:
     residual: bool = True
     output_scale: float = 0.1
     max_move: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.max_move is None:
+            return
+        if not self.max_move > 0:
+            raise ValueError(f"max_move must be > 0 (mean edge lengths) or None, got {self.max_move}")
+        if self.subdivide > 0:
+            raise ValueError(
+                f"max_move={self.max_move} applies when the map is read at the mesh's own vertices, not on "
+                f"a subdivided mesh (subdivide={self.subdivide})"
+            )
 
 
 @dataclass(frozen=True)

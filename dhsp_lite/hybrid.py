@@ -120,16 +120,7 @@ def refine_2d(
 
     Returns:
         :class:`Refine2DResult`.
-
-    Raises:
-        ValueError: ``cfg.max_move`` set together with ``cfg.subdivide`` (the limit applies to the
-            read at the mesh's own vertices only).
     """
-    if cfg.max_move is not None and cfg.subdivide > 0:
-        raise ValueError(
-            f"max_move={cfg.max_move} applies when the map is read at the mesh's own vertices; "
-            f"it cannot be combined with subdivide={cfg.subdivide}"
-        )
     t0 = time.perf_counter()
     dev = pick_device(device)
     atlas, uv = sparse_xyz_map(vertices, faces, points, cfg.resolution, cfg.padding)

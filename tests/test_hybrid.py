@@ -85,6 +85,8 @@ def test_refine_2d_max_move_bounds_every_move() -> None:
 
 def test_refine_2d_refuses_max_move_with_subdivision() -> None:
     mesh = trimesh.creation.icosphere(subdivisions=1, radius=0.4)
-    cfg = dataclasses.replace(load_preset("ci").prior2d, max_move=1.0, subdivide=1)
-    with pytest.raises(ValueError, match="subdivide"):
+    with pytest.raises(ValueError, match="subdivide"):  # the config cannot even be built
+        cfg = dataclasses.replace(load_preset("ci").prior2d, max_move=1.0, subdivide=1)
         refine_2d(np.asarray(mesh.vertices), np.asarray(mesh.faces), mesh.sample(100, seed=0), cfg, progress=False)
+    with pytest.raises(ValueError, match="max_move"):
+        dataclasses.replace(load_preset("ci").prior2d, max_move=0.0)
