@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime
 import math
+import statistics
 from collections import Counter
 from pathlib import Path
 
@@ -261,10 +262,9 @@ def _seed_table(records: list[dict]) -> str | None:
         if len(per_seed) < 2 or method.startswith("poisson_k"):
             continue
         values = [per_seed[k] for k in sorted(per_seed)]
-        mean = sum(values) / len(values)
-        sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1))
         rows.append([shape, cond, _label(method), cpu, ", ".join(str(k) for k in sorted(per_seed)),
-                     " / ".join(fmt(v) for v in values), mean, sd, min(values), max(values)])
+                     " / ".join(fmt(v) for v in values), statistics.mean(values), statistics.stdev(values),
+                     min(values), max(values)])
     if not rows:
         return None
     order = {m: i for i, m in enumerate(METHOD_LABELS.values())}
