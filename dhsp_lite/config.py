@@ -18,6 +18,8 @@ import torch
 
 PRESET_ENV = "DHSP_PRESET"
 PRESET_NAMES = ("ci", "default", "paper")
+#: Start meshes of the 3D prior (``Prior3DConfig.init``).
+INIT_KINDS: tuple[str, ...] = ("hull", "wrap")
 
 
 @dataclass(frozen=True)
@@ -36,10 +38,17 @@ class Prior3DConfig:
         channels: feature width of the MeshConv layers.
         res_blocks: number of residual blocks (three MeshConvs each).
         lr: Adam learning rate.
+        lr_final: learning rate at the last step of a fit as a fraction of ``lr``, reached by a
+            cosine decay (1.0: constant, as the paper).
         edge_weight: weight of the edge-length loss (paper: 0.2).
+        edge_loss: ``"squared"`` (the paper's mean squared edge length) or ``"uniform"`` (the
+            variance of the edge lengths, which evens the triangles without shrinking the
+            surface): see :func:`dhsp_lite.losses.edge_loss`.
         n_samples: surface points sampled from the mesh at each step.
         max_part_faces: meshes larger than this are fitted in overlapping parts.
         watertight_resolution: octree resolution of the watertight remesh.
+        wrap_spacing: with ``init="wrap"``, the wrap's ball is at least this many mean
+            nearest-neighbour spacings of the points (and at least 2 % of the diagonal).
     """
 
     init: str = "hull"
@@ -49,10 +58,25 @@ class Prior3DConfig:
     channels: int = 64
     res_blocks: int = 6
     lr: float = 1e-3
+    lr_final: float = 1.0
     edge_weight: float = 0.2
+    edge_loss: str = "squared"
     n_samples: int = 10000
     max_part_faces: int = 6000
     watertight_resolution: int = 8000
+    wrap_spacing: float = 4.0
+
+    def __post_init__(self) -> None:
+        from dhsp_lite.losses import EDGE_LOSSES
+
+        if self.init not in INIT_KINDS:
+            raise ValueError(f"unknown init {self.init!r}: choose from {', '.join(INIT_KINDS)}")
+        if self.edge_loss not in EDGE_LOSSES:
+            raise ValueError(f"unknown edge_loss {self.edge_loss!r}: choose from {', '.join(EDGE_LOSSES)}")
+        if not 0 < self.lr_final <= 1:
+            raise ValueError(f"lr_final must lie in (0, 1], got {self.lr_final}")
+        if not self.wrap_spacing > 0:
+            raise ValueError(f"wrap_spacing must be > 0, got {self.wrap_spacing}")
 
 
 @dataclass(frozen=True)
@@ -232,10 +256,6 @@ def load_preset(name: str | None = None) -> Preset:
     if name not in presets:
         raise ValueError(f"unknown preset {name!r}: choose one of {', '.join(PRESET_NAMES)}")
     return presets[name]
-
-
-#: Start meshes of the 3D prior (``Prior3DConfig.init``).
-INIT_KINDS: tuple[str, ...] = ("hull", "wrap")
 
 
 def with_init(preset: Preset, init: str) -> Preset:

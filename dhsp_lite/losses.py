@@ -12,7 +12,10 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-__all__ = ["chamfer_kdtree", "edge_loss", "KDTREE_WORKERS"]
+__all__ = ["chamfer_kdtree", "edge_loss", "EDGE_LOSSES", "KDTREE_WORKERS"]
+
+#: Forms of the edge-length regulariser (``Prior3DConfig.edge_loss``).
+EDGE_LOSSES: tuple[str, ...] = ("squared", "uniform")
 
 KDTREE_WORKERS = 2
 
@@ -63,22 +66,37 @@ def chamfer_kdtree(
     return d_st.norm(dim=1).mean() + d_ts.norm(dim=1).mean()
 
 
-def edge_loss(vertices: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
-    """Mean squared edge length, in the units of the vertices (not normalised).
+def edge_loss(vertices: torch.Tensor, edges: torch.Tensor, kind: str = "squared") -> torch.Tensor:
+    """Edge-length regulariser of the 3D prior, in squared units of the vertices.
 
-    This is the paper's edge-length loss (sum over one-ring neighbours of
-    ``|p - k|^2``) divided by the number of such pairs (each undirected edge
-    counted once). It is *not* divided by the initial edge length: for unit-size
-    objects with 500-20k faces its value is ~1e-3..1e-2, so the weight 0.2 acts as
-    a mild regulariser against the squared Chamfer (~1e-4 at convergence) and
-    does not shrink the surface.
+    ``"squared"`` is the paper's edge-length loss: the mean squared edge length (its sum over
+    one-ring neighbours of ``|p - k|^2`` divided by the number of such pairs, each undirected edge
+    counted once). Its gradient at a vertex is the umbrella Laplacian, so besides evening the
+    triangles it pulls every vertex toward its neighbours' mean: the surface shrinks where it is
+    curved and sharp edges round off. For unit-size objects with 500-20k faces its value is
+    ~1e-3..1e-2, so with the weight 0.2 it outweighs the squared Chamfer (~1e-4 at convergence)
+    several times over.
+
+    ``"uniform"`` is the variance of the edge lengths about their (detached) mean,
+    ``mean((|e| - mean|e|)^2)``: zero for a mesh of equal edges at *any* size, so it keeps the
+    triangles even without the shrinking pull; it is ~100x smaller than ``"squared"`` on an even
+    mesh.
 
     Args:
         vertices: (V, 3) float positions.
         edges: (E, 2) int64 vertex indices.
+        kind: one of :data:`EDGE_LOSSES`.
 
     Returns:
         Scalar tensor.
+
+    Raises:
+        ValueError: on an unknown ``kind``.
     """
     diff = vertices.index_select(0, edges[:, 0]) - vertices.index_select(0, edges[:, 1])
-    return diff.pow(2).sum(1).mean()
+    if kind == "squared":
+        return diff.pow(2).sum(1).mean()
+    if kind == "uniform":
+        length = diff.pow(2).sum(1).clamp_min(1e-20).sqrt()
+        return (length - length.detach().mean()).pow(2).mean()
+    raise ValueError(f"unknown edge loss {kind!r}: choose from {', '.join(EDGE_LOSSES)}")

@@ -6,6 +6,7 @@ fit ``cfg.stage_steps[0]`` Adam steps of
 
     loss = Chamfer(surface samples, points) + cfg.edge_weight * edge_loss,
 
+(optionally with a cosine learning-rate decay to ``cfg.lr_final``)
 then for every later stage remesh the result watertight to
 ``cfg.stage_faces[s]`` faces and fit again with a fresh network and a fresh
 fixed input. The network predicts offsets from the stage's start mesh, so the
@@ -19,6 +20,7 @@ it, surface sampling uses a ``torch.Generator``, and KD-tree queries are exact.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -35,7 +37,7 @@ from .meshnet import PriorNet, build_edge_topology, edge_to_vertex, random_edge_
 from .remesh import check_points, initial_mesh, watertight_remesh
 from .sampling import sample_surface_points
 
-__all__ = ["Prior3DResult", "MeshPriorModel", "split_into_parts", "fit_stage", "fit_prior3d"]
+__all__ = ["Prior3DResult", "MeshPriorModel", "split_into_parts", "cosine_lr", "fit_stage", "fit_prior3d"]
 
 
 @dataclass
@@ -196,6 +198,29 @@ class MeshPriorModel(nn.Module):
         return self.base + total / self.cover.unsqueeze(1)
 
 
+def cosine_lr(
+    optimizer: torch.optim.Optimizer, steps: int, final: float
+) -> torch.optim.lr_scheduler.LambdaLR | None:
+    """A cosine decay of the learning rate from its value to ``final`` times it over ``steps`` steps.
+
+    Args:
+        optimizer: the optimizer (its current learning rates are the start).
+        steps: number of steps of the fit.
+        final: learning-rate factor at the last step, in (0, 1]; 1 means constant.
+
+    Returns:
+        The scheduler (call ``step()`` after each optimizer step), or None when ``final == 1``.
+    """
+    if final >= 1.0 or steps <= 1:
+        return None
+    last = steps - 1
+
+    def factor(step: int) -> float:
+        return final + (1.0 - final) * 0.5 * (1.0 + math.cos(math.pi * min(step, last) / last))
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+
+
 def fit_stage(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -264,6 +289,7 @@ def fit_stage(
     generator = torch.Generator(device=dev)
     generator.manual_seed(seed)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    schedule = cosine_lr(optimizer, steps, cfg.lr_final)
     history: list[dict] = []
     snapshots: list[tuple[int, int, np.ndarray, np.ndarray]] = []
 
@@ -277,10 +303,12 @@ def fit_stage(
             snapshots.append((stage, step, verts.detach().cpu().numpy().astype(np.float64), faces))
         samples = sample_surface_points(verts, faces_t, cfg.n_samples, generator)
         chamfer = chamfer_kdtree(samples, target, target_tree)
-        edge = edge_loss(verts, edges_t)
+        edge = edge_loss(verts, edges_t, cfg.edge_loss)
         loss = chamfer + weight * edge
         loss.backward()
         optimizer.step()
+        if schedule is not None:
+            schedule.step()
         record = {
             "stage": stage,
             "step": step,
@@ -355,7 +383,7 @@ def fit_prior3d(
             "must be non-empty and of the same length"
         )
     if init is None:
-        vertices, faces = initial_mesh(points, cfg.init_faces, cfg.init)
+        vertices, faces = initial_mesh(points, cfg.init_faces, cfg.init, wrap_spacing=cfg.wrap_spacing)
     else:
         vertices, faces = np.asarray(init[0], dtype=np.float64), np.asarray(init[1], dtype=np.int64)
     tree = cKDTree(points)

@@ -309,13 +309,16 @@ def alpha_wrap_mesh(
     return _even_outward(v, f, n_faces)
 
 
-def initial_mesh(points: np.ndarray, n_faces: int, kind: str = "hull") -> tuple[np.ndarray, np.ndarray]:
+def initial_mesh(
+    points: np.ndarray, n_faces: int, kind: str = "hull", wrap_spacing: float = 4.0
+) -> tuple[np.ndarray, np.ndarray]:
     """The 3D prior's start mesh: ``"hull"`` (the paper's convex hull) or ``"wrap"`` (alpha wrap).
 
     Args:
         points: (N, 3) points.
         n_faces: wanted face count.
         kind: one of :data:`INIT_KINDS`.
+        wrap_spacing: the wrap's ``spacing_factor`` (:func:`alpha_wrap_mesh`).
 
     Returns:
         (vertices (V, 3) float64, faces (F, 3) int64), closed and manifold.
@@ -326,7 +329,7 @@ def initial_mesh(points: np.ndarray, n_faces: int, kind: str = "hull") -> tuple[
     if kind == "hull":
         return convex_hull_mesh(points, n_faces)
     if kind == "wrap":
-        return alpha_wrap_mesh(points, n_faces)
+        return alpha_wrap_mesh(points, n_faces, spacing_factor=wrap_spacing)
     raise ValueError(f"unknown init {kind!r}: choose from {', '.join(INIT_KINDS)}")
 
 

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from dhsp_lite.config import load_preset, with_init
 from dhsp_lite.losses import chamfer_kdtree, edge_loss
 from dhsp_lite.meshnet import build_edge_topology
-from dhsp_lite.prior3d import MeshPriorModel, fit_prior3d, fit_stage, split_into_parts
+from dhsp_lite.prior3d import MeshPriorModel, cosine_lr, fit_prior3d, fit_stage, split_into_parts
 from dhsp_lite.remesh import (
     alpha_wrap_mesh,
     convex_hull_mesh,
@@ -116,6 +116,47 @@ def test_edge_loss_closed_form() -> None:
     edges = torch.as_tensor(build_edge_topology(np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])).edges)
     value = edge_loss(torch.tensor(tetra), edges)
     assert float(value) == pytest.approx(8.0, rel=1e-12)
+    # equal edges: no uniformity penalty at any size, while the paper's term grows with the size
+    for scale in (1.0, 10.0):
+        assert float(edge_loss(torch.tensor(tetra * scale), edges, "uniform")) == pytest.approx(0.0, abs=1e-12)
+    with pytest.raises(ValueError, match="unknown edge loss"):
+        edge_loss(torch.tensor(tetra), edges, "cubic")
+
+
+def test_uniform_edge_loss_is_the_edge_length_variance_and_does_not_shrink() -> None:
+    verts = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 3, 0]], dtype=torch.float64, requires_grad=True)
+    edges = torch.tensor([[0, 1], [0, 2], [1, 2]])
+    lengths = np.array([1.0, 3.0, np.sqrt(10.0)])
+    value = edge_loss(verts, edges, "uniform")
+    assert float(value) == pytest.approx(float(np.var(lengths)), rel=1e-12)
+    # a uniform scaling of an even mesh is not pulled back: the gradient vanishes on a regular tetrahedron
+    tetra = torch.tensor(trimesh.creation.box().vertices[[0, 3, 5, 6]] * 3.0, requires_grad=True)
+    t_edges = torch.as_tensor(build_edge_topology(np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])).edges)
+    edge_loss(tetra, t_edges, "uniform").backward()
+    assert float(tetra.grad.abs().max()) < 1e-12
+
+
+def test_cosine_lr_decays_to_the_final_fraction() -> None:
+    param = torch.nn.Parameter(torch.zeros(1))
+    opt = torch.optim.Adam([param], lr=1e-2)
+    sched = cosine_lr(opt, 11, 0.1)
+    seen = []
+    for _ in range(11):
+        seen.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert seen[0] == pytest.approx(1e-2) and seen[-1] == pytest.approx(1e-3)
+    assert seen[5] == pytest.approx(0.55e-2)
+    assert all(a >= b for a, b in zip(seen, seen[1:], strict=False))
+    assert cosine_lr(opt, 11, 1.0) is None
+
+
+def test_prior3d_config_refuses_bad_values() -> None:
+    from dhsp_lite.config import Prior3DConfig
+
+    for bad in ({"edge_loss": "cubic"}, {"lr_final": 0.0}, {"lr_final": 1.5}, {"init": "sphere"}, {"wrap_spacing": 0}):
+        with pytest.raises(ValueError):
+            Prior3DConfig(**bad)
 
 
 def test_convex_hull_and_remeshing_give_closed_manifolds() -> None:
