@@ -14,6 +14,9 @@ import sys
 
 from data_gen.sample import write_example
 from data_gen.shapes import SHAPE_DESCRIPTIONS, SHAPES
+from dhsp_lite.io import InputError, check_writable_dir
+
+PROG = "python -m data_gen"
 
 
 def _positive_int(text: str) -> int:
@@ -39,7 +42,7 @@ def _non_negative(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``python -m data_gen``."""
     parser = argparse.ArgumentParser(
-        prog="python -m data_gen",
+        prog=PROG,
         description="Sample a colored point cloud (input.ply) from a textured mesh and write the mesh (gt.obj).",
     )
     source = parser.add_mutually_exclusive_group()
@@ -66,7 +69,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the exit status (argparse exits with 2 on bad arguments)."""
+    """Run the command line; returns the exit status.
+
+    Bad arguments exit with 2 and argparse's usage; a bad ``--mesh`` file or
+    an unusable ``-o`` folder returns 2 after one line
+    ``python -m data_gen: error: FILE: problem``, before anything is written.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.list:
@@ -78,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is None:
         parser.error("give the output folder with -o DIR")
     try:
+        check_writable_dir(args.out)
         input_path, gt_path = write_example(
             args.out,
             shape=args.shape,
@@ -87,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
             color_noise=args.color_noise,
             seed=args.seed,
         )
+    except InputError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
     except ValueError as err:
         parser.error(str(err))
     others = sorted(p.name for p in gt_path.parent.glob("gt.*") if p.name != gt_path.name)

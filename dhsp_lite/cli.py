@@ -1,7 +1,8 @@
 """The ``dhsp-lite`` command: ``reconstruct``, ``demo`` and ``evaluate``.
 
-Bad input ends with one line ``dhsp-lite: error: FILE: problem`` on stderr
-and exit code 2, before anything is written. Ctrl-C stops cleanly (exit 130)
+Bad input or an unusable output folder ends with one line
+``dhsp-lite: error: FILE: problem`` on stderr and exit code 2, before any
+work starts and before anything is written. Ctrl-C stops cleanly (exit 130)
 and keeps the finished stages' checkpoints for ``--resume``.
 """
 
@@ -16,8 +17,9 @@ import warnings
 from dataclasses import replace
 from pathlib import Path
 
+from dhsp_lite import __version__
 from dhsp_lite.config import INIT_KINDS, PRESET_NAMES, load_preset, with_init
-from dhsp_lite.io import InputError
+from dhsp_lite.io import InputError, OutputWarning, check_output_dir
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
@@ -47,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dhsp-lite", description="Colored point cloud -> textured mesh (Deep Hybrid Self-Prior)."
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     rec = sub.add_parser("reconstruct", help="reconstruct a textured mesh from a colored point cloud")
@@ -112,10 +115,21 @@ def _print_report(report: dict, out_dir: Path) -> None:
         print(f"texture vs ground truth: PSNR {t['psnr']:.2f} dB  SSIM {t['ssim']:.3f}  IoU {t['iou']:.3f}")
 
 
+def _check_out(out: Path, resume: bool) -> None:
+    """Check the output folder before any work; its warning (an earlier run's files) is shown once, here.
+
+    Raises:
+        InputError: the folder cannot be used (see :func:`dhsp_lite.io.check_output_dir`).
+    """
+    check_output_dir(out, resume)
+    warnings.simplefilter("ignore", OutputWarning)  # the pipeline checks again: do not repeat the line
+
+
 def _reconstruct(args: argparse.Namespace) -> int:
     from dhsp_lite.pipeline import reconstruct
 
     out = Path(args.out)
+    _check_out(out, args.resume)
     report = reconstruct(args.input, out, _settings(args), gt_path=args.gt, resume=args.resume,
                          progress=not args.quiet)
     _print_report(report, out)
@@ -126,6 +140,8 @@ def _demo(args: argparse.Namespace) -> int:
     from data_gen import write_example
     from dhsp_lite.pipeline import reconstruct
 
+    if args.out:
+        _check_out(Path(args.out), False)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="dhsp-demo-"))
     settings = _settings(args)
     print(f"demo: shape {args.shape!r}, {args.points} points, preset {settings.preset.name!r}, "
@@ -144,7 +160,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     from dhsp_lite.io import read_mesh
     from dhsp_lite.metrics import geometry_metrics
 
-    scores = geometry_metrics(read_mesh(args.recon), read_mesh(args.gt))
+    recon, gt = read_mesh(args.recon), read_mesh(args.gt)
+    try:
+        scores = geometry_metrics(recon, gt)
+    except ValueError as err:  # meshes that read but cannot be scored
+        raise InputError(f"{args.recon} against {args.gt}: {err}") from err
     if args.json:
         print(json.dumps(scores, indent=1))
     else:

@@ -307,6 +307,8 @@ def reconstruct(
         InputError: bad input (nothing is written then), or a resume whose
             checkpoints were made with other input or settings.
     """
+    from dhsp_lite.io import check_output_dir  # the output folder is checked before any work
+    check_output_dir(out_dir, resume)
     t_start = time.perf_counter()
     pc = read_point_cloud(input_path, drop_invalid=settings.drop_invalid)
     gt = read_mesh(gt_path) if gt_path is not None else None

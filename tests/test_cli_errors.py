@@ -84,3 +84,115 @@ def test_max_move_option_reaches_the_preset() -> None:
     args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "paper", "--max-move", "1"])
     with pytest.raises(InputError, match="subdivided"):
         _settings(args)
+
+
+# ----------------------------------------------------------------------------- issue 18: past the matrix
+
+
+def _one_error_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in err if line.startswith("dhsp-lite: error:")]
+    assert len(errors) == 1, err
+    return errors[0]
+
+
+def _good_ply(path):
+    from dhsp_lite.io import PointCloud, write_point_cloud
+
+    write_point_cloud(path, PointCloud(GOOD, np.full_like(GOOD, 0.5)))
+    return path.read_bytes()
+
+
+def _table_case(tmp_path, case):
+    """The issue's table: (input path, -o folder, expected message)."""
+    data = _good_ply(tmp_path / "good.ply")
+    if case == "truncated":
+        (tmp_path / "half.ply").write_bytes(data[: len(data) // 2])
+        return tmp_path / "half.ply", tmp_path / "out", "declares 50 vertex rows (at least 750 bytes) but"
+    if case == "lying header":
+        head = data[: data.index(b"end_header\n") + 11].replace(b"vertex 50", b"vertex 1000000000")
+        (tmp_path / "huge.ply").write_bytes(head + bytes(1024))
+        return tmp_path / "huge.ply", tmp_path / "out", "declares 1000000000 vertex rows"
+    if case == "-o is a file":
+        (tmp_path / "afile").write_text("keep")
+        return tmp_path / "good.ply", tmp_path / "afile", "afile: exists and is not a folder"
+    (tmp_path / "c300.xyz").write_text(_xyz(np.c_[GOOD, np.tile([300, 20, 20], (50, 1))]))
+    return tmp_path / "c300.xyz", tmp_path / "out", "read as 0-255 integers"
+
+
+@pytest.mark.parametrize("case", ["truncated", "lying header", "-o is a file", "colors 300"])
+def test_issue_table_exits_2_with_one_line(tmp_path, capsys, case):
+    path, out, message = _table_case(tmp_path, case)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    code = main(["reconstruct", str(path), "-o", str(out), "--preset", "ci", "--quiet"])
+    line = _one_error_line(capsys)
+    assert code == EXIT_BAD_INPUT
+    assert message in line and line.startswith(f"dhsp-lite: error: {path if case != '-o is a file' else out}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+    if case == "-o is a file":
+        assert out.read_text() == "keep"
+
+
+def test_unreadable_gt_stops_before_any_work(tmp_path, capsys):
+    _good_ply(tmp_path / "good.ply")
+    (tmp_path / "gt.glb").write_bytes(b"glTF\x02\x00\x00\x00garbage")
+    out = tmp_path / "out"
+    code = main(["reconstruct", str(tmp_path / "good.ply"), "-o", str(out), "--gt", str(tmp_path / "gt.glb"),
+                 "--preset", "ci", "--quiet"])
+    assert code == EXIT_BAD_INPUT
+    assert _one_error_line(capsys).startswith(f"dhsp-lite: error: {tmp_path / 'gt.glb'}: not a readable GLB mesh")
+    assert not out.exists()
+
+
+def test_evaluate_bad_mesh_exits_2_with_one_line(tmp_path, capsys):
+    import trimesh
+
+    trimesh.creation.box().export(tmp_path / "box.obj")
+    (tmp_path / "bad.obj").write_bytes(b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")
+    assert main(["evaluate", str(tmp_path / "bad.obj"), str(tmp_path / "box.obj")]) == EXIT_BAD_INPUT
+    line = _one_error_line(capsys)
+    assert line.startswith(f"dhsp-lite: error: {tmp_path / 'bad.obj'}: not a readable OBJ mesh (IndexError")
+
+
+def test_unwritable_output_folder(tmp_path, capsys, monkeypatch):
+    import os
+
+    _good_ply(tmp_path / "good.ply")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: str(p) != str(ro) and real_access(p, mode))
+    code = main(["reconstruct", str(tmp_path / "good.ply"), "-o", str(ro / "out"), "--preset", "ci", "--quiet"])
+    assert code == EXIT_BAD_INPUT
+    assert "folder is not writable" in _one_error_line(capsys)
+    assert list(ro.iterdir()) == []
+
+
+def test_earlier_run_is_announced_once_before_any_work(tmp_path):
+    """A folder with another run's files: one warning line that they are replaced, before the input is read."""
+    exe = shutil.which("dhsp-lite")
+    cmd = [exe] if exe else [sys.executable, "-m", "dhsp_lite.cli"]
+    out = tmp_path / "out"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "checkpoints" / "run.json").write_text("{}")
+    (out / "mesh.obj").write_text("v 0 0 0\n")
+    path = tmp_path / "three.xyz"
+    path.write_text(_xyz(np.eye(3)))
+    proc = subprocess.run([*cmd, "reconstruct", str(path), "-o", str(out), "--preset", "ci", "--quiet"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"dhsp-lite: warning: {out}: holds an earlier run's files (checkpoints/run.json, mesh.obj); they will be "
+        "replaced (use --resume / resume=True to continue that run instead)",
+        f"dhsp-lite: error: {path}: 3 points, at least 4 are needed",
+    ]
+    assert (out / "mesh.obj").read_text() == "v 0 0 0\n"  # bad input: the earlier run is left as it was
+
+
+def test_version(capsys):
+    from dhsp_lite import __version__
+
+    with pytest.raises(SystemExit) as stop:
+        main(["--version"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out.strip() == f"dhsp-lite {__version__}"

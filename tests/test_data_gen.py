@@ -338,6 +338,22 @@ def test_cli_list_and_bad_arguments(tmp_path: Path) -> None:
     assert result.returncode == 2 and "file not found" in result.stderr
 
 
+def test_cli_bad_mesh_or_output_folder_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    bad = tmp_path / "bad.glb"
+    bad.write_bytes(b"glTF\x02\x00\x00\x00 not a scene")
+    (tmp_path / "afile").write_text("keep")
+    cases = [
+        (["--mesh", str(bad), "-o", str(tmp_path / "o")], f"{bad}: not a readable GLB mesh"),
+        (["--shape", "torus", "--points", "100", "-o", str(tmp_path / "afile")], "afile: exists and is not a folder"),
+    ]
+    for argv, message in cases:
+        assert cli_main(argv) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("python -m data_gen: error: ") and message in lines[0], lines
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "bad.glb"]
+    assert (tmp_path / "afile").read_text() == "keep"
+
+
 # ----------------------------------------------------------------------------- shared real meshes
 
 
