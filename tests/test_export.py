@@ -115,11 +115,11 @@ def test_gutter_fill_on_a_real_atlas() -> None:
 
 @pytest.mark.parametrize(
     "offset, scale",
-    [((1e6, -2e6, 5e5), 1e-3), ((1e6, 1e6, 1e6), 1.0), ((0.0, 0.0, 0.0), 1e-6)],
-    ids=["offset-1e6-scale-1e-3", "offset-1e6", "scale-1e-6"],
+    [((1e6, -2e6, 5e5), 1e-3), ((1e6, 1e6, 1e6), 1.0), ((0.0, 0.0, 0.0), 1e-6), ((1e30, -2e30, 5e29), 1e30)],
+    ids=["offset-1e6-scale-1e-3", "offset-1e6", "scale-1e-6", "offset-1e30-scale-1e30"],
 )
 def test_reconstruction_is_in_input_coordinates(offset, scale) -> None:
-    """An input far from the origin and tiny comes back in its own coordinates (float64 all along)."""
+    """An input far from the origin, tiny or huge (1e30) comes back in its own coordinates (float64 all along)."""
     ci = load_preset("ci")
     preset = dataclasses.replace(
         ci,
