@@ -385,14 +385,18 @@ def _ply_row_bytes(element, byte_order: str) -> int:
 
 
 def _count_lines(stream: io.BufferedIOBase) -> int:
-    """Lines from the stream's position to its end (LF, CRLF or CR endings), read in 1 MiB chunks."""
-    lf = cr = 0
+    """Lines from the stream's position to its end, as universal newlines count them, in 1 MiB chunks.
+
+    LF, CRLF and CR each end a line (plyfile reads ascii PLY through such a text stream).
+    """
+    lf = cr = crlf = 0
     last = b""
     while chunk := stream.read(1 << 20):
         lf += chunk.count(b"\n")
         cr += chunk.count(b"\r")
+        crlf += chunk.count(b"\r\n") + (last == b"\r" and chunk[:1] == b"\n")
         last = chunk[-1:]
-    return max(lf, cr) + (last not in (b"", b"\n", b"\r"))
+    return lf + cr - crlf + (last not in (b"", b"\n", b"\r"))
 
 
 def _check_ply_counts(path: Path) -> None:

@@ -216,6 +216,19 @@ def test_ply_count_below_the_rows_reads_the_declared_rows(tmp_path):
     assert len(read_point_cloud(tmp_path / "fewer.ply")) == 150
 
 
+@pytest.mark.parametrize("newline", ["\n", "\r\n", "\r"], ids=["lf", "crlf", "cr"])
+def test_ascii_ply_rows_are_counted_as_lines(tmp_path, newline):
+    pts = np.random.default_rng(1).normal(size=(10, 3))
+    _write_ascii_ply(tmp_path / "a.ply", pts, None)
+    text = (tmp_path / "a.ply").read_text().rstrip("\n").replace("\n", newline)  # no newline after the last row
+    (tmp_path / "a.ply").write_bytes(text.encode())
+    with pytest.warns(UserWarning, match="no colors"):
+        assert len(read_point_cloud(tmp_path / "a.ply")) == 10
+    (tmp_path / "b.ply").write_bytes(text.replace("vertex 10", "vertex 11").encode())
+    with pytest.raises(InputError, match="declares 11 vertex rows \\(at least 11 lines\\) but 10 lines follow"):
+        read_point_cloud(tmp_path / "b.ply")
+
+
 def test_ply_list_property_as_coordinate_is_refused(tmp_path):
     lines = ["ply", "format ascii 1.0", "element vertex 4", "property list uchar float x",
              "property float y", "property float z", "end_header"]
