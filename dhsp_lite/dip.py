@@ -199,6 +199,7 @@ def fit_dip(
     output: str = "linear",
     base: torch.Tensor | None = None,
     output_scale: float = 1.0,
+    zero_head: bool = False,
     ema_decay: float | None = None,
     final_bn: str = "train",
     bf16: bool = False,
@@ -235,6 +236,10 @@ def fit_dip(
         output: ``"linear"`` (XYZ) or ``"sigmoid"`` (colors in (0, 1)).
         base: optional (C, H, W) map added to the network output.
         output_scale: factor on the network output before adding ``base``.
+        zero_head: start the last 1x1 convolution at zero weights and bias, so that the first
+            map is exactly ``base`` (a residual fit then starts *at* the current mesh instead of
+            at base + a random offset it must first unlearn; the body still learns from the
+            second step on). With a sigmoid output the first map is 0.5 everywhere.
         ema_decay: if set (e.g. 0.99), the returned image is the exponential
             moving average of the per-step (perturbed) outputs, as in the
             authors' denoising code, instead of the final clean output.
@@ -280,6 +285,10 @@ def fit_dip(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         net = SkipNet(input_channels, n_out, channels, depth, skip_channels, output).to(device)
+    if zero_head:
+        with torch.no_grad():
+            net.head.weight.zero_()
+            net.head.bias.zero_()
     net.check_resolution(resolution, resolution)
     gen = torch.Generator(device=device).manual_seed(seed + 1)
     z = make_input_noise(input_channels, resolution, resolution, input_noise, input_scale, gen, device)
@@ -360,7 +369,7 @@ def fit_dip_config(
         The :class:`DIPResult`.
     """
     args = dict(resolution=cfg.resolution, channels=cfg.channels, depth=cfg.depth, steps=cfg.steps, lr=cfg.lr)
-    for name in ("input_channels", "input_noise", "input_scale", "perturb_std"):
+    for name in ("input_channels", "input_noise", "input_scale", "perturb_std", "zero_head"):
         if hasattr(cfg, name):
             args[name] = getattr(cfg, name)
     args.update(kwargs)

@@ -25,6 +25,7 @@ __all__ = [
     "target_edge_length",
     "convex_hull_mesh",
     "alpha_wrap_mesh",
+    "drop_nested_shells",
     "initial_mesh",
     "isotropic_remesh",
     "decimate",
@@ -306,7 +307,42 @@ def alpha_wrap_mesh(
     v, f = _current(ms)
     if not is_closed_manifold(v, f):
         raise RuntimeError("the alpha wrap is not a closed 2-manifold mesh")
+    v, f = drop_nested_shells(v, f)
     return _even_outward(v, f, n_faces)
+
+
+def drop_nested_shells(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Remove the closed components that lie inside another component.
+
+    Where a sparse cloud leaves gaps wider than the wrap's ball, the ball gets inside the object
+    and the wrap comes back as two shells, one just outside the points and one just inside
+    (measured: a 5k-point sphere and fandisk). The inner shell is no part of the surface: keep
+    only the components that no other component contains (tested at one vertex each, by
+    ray parity with trimesh).
+
+    Args:
+        vertices: (V, 3) positions of a closed mesh.
+        faces: (F, 3) vertex indices.
+
+    Returns:
+        (vertices (V', 3) float64, faces (F', 3) int64): the outer components, unreferenced
+        vertices dropped; the input unchanged when it has one component.
+    """
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    parts = mesh.split(only_watertight=False)
+    if len(parts) <= 1:
+        return np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)
+    keep = []
+    for i, part in enumerate(parts):
+        probe = part.vertices[:1]
+        inside = any(
+            j != i and abs(other.volume) > abs(part.volume) and bool(other.contains(probe)[0])
+            for j, other in enumerate(parts)
+        )
+        if not inside:
+            keep.append(part)
+    out = trimesh.util.concatenate(keep) if len(keep) > 1 else keep[0]
+    return np.asarray(out.vertices, dtype=np.float64), np.asarray(out.faces, dtype=np.int64)
 
 
 def initial_mesh(

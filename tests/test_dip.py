@@ -112,6 +112,21 @@ def test_fit_dip_base_and_sigmoid_output() -> None:
         fit_dip(uv, torch.zeros(5, 3), 32, depth=3, steps=1, progress=False)
 
 
+def test_zero_head_starts_exactly_at_base_and_still_learns() -> None:
+    uv = _points(500, 0)
+    values = _smooth(uv)
+    base = torch.full((3, 32, 32), 0.25)
+    kw = dict(channels=8, depth=3, base=base, output_scale=0.1, progress=False, snapshot_steps=(0,))
+    zero = fit_dip(uv, values, 32, steps=30, zero_head=True, **kw)
+    torch.testing.assert_close(zero.snapshots[0], base, rtol=0, atol=0)
+    plain = fit_dip(uv, values, 32, steps=0, **kw)
+    assert float((plain.image - base).abs().max()) > 1e-3  # a random head starts off the base
+    # the body learns from the second step on: the fit moves away from base toward the values
+    start = float(((sample_map(base, uv) - values) ** 2).mean())
+    assert zero.history[-1] < start / 2
+    assert float((zero.image - base).abs().max()) > 1e-2
+
+
 def test_fit_dip_bf16_channels_last_runs_and_fits() -> None:
     uv = _points(500, 0)
     values = _smooth(uv)

@@ -19,6 +19,7 @@ from dhsp_lite.remesh import (
     alpha_wrap_mesh,
     convex_hull_mesh,
     decimate,
+    drop_nested_shells,
     initial_mesh,
     is_closed_manifold,
     subdivide,
@@ -157,6 +158,21 @@ def test_prior3d_config_refuses_bad_values() -> None:
     for bad in ({"edge_loss": "cubic"}, {"lr_final": 0.0}, {"lr_final": 1.5}, {"init": "sphere"}, {"wrap_spacing": 0}):
         with pytest.raises(ValueError):
             Prior3DConfig(**bad)
+
+
+def test_drop_nested_shells_keeps_the_outer_surface() -> None:
+    outer = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    inner = trimesh.creation.icosphere(subdivisions=1, radius=0.9)
+    aside = trimesh.creation.icosphere(subdivisions=1, radius=0.3)
+    aside.apply_translation([3.0, 0, 0])
+    both = trimesh.util.concatenate([outer, inner, aside])
+    v, f = drop_nested_shells(both.vertices, both.faces)
+    kept = trimesh.Trimesh(v, f, process=False)
+    assert len(f) == len(outer.faces) + len(aside.faces)  # the inner shell goes, the separate ball stays
+    assert not np.any(np.abs(np.linalg.norm(v, axis=1) - 0.9) < 1e-3)  # no vertex of the inner shell is left
+    assert is_closed_manifold(v, f) and kept.volume > 0
+    v1, f1 = drop_nested_shells(outer.vertices, outer.faces)
+    np.testing.assert_array_equal(f1, outer.faces)
 
 
 def test_convex_hull_and_remeshing_give_closed_manifolds() -> None:
