@@ -15,7 +15,7 @@ from dhsp_lite.bench.report import write_report
 from dhsp_lite.bench.tables import NOTES_MARKER, Table, fmt, markdown_table, write_keeping_notes
 from dhsp_lite.config import load_preset
 
-METHODS = ("hull", "poisson", "3d_only", "p2m_s", "hybrid", "hybrid_vc", "hybrid_mm1")
+METHODS = ("hull", "start", "poisson", "3d_only", "p2m_s", "hybrid", "hybrid_vc", "hybrid_mm1")
 TINY_SCORE = ScoreConfig(n_samples=50_000, emd_samples=100, render_size=32, n_views=2, niqe_size=None)
 
 
@@ -62,6 +62,8 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
     # 1000 clean points on a sphere: tuned Poisson beats the 200-face convex hull it is compared with
     assert by_method["poisson"]["f1"] > by_method["hull"]["f1"]
     assert by_method["poisson"]["cd"] < by_method["hull"]["cd"]
+    # the preset's start is the hull here: the same mesh, the same scores
+    assert by_method["start"]["init"] == "hull" and by_method["start"]["f1"] == by_method["hull"]["f1"]
     # textured methods carry render scores; the vertex-colour baseline shares the hybrid's mesh
     for m in ("hybrid", "hybrid_vc", "poisson"):
         assert 0.5 < by_method[m]["iou"] <= 1.0 and math.isfinite(by_method[m]["psnr"])
@@ -71,6 +73,18 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
     assert 0.0 <= mm["f1"] <= 100.0 and mm["max_move"] == 1.0 and "psnr" not in mm
     assert len(mm["moves_undone"]) == len(mm["copies_dropped"]) == tiny_preset().prior2d.iterations
     assert mm["prior3d_seconds"] == by_method["hybrid"]["prior3d_seconds"]  # one shared stage 0
+
+
+def test_start_method_follows_the_preset_init(tmp_path: Path) -> None:
+    from dhsp_lite.bench.quality import run_case
+
+    wrap = replace(tiny_preset(), prior3d=replace(tiny_preset().prior3d, init="wrap"))
+    meshes: dict = {}
+    recs = run_case("torus", "pts1k", wrap, methods=("start", "hull"), score=TINY_SCORE, meshes=meshes)
+    by = {r["method"]: r for r in recs}
+    assert by["start"]["init"] == "wrap" and by["start"]["faces"] > 100 and by["start"]["f1"] != by["hull"]["f1"]
+    # the torus's hole: the wrap keeps it (Euler number 0), the hull cannot (2)
+    assert meshes["start"].euler_number == 0 and meshes["hull"].euler_number == 2
 
 
 def test_resume_skips_finished_entries(bench_run):
@@ -250,7 +264,8 @@ def test_cli_passes_seed_and_same_machine(monkeypatch, tmp_path):
     assert bench_main([*argv, "--same-machine"]) == 0
     assert seen["same_machine"] is True and seen["seed"] == 2 and seen["methods"] == ["hybrid_mm1"]
     assert seen["cases"] == [("sphere", "pts1k")]
-    assert bench_main(argv) == 0 and seen["same_machine"] is False
+    assert bench_main(argv) == 0 and seen["same_machine"] is False and seen["texture"] is True
+    assert bench_main([*argv, "--no-texture"]) == 0 and seen["texture"] is False
 
 
 def test_table_means_and_markdown():

@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--same-machine", action="store_true",
                    help="rerun the methods whose records were made on another CPU model (or name none)")
+    q.add_argument("--no-texture", action="store_true",
+                   help="geometry only: skip the hybrid's texture stage (and its texture scores)")
     q.add_argument("--out", default="docs", help="folder holding results/ (and RESULTS.md)")
     r = sub.add_parser("report", help="write OUT/RESULTS.md and the plots from OUT/results/quality.jsonl")
     r.add_argument("--out", default="docs")
@@ -76,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 2
         n = run_quality(preset, plan_cases(grids), methods, jobs=args.jobs, results=results, seed=args.seed,
-                        log=lambda m: print(m, flush=True), same_machine=args.same_machine)
+                        log=lambda m: print(m, flush=True), same_machine=args.same_machine,
+                        texture=not args.no_texture)
         print(f"{n} new records in {results}")
         return 0
     from dhsp_lite.bench.report import write_report

@@ -9,7 +9,8 @@ the 2D step.
 
 Methods (keys of the results):
 
-- ``hull``: convex hull remeshed to the preset's ``init_faces`` (the 3D prior's start);
+- ``hull``: convex hull remeshed to the preset's ``init_faces`` (the paper's start of the 3D prior);
+- ``start``: the preset's own start mesh (``Prior3DConfig.init``: the hull, or an alpha wrap);
 - ``poisson``: screened Poisson, **tuned**: the best of :data:`~dhsp_lite.peers.POISSON_SETTINGS`
   by F@1 % on this case (the winning setting is in ``setting``; every setting is also stored as
   ``poisson_k{k}_t{trim}``); its vertex colours are the Poisson texture peer;
@@ -59,7 +60,7 @@ from dhsp_lite.pipeline import json_default, library_versions
 
 #: Every method, in table order.
 METHODS: tuple[str, ...] = (
-    "hull", "poisson", "apss", "rimls", "3d_only", "p2m_s", "3d_taubin", "3d_knn", "hybrid", "hybrid_vc",
+    "hull", "start", "poisson", "apss", "rimls", "3d_only", "p2m_s", "3d_taubin", "3d_knn", "hybrid", "hybrid_vc",
     "hybrid_mm1",
 )
 #: Variants of the hybrid, reported apart from the main tables.
@@ -72,7 +73,8 @@ TEXTURE_METHODS: tuple[str, ...] = ("hybrid", "hybrid_vc", "poisson")
 GEOMETRY_METHODS: tuple[str, ...] = tuple(m for m in METHODS if m != "hybrid_vc" and m not in VARIANT_METHODS)
 #: Human-readable names for the tables.
 METHOD_LABELS: dict[str, str] = {
-    "hull": "convex hull (start)",
+    "hull": "convex hull (the paper's start)",
+    "start": "start mesh of the preset",
     "poisson": "screened Poisson, tuned",
     "apss": "MC-APSS",
     "rimls": "MC-RIMLS",
@@ -206,11 +208,13 @@ def _scores(
     return out
 
 
-def _pipeline_states(pc: PointCloud, preset: Preset, seed: int, branches: Iterable[str], progress: bool):
+def _pipeline_states(
+    pc: PointCloud, preset: Preset, seed: int, branches: Iterable[str], progress: bool, texture: bool = True
+):
     """Stage 0 once, then each wanted branch (``3d_only``, ``hybrid``, ``hybrid_mm1``) from a copy of its state."""
     from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_stages
 
-    textured = pc.colors is not None
+    textured = texture and pc.colors is not None
     hyb = RunSettings(preset=preset, device="cpu", seed=seed, prior2d=True, texture=textured)
     only = RunSettings(preset=preset, device="cpu", seed=seed, prior2d=False, texture=False)
     set_seed(seed)
@@ -244,6 +248,7 @@ def run_case(
     extra: dict | None = None,
     meshes: dict | None = None,
     poisson_settings: Sequence[tuple[int, float]] | None = None,
+    texture: bool = True,
 ) -> list[dict]:
     """Run and score the methods of one case.
 
@@ -260,6 +265,7 @@ def run_case(
         extra: fields added to every record (e.g. the command line).
         poisson_settings: (k, trim) pairs Poisson is tuned over (None: all of ``POISSON_SETTINGS``).
         meshes: if a dict, it receives ``method -> mesh`` (GT coordinates) and ``"input" -> cloud``.
+        texture: run the hybrid's texture stage (and score its texture); False: geometry only.
 
     Returns:
         The new records: shape, condition, method, metrics, ``seconds`` (the method's wall time,
@@ -344,6 +350,21 @@ def run_case(
                      setting=f"k={best_k}")
             run_safely(name, peer)
 
+    if "start" in methods:
+        def start():
+            from dhsp_lite.normalize import Normalization
+            from dhsp_lite.remesh import initial_mesh
+
+            t0 = time.perf_counter()
+            norm = Normalization.fit(pc.points)
+            cfg = preset.prior3d
+            v, f = initial_mesh(norm.apply(pc.points), cfg.init_faces, cfg.init, wrap_spacing=cfg.wrap_spacing)
+            mesh = trimesh.Trimesh(norm.invert(v), f, process=False)
+            keep["start"] = mesh
+            emit("start", time.perf_counter() - t0, _scores(mesh, gt, score, True, False, seed), faces=len(f),
+                 init=cfg.init)
+        run_safely("start", start)
+
     if "hull" in methods:
         def hull():
             from dhsp_lite.normalize import Normalization
@@ -366,7 +387,7 @@ def run_case(
     from dhsp_lite.pipeline import result_mesh
 
     wanted = [name for name, want in (("3d_only", want_3d), ("hybrid", want_h), ("hybrid_mm1", want_mm)) if want]
-    branches = _pipeline_states(pc, preset, seed, wanted, progress)
+    branches = _pipeline_states(pc, preset, seed, wanted, progress, texture)
     norm, t_prior = branches["norm"], branches["prior3d_seconds"]
     if want_3d:
         from dhsp_lite.smoothing import hc_laplacian, knn_mean, taubin
@@ -460,10 +481,10 @@ def _worker_init() -> None:
 
 
 def _job(args: tuple) -> tuple[str, str, int, float, str | None]:
-    shape, condition, preset, methods, seed, results, score, skip, extra = args
+    shape, condition, preset, methods, seed, results, score, skip, extra, texture = args
     t0 = time.perf_counter()
     try:
-        recs = run_case(shape, condition, preset, methods, seed, results, score, skip, False, extra)
+        recs = run_case(shape, condition, preset, methods, seed, results, score, skip, False, extra, texture=texture)
         return shape, condition, len(recs), time.perf_counter() - t0, None
     except Exception as exc:  # noqa: BLE001 - reported by the parent, the grid goes on
         return shape, condition, 0, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"
@@ -479,6 +500,7 @@ def run_quality(
     score: ScoreConfig | None = None,
     log=print,
     same_machine: bool = False,
+    texture: bool = True,
 ) -> int:
     """Run every case not yet (fully) in ``results``, one process per case when ``jobs`` > 1.
 
@@ -494,6 +516,7 @@ def run_quality(
         log: where progress lines go.
         same_machine: count as done only the records made on this CPU model (:func:`cpu_model`), so
             that cases first run elsewhere are run again here; the report keeps the newest record.
+        texture: run and score the hybrid's texture stage (False: geometry only).
 
     Returns:
         Number of new records written.
@@ -504,7 +527,7 @@ def run_quality(
     todo = [(s, c) for s, c in cases if any((s, c, m) not in skip for m in methods)]
     log(f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run with {jobs} job(s)")
     extra = {"command": " ".join(["python -m dhsp_lite.bench", *sys.argv[1:]])}
-    args = [(s, c, preset, methods, seed, results, score, skip, extra) for s, c in todo]
+    args = [(s, c, preset, methods, seed, results, score, skip, extra, texture) for s, c in todo]
     total = 0
     t_start = time.perf_counter()
     if jobs <= 1:
