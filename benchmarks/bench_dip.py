@@ -30,7 +30,6 @@ import platform
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -39,6 +38,7 @@ import trimesh
 
 from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.dip import SkipNet, make_input_noise
+from dhsp_lite.shared_data import shared_file
 from dhsp_lite.uvmap import (
     make_atlas,
     map_to_subdivided_mesh,
@@ -48,8 +48,6 @@ from dhsp_lite.uvmap import (
     sample_map,
     subdivide_with_atlas,
 )
-
-DATA = Path("/work/shared/data")
 
 
 def time_dip(
@@ -92,13 +90,13 @@ def _decimate(mesh: trimesh.Trimesh, n_faces: int) -> trimesh.Trimesh:
     return trimesh.Trimesh(m.vertex_matrix(), m.face_matrix(), process=True)
 
 
-def test_meshes(sizes: tuple[int, ...]) -> dict[str, trimesh.Trimesh]:
+def sample_meshes(sizes: tuple[int, ...]) -> dict[str, trimesh.Trimesh]:
     """Icosphere, torus and (when the data folder exists) Spot the cow at about the given face counts."""
     meshes: dict[str, trimesh.Trimesh] = {}
     ico = trimesh.creation.icosphere(subdivisions=5)
     spot = None
-    path = DATA / "kc_spot" / "spot_triangulated.obj"
-    if path.exists():
+    path = shared_file("kc_spot")
+    if path is not None:
         loaded = trimesh.load(str(path), force="mesh", process=False)
         spot = trimesh.Trimesh(loaded.vertices, loaded.faces, process=True)  # merge uv-seam duplicates
     for n in sizes:
@@ -233,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         print("\n".join(sec), flush=True)
-        for name, mesh in test_meshes(tuple(args.rt_faces)).items():
+        for name, mesh in sample_meshes(tuple(args.rt_faces)).items():
             for res in args.rt_resolutions:
                 r = round_trip(mesh, res, args.padding, args.levels)
                 row = (

@@ -25,10 +25,11 @@ from data_gen import (
 from data_gen.__main__ import main as cli_main
 from data_gen.sample import bilinear_lookup
 from dhsp_lite.io import read_mesh, read_point_cloud
+from dhsp_lite.shared_data import data_dir, shared_file
 
-DATA = Path("/work/shared/data")
-SPOT = DATA / "kc_spot" / "spot_triangulated.obj"
-DUCK = DATA / "gltf_duck" / "Duck.glb"
+SPOT = shared_file("kc_spot")
+DUCK = shared_file("gltf_duck")
+NO_DATA = f"the shared meshes are not in {data_dir()} (set $DHSP_DATA)"
 
 
 def _surface_distance(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
@@ -357,7 +358,7 @@ def test_cli_bad_mesh_or_output_folder_one_line(tmp_path: Path, capsys: pytest.C
 # ----------------------------------------------------------------------------- shared real meshes
 
 
-@pytest.mark.skipif(not SPOT.exists(), reason="shared data folder absent")
+@pytest.mark.skipif(SPOT is None, reason=NO_DATA)
 def test_spot_samples_on_surface_with_texture() -> None:
     mesh = read_mesh(SPOT)
     pc = sample_colored_points(mesh, 2000, seed=0)
@@ -366,7 +367,7 @@ def test_spot_samples_on_surface_with_texture() -> None:
     assert pc.colors.std(axis=0).min() > 0.02  # a real texture, not a flat colour
 
 
-@pytest.mark.skipif(not DUCK.exists(), reason="shared data folder absent")
+@pytest.mark.skipif(DUCK is None, reason=NO_DATA)
 def test_duck_glb_pbr_texture(tmp_path: Path) -> None:
     mesh = read_mesh(DUCK)
     assert isinstance(mesh.visual.material, trimesh.visual.material.PBRMaterial)

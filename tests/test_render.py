@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,8 +18,9 @@ from dhsp_lite.render import (
     sphere_cameras,
     texture_metrics,
 )
+from dhsp_lite.shared_data import data_dir, shared_file
 
-SHARED = Path("/work/shared/data")
+SPOT = shared_file("kc_spot")
 
 
 def _quad(half: float = 0.5) -> trimesh.Trimesh:
@@ -164,10 +164,10 @@ def test_fallback_without_embree(monkeypatch):
     assert masks[0].sum() == 64
 
 
-@pytest.mark.skipif(not (SHARED / "kc_spot").exists(), reason="shared test meshes not available")
+@pytest.mark.skipif(SPOT is None, reason=f"the shared mesh kc_spot is not in {data_dir()} (set $DHSP_DATA)")
 def test_spot_self_render():
     from dhsp_lite.io import read_mesh
 
-    spot = read_mesh(SHARED / "kc_spot" / "spot_triangulated.obj")
+    spot = read_mesh(SPOT)
     out = texture_metrics(spot, spot, size=192, n_views=2)
     assert out["psnr"] == float("inf") and out["iou"] == 1.0

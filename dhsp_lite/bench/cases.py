@@ -1,35 +1,24 @@
 """What the benchmark scores: ground-truth shapes, input conditions, and the sampled inputs.
 
 Shapes are the procedural :data:`data_gen.SHAPES` and the real meshes of the shared data folder
-(``$DHSP_DATA``, default ``/work/shared/data``; missing ones are skipped). Conditions follow
+(:func:`dhsp_lite.shared_data.data_dir`: ``$DHSP_DATA``, else ``../shared/data`` beside the
+repository; missing ones are skipped). Conditions follow
 ``EVALUATION.md`` (*Inputs*): clean 25k points, Gaussian position noise of 0.5 / 1 / 2 % of the
-longest side, 10 % colour noise, and 1k / 5k / 10k points.
+longest side (and the paper's heavier 5 / 10 %), 10 % colour noise, and 300 / 1k / 5k / 10k points.
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import trimesh
 
 from data_gen import SHAPES, make_shape, sample_colored_points
 from dhsp_lite.io import PointCloud, read_mesh
+from dhsp_lite.shared_data import SHARED_MESHES, data_dir
 
-DATA_ENV = "DHSP_DATA"
-DEFAULT_DATA = Path("/work/shared/data")
-
-#: Shared meshes: name -> file inside the data folder.
-DATA_MESHES: dict[str, str] = {
-    "kc_spot": "kc_spot/spot_triangulated.obj",
-    "kc_bob": "kc_bob/bob_tri.obj",
-    "o3d_sword": "o3d_sword/UV.obj",
-    "ut_fandisk": "ut_fandisk/fandisk.obj",
-    "ut_knot": "ut_knot/knot.ply",
-    "trimesh_capsule": "trimesh_capsule/capsule.obj",
-    "gltf_duck": "gltf_duck/Duck.glb",
-}
+#: The shared meshes the benchmark scores (the box is a sanity check only).
+DATA_MESHES: dict[str, str] = {k: v for k, v in SHARED_MESHES.items() if k != "gltf_boxtextured"}
 
 
 @dataclass(frozen=True)
@@ -56,7 +45,10 @@ CONDITIONS: dict[str, Condition] = {
         Condition("noise05", noise=0.005),
         Condition("noise1", noise=0.01),
         Condition("noise2", noise=0.02),
+        Condition("noise5", noise=0.05),
+        Condition("noise10", noise=0.10),
         Condition("color10", color_noise=0.10),
+        Condition("pts300", n_points=300),
         Condition("pts1k", n_points=1000),
         Condition("pts5k", n_points=5000),
         Condition("pts10k", n_points=10000),
@@ -64,13 +56,8 @@ CONDITIONS: dict[str, Condition] = {
 }
 
 #: Conditions of the robustness tables and of the sparsity table / figure.
-NOISE_CONDITIONS = ("clean", "noise05", "noise1", "noise2")
-SPARSITY_CONDITIONS = ("pts1k", "pts5k", "pts10k", "clean")
-
-
-def data_dir() -> Path:
-    """The shared data folder (``$DHSP_DATA`` or ``/work/shared/data``)."""
-    return Path(os.environ.get(DATA_ENV, str(DEFAULT_DATA)))
+NOISE_CONDITIONS = ("clean", "noise05", "noise1", "noise2", "noise5", "noise10")
+SPARSITY_CONDITIONS = ("pts300", "pts1k", "pts5k", "pts10k", "clean")
 
 
 def available_shapes() -> list[str]:
