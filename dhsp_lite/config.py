@@ -20,6 +20,8 @@ PRESET_ENV = "DHSP_PRESET"
 PRESET_NAMES = ("ci", "default", "paper")
 #: Start meshes of the 3D prior (``Prior3DConfig.init``).
 INIT_KINDS: tuple[str, ...] = ("hull", "wrap")
+#: Starts of the texture fit (``TextureConfig.start``).
+TEXTURE_STARTS: tuple[str, ...] = ("plain", "baked")
 
 
 @dataclass(frozen=True)
@@ -41,6 +43,9 @@ class Prior3DConfig:
         lr_final: learning rate at the last step of a fit as a fraction of ``lr``, reached by a
             cosine decay (1.0: constant, as the paper).
         edge_weight: weight of the edge-length loss (paper: 0.2).
+        chamfer_surface_weight: weight of the Chamfer term that pulls the mesh's samples to
+            their nearest points (1: the paper's symmetric Chamfer); see
+            :func:`dhsp_lite.losses.chamfer_kdtree`.
         edge_loss: ``"squared"`` (the paper's mean squared edge length) or ``"uniform"`` (the
             variance of the edge lengths, which evens the triangles without shrinking the
             surface): see :func:`dhsp_lite.losses.edge_loss`.
@@ -60,6 +65,7 @@ class Prior3DConfig:
     lr: float = 1e-3
     lr_final: float = 1.0
     edge_weight: float = 0.2
+    chamfer_surface_weight: float = 1.0
     edge_loss: str = "squared"
     n_samples: int = 10000
     max_part_faces: int = 6000
@@ -75,6 +81,8 @@ class Prior3DConfig:
             raise ValueError(f"unknown edge_loss {self.edge_loss!r}: choose from {', '.join(EDGE_LOSSES)}")
         if not 0 < self.lr_final <= 1:
             raise ValueError(f"lr_final must lie in (0, 1], got {self.lr_final}")
+        if not self.chamfer_surface_weight >= 0:
+            raise ValueError(f"chamfer_surface_weight must be >= 0, got {self.chamfer_surface_weight}")
         if not self.wrap_spacing > 0:
             raise ValueError(f"wrap_spacing must be > 0, got {self.wrap_spacing}")
 
@@ -102,6 +110,9 @@ class Prior2DConfig:
         residual: the network predicts an offset map added to the current
             mesh's own position map (False: positions directly, as the paper).
         output_scale: factor on the network output in the residual mode.
+        zero_head: start the DIP's last layer at zero, so that in the residual mode the first
+            dense map is exactly the current mesh's own map (False: random, as the paper's
+            network; it must then first unlearn a random offset of ~``output_scale``).
         max_move: when reading the dense map back, atlas copies of a vertex
             whose reading lies farther than this many mean edge lengths from the
             vertex are ignored, and a vertex with none left keeps its position
@@ -125,6 +136,7 @@ class Prior2DConfig:
     subdivide: int = 0
     residual: bool = True
     output_scale: float = 0.1
+    zero_head: bool = False
     max_move: float | None = None
 
     def __post_init__(self) -> None:
@@ -151,6 +163,14 @@ class TextureConfig:
         steps: Adam steps (paper: 2000).
         lr: Adam learning rate.
         gutter: pixels the charts are dilated into the gutter.
+        start: ``"plain"`` (the paper: the DIP paints the texture from noise, sigmoid output)
+            or ``"baked"`` (the points' colors are baked into the atlas first,
+            :func:`dhsp_lite.bake.bake_texture`, and the DIP learns a bounded correction
+            ``residual_scale * tanh(net)`` on top, zero at step 0).
+        residual_scale: largest change the correction can make to a baked color (``"baked"``).
+        bake_neighbors: input points averaged per texel by the bake.
+        bake_bandwidth: Gaussian width of the bake's weights in mean point spacings
+            (0: the nearest point only).
     """
 
     resolution: int = 256
@@ -160,6 +180,20 @@ class TextureConfig:
     steps: int = 300
     lr: float = 1e-2
     gutter: int = 4
+    start: str = "plain"
+    residual_scale: float = 0.5
+    bake_neighbors: int = 8
+    bake_bandwidth: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.start not in TEXTURE_STARTS:
+            raise ValueError(f"unknown texture start {self.start!r}: choose from {', '.join(TEXTURE_STARTS)}")
+        if not self.residual_scale > 0:
+            raise ValueError(f"residual_scale must be > 0, got {self.residual_scale}")
+        if self.bake_neighbors < 1:
+            raise ValueError(f"bake_neighbors must be >= 1, got {self.bake_neighbors}")
+        if not self.bake_bandwidth >= 0:
+            raise ValueError(f"bake_bandwidth must be >= 0, got {self.bake_bandwidth}")
 
 
 @dataclass(frozen=True)

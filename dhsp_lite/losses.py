@@ -26,12 +26,20 @@ def chamfer_kdtree(
     target_tree: cKDTree | None = None,
     squared: bool = True,
     workers: int = KDTREE_WORKERS,
+    surface_weight: float = 1.0,
 ) -> torch.Tensor:
     """Symmetric Chamfer distance with KD-tree nearest neighbours.
 
-    ``mean_i d(s_i, T)^p + mean_j d(t_j, S)^p`` with ``p = 2`` when ``squared``
-    (else ``p = 1``, Euclidean). Build ``target_tree`` once per fit and pass it
-    every step; the samples' tree is rebuilt at each call.
+    ``w mean_i d(s_i, T)^p + mean_j d(t_j, S)^p`` with ``p = 2`` when ``squared``
+    (else ``p = 1``, Euclidean) and ``w = surface_weight`` (1: the usual symmetric
+    distance). Build ``target_tree`` once per fit and pass it every step; the samples'
+    tree is rebuilt at each call.
+
+    The two terms pull differently on noisy points. The target term (every point to its
+    nearest sample) is a least-squares fit of the surface through the points and averages
+    their noise; the surface term (every sample to its nearest point) pulls each piece of
+    the surface toward whichever noisy point happens to be nearest, which roughens it. It
+    is also the term that removes surface where there are no points.
 
     Args:
         samples: (n, 3) float points (may require grad).
@@ -39,6 +47,7 @@ def chamfer_kdtree(
         target_tree: ``cKDTree`` of ``target`` (built here when ``None``).
         squared: sum of squared distances (default) or of distances.
         workers: threads of the KD-tree queries.
+        surface_weight: weight of the samples-to-target term.
 
     Returns:
         Scalar tensor.
@@ -62,8 +71,8 @@ def chamfer_kdtree(
     d_st = samples - target.index_select(0, idx_st)
     d_ts = target - samples.index_select(0, idx_ts)
     if squared:
-        return d_st.pow(2).sum(1).mean() + d_ts.pow(2).sum(1).mean()
-    return d_st.norm(dim=1).mean() + d_ts.norm(dim=1).mean()
+        return surface_weight * d_st.pow(2).sum(1).mean() + d_ts.pow(2).sum(1).mean()
+    return surface_weight * d_st.norm(dim=1).mean() + d_ts.norm(dim=1).mean()
 
 
 def edge_loss(vertices: torch.Tensor, edges: torch.Tensor, kind: str = "squared") -> torch.Tensor:

@@ -302,7 +302,7 @@ def fit_stage(
         if snapshot_every and step % snapshot_every == 0:
             snapshots.append((stage, step, verts.detach().cpu().numpy().astype(np.float64), faces))
         samples = sample_surface_points(verts, faces_t, cfg.n_samples, generator)
-        chamfer = chamfer_kdtree(samples, target, target_tree)
+        chamfer = chamfer_kdtree(samples, target, target_tree, surface_weight=cfg.chamfer_surface_weight)
         edge = edge_loss(verts, edges_t, cfg.edge_loss)
         loss = chamfer + weight * edge
         loss.backward()
