@@ -110,6 +110,10 @@ def test_chamfer_closed_forms() -> None:
     )
     with pytest.raises(ValueError, match="target_tree"):
         chamfer_kdtree(moved, target[:10], tree)
+    # surface_weight scales only the samples-to-target term (here half of the total)
+    for w in (0.0, 0.25):
+        weighted = chamfer_kdtree(moved.detach(), target, tree, squared=True, surface_weight=w)
+        assert float(weighted) == pytest.approx((1 + w) * float(shift.pow(2).sum()), rel=1e-9)
 
 
 def test_edge_loss_closed_form() -> None:
