@@ -324,3 +324,40 @@ def test_report_compares_texture_with_and_without_colour_noise(tmp_path: Path) -
              for line in section.splitlines() if line.startswith("| ") and "---" not in line}
     assert cells["Poisson vertex colours"][:3] == ["24.00", "20.00", "-4.00"]
     assert cells["hybrid: DIP texture"][:3] == ["22.00", "21.00", "-1.00"]
+
+
+def test_report_targets_claim_stability_and_old_default(tmp_path: Path) -> None:
+    results = tmp_path / "results" / "quality.jsonl"
+    results.parent.mkdir()
+    _synthetic(results)
+    rows = [json.loads(line) for line in results.read_text().splitlines()[:-1]]
+    extra = []
+    for r in rows:
+        if r["method"] == "hybrid" and "error" not in r:
+            # the earlier default, 10 points lower, under the preset name the report reads it from
+            extra.append({**r, "preset": "default-v1", "f1": r["f1"] - 10.0})
+            # 3D only + kNN mean: 2 points above the hybrid on shape b, below it on shape a
+            extra.append({**r, "method": "3d_knn", "f1": r["f1"] + (2.0 if r["shape"] == "b" else -1.0)})
+            # the start mesh: far above the hybrid on (b, pts1k), a collapse
+            extra.append({**r, "method": "start", "f1": 99.0 if (r["shape"], r["condition"]) == ("b", "pts1k") else 10.0})
+            if r["shape"] == "a" and r["condition"] == "noise2":  # seeds 1, 2: sd 5 on (a, noise2)
+                extra += [{**r, "seed": 1, "f1": r["f1"] + 5.0}, {**r, "seed": 2, "f1": r["f1"] - 5.0}]
+    results.write_text("".join(json.dumps(r) + "\n" for r in rows + extra))
+    text = write_report(results, tmp_path).read_text()
+    targets = text.split("## Targets of the default preset")[1].split("\n## ")[0]
+    clean = [c.strip() for c in next(line for line in targets.splitlines() if line.startswith("| clean |")).split("|")[1:-1]]
+    header = [c.strip() for c in next(line for line in targets.splitlines() if line.startswith("| condition")).split("|")[1:-1]]
+    cell = dict(zip(header, clean, strict=True))
+    # hybrid (85 + 65) / 2 = 75, the old default 65, target 98.5 missed by 23.5
+    assert cell["hybrid (dhsp-lite)"] == "75.00" and cell["old default: hull start, no seam limit"] == "65.00"
+    assert cell["met"] == "no (-23.5)" and cell["target F@1 %"] == "≥ 98.5"
+    noise2 = next(line for line in targets.splitlines() if line.startswith("| noise2 |"))
+    assert noise2.split("|")[-2].strip() == "5.00 (1 cases)"
+    claim = text.split("## The paper's claim")[1].split("\n## ")[0]
+    # ahead of 3D only on all 8 cases, of kNN mean on the 4 of shape a only
+    assert "**4 of 8 (50 %)**" in claim
+    stability = text.split("## Stability")[1].split("\n## ")[0]
+    assert "Collapses: 1 of 8 cases" in stability and "| b | pts1k | below start mesh of the preset |" in stability
+    assert "seed sd above 2: 1 of 1" in stability
+    main = text.split("## Main table: clean")[1].split("\n## ")[0]
+    assert "| old default: hull start, no seam limit | 65.00 |" in main

@@ -14,8 +14,8 @@ from collections import Counter
 from pathlib import Path
 
 from dhsp_lite.bench.cases import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS, get_condition
+from dhsp_lite.bench.quality import GEOMETRY_METHODS as RUN_GEOMETRY_METHODS
 from dhsp_lite.bench.quality import (
-    GEOMETRY_METHODS,
     METHOD_LABELS,
     TEXTURE_METHODS,
     VARIANT_MAX_MOVE,
@@ -28,6 +28,25 @@ GEOMETRY_COLUMNS = (("f1", "F@1 % ↑"), ("f05", "F@0.5 % ↑"), ("cd", "CD ↓"
 TEXTURE_COLUMNS = (("psnr", "PSNR ↑"), ("ssim", "SSIM ↑"), ("iou", "IoU ↑"), ("niqe", "NIQE ↓"))
 TEXTURE_LABELS = {"hybrid": "hybrid: DIP texture", "hybrid_vc": "vertex-colour network", "poisson": "Poisson vertex colours"}
 SMOOTHERS = ("p2m_s", "3d_taubin", "3d_knn")
+#: The earlier default's hybrid, read from the records of preset ``<preset>-v1`` (see :func:`write_report`).
+OLD_DEFAULT = "hybrid_v1"
+OLD_DEFAULT_LABEL = "old default: hull start, no seam limit"
+#: Geometry methods of the tables: the benchmark's, then the old default.
+GEOMETRY_METHODS = (*RUN_GEOMETRY_METHODS, OLD_DEFAULT)
+#: What the default preset is meant to reach, per condition: ``(kind, value)`` with kind ``"min"``
+#: (mean F@1 % at least ``value``) or ``"poisson"`` (mean F@1 % ahead of tuned Poisson by ``value``).
+TARGETS: dict[str, tuple[str, float]] = {
+    "clean": ("min", 98.5),
+    "noise1": ("min", 96.0),
+    "noise2": ("min", 84.0),
+    "noise5": ("poisson", 10.0),
+    "pts1k": ("min", 90.0),
+    "pts300": ("poisson", 0.0),
+}
+#: A case "collapses" when the hybrid ends this many F@1 points below its own start or 3D-only ablation.
+COLLAPSE_POINTS = 2.0
+#: Seed standard deviation allowed per case (F@1 points).
+SEED_SD_LIMIT = 2.0
 
 
 class Results:
@@ -77,7 +96,7 @@ def _scoring(rec: dict) -> str:
 
 
 def _label(method: str) -> str:
-    return METHOD_LABELS.get(method, method)
+    return OLD_DEFAULT_LABEL if method == OLD_DEFAULT else METHOD_LABELS.get(method, method)
 
 
 def _main_table(res: Results, condition: str) -> tuple[str, list[str], list[str]]:
@@ -292,6 +311,102 @@ def _init_table(base: Results, wrap: Results) -> str | None:
     return markdown_table(header, rows, align_right_from=3)
 
 
+def _seed_sds(records: list[dict], method: str = "hybrid") -> dict[tuple[str, str], tuple[float, float, int]]:
+    """(shape, condition) -> (mean, sample sd, number of seeds) of ``method``'s F@1 over its seeds, one CPU model."""
+    by: dict[tuple[str, str, str], dict[int, float]] = {}
+    for r in records:
+        if r.get("method") != method or "error" in r or r.get("f1") is None:
+            continue
+        by.setdefault((r["shape"], r["condition"], r.get("cpu_model", "not recorded")), {})[int(r.get("seed", 0))] = float(r["f1"])
+    out = {}
+    for (shape, cond, _), per_seed in by.items():
+        if len(per_seed) >= 2 and ((shape, cond) not in out or len(per_seed) > out[(shape, cond)][2]):
+            values = list(per_seed.values())
+            out[(shape, cond)] = (statistics.mean(values), statistics.stdev(values), len(values))
+    return out
+
+
+def _target_text(kind: str, value: float) -> str:
+    return f"≥ {value:g}" if kind == "min" else f"tuned Poisson + {value:g}"
+
+
+def _targets_section(res: Results, every_seed: list[dict]) -> list[str]:
+    """Mean F@1 % per condition against :data:`TARGETS`, with the peers and the seed spread."""
+    columns = [m for m in ("hybrid", "3d_only", "3d_knn", OLD_DEFAULT, "poisson", "apss") if any(k[2] == m for k in res.by_key)]
+    sds = _seed_sds(every_seed)
+    rows = []
+    for cond, (kind, value) in TARGETS.items():
+        shapes = res.common_shapes([cond], [m for m in ("hybrid", "poisson") if m in columns])
+        if not shapes:
+            continue
+        means = {m: res.mean(shapes, cond, m, "f1") for m in columns}
+        bar = value if kind == "min" else means.get("poisson", float("nan")) + value
+        hyb = means.get("hybrid", float("nan"))
+        spread = [sds[(s, cond)][1] for s in shapes if (s, cond) in sds]
+        rows.append([cond, len(shapes), _target_text(kind, value), *[means[m] for m in columns],
+                     "–" if not math.isfinite(hyb) else "yes" if hyb >= bar else f"no ({hyb - bar:+.1f})",
+                     f"{max(spread):.2f} ({len(spread)} cases)" if spread else "–"])
+    if not rows:
+        return []
+    header = ["condition", "shapes", "target F@1 %", *[_label(m) for m in columns], "met", "largest seed sd"]
+    return ["## Targets of the default preset", "",
+            "Mean F@1 % over the shapes that have both the hybrid and tuned Poisson (seed 0); `met` compares "
+            "the hybrid's mean with the target. The seed spread is the largest sample sd of the hybrid's "
+            "F@1 over the seeds run for a case of the condition (see \"Seed spread\").", "",
+            markdown_table(header, rows, 1)]
+
+
+def _stability_section(res: Results, every_seed: list[dict]) -> list[str]:
+    """Cases that collapse (hybrid well below its own start or 3D-only) and cases whose seeds spread."""
+    rows = []
+    for (shape, cond, method) in sorted(res.by_key):
+        if method != "hybrid":
+            continue
+        f = res.get(shape, cond, "hybrid", "f1")
+        for ref in ("start", "3d_only"):
+            g = res.get(shape, cond, ref, "f1")
+            if math.isfinite(g) and f < g - COLLAPSE_POINTS:
+                rows.append([shape, cond, f"below {_label(ref)}", f, g, f - g])
+    sds = _seed_sds(every_seed)
+    wide = [[s, c, n, m, sd] for (s, c), (m, sd, n) in sorted(sds.items()) if sd > SEED_SD_LIMIT]
+    n_cases = sum(1 for k in res.by_key if k[2] == "hybrid")
+    lines = ["## Stability", "",
+             f"A case collapses when the hybrid ends more than {COLLAPSE_POINTS:g} F@1 points below its own start "
+             f"mesh or its own 3D-only ablation; a case is unstable when its seeds spread by more than "
+             f"{SEED_SD_LIMIT:g} points (sample sd)."]
+    lines += ["", f"Collapses: {len(rows)} of {n_cases} cases" + (":" if rows else "."), ""]
+    if rows:
+        lines += [markdown_table(["shape", "condition", "what", "hybrid F@1", "reference F@1", "Δ"], rows, 3)]
+    lines += [f"Cases with a seed sd above {SEED_SD_LIMIT:g}: {len(wide)} of {len(sds)} run with several seeds"
+              + (":" if wide else "."), ""]
+    if wide:
+        lines += [markdown_table(["shape", "condition", "seeds", "mean F@1", "sd"], wide, 2)]
+    return lines
+
+
+def _claim_section(res: Results) -> list[str]:
+    """How often the hybrid is ahead of its 3D-only ablation and of 3D-only + kNN mean (the paper's claim)."""
+    cases = [(s, c) for (s, c, m) in sorted(res.by_key) if m == "hybrid"]
+    both = [(s, c) for s, c in cases if all((s, c, m) in res.by_key for m in ("3d_only", "3d_knn"))]
+    if not both:
+        return []
+    rows, total = [], [0, 0, 0]
+    for cond in dict.fromkeys(c for _, c in both):
+        here = [s for s, c in both if c == cond]
+        a = sum(res.get(s, cond, "hybrid", "f1") > res.get(s, cond, "3d_only", "f1") for s in here)
+        b = sum(res.get(s, cond, "hybrid", "f1") > res.get(s, cond, "3d_knn", "f1") for s in here)
+        ab = sum(res.get(s, cond, "hybrid", "f1") > max(res.get(s, cond, "3d_only", "f1"), res.get(s, cond, "3d_knn", "f1"))
+                 for s in here)
+        rows.append([cond, len(here), a, b, ab])
+        total = [total[0] + a, total[1] + b, total[2] + ab]
+    rows.append(["**all**", len(both), *total])
+    share = 100.0 * total[2] / len(both)
+    return ["## The paper's claim: the 2D prior adds to the 3D prior", "",
+            f"Cases (shape, condition, seed 0) where the hybrid's F@1 % is above its own 3D-only ablation, above "
+            f"3D-only + kNN mean, and above both: **{total[2]} of {len(both)} ({share:.0f} %)**.", "",
+            markdown_table(["condition", "cases", "ahead of 3D only", "ahead of 3D + kNN mean", "ahead of both"], rows)]
+
+
 def write_report(results: Path, out: Path, preset: str | None = None, seed: int | None = None) -> Path:
     """Write ``out/RESULTS.md`` and the PNG plots under ``out/results/``.
 
@@ -319,6 +434,9 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
     records = [r for r in every_seed if r.get("seed", 0) == seed]
     if not records:
         raise ValueError(f"{results}: no results of preset {preset!r} with seed {seed}")
+    # the earlier default's hybrid, kept in the records of '<preset>-v1', is one more row of the tables
+    records = records + [{**r, "method": OLD_DEFAULT, "preset": preset} for r in all_records
+                         if r.get("preset") == f"{preset}-v1" and r.get("method") == "hybrid" and r.get("seed", 0) == seed]
     res = Results(records)
     out = Path(out)
     plots = out / "results"
@@ -330,7 +448,7 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
         "",
         f"Generated {datetime.date.today().isoformat()} by `python -m dhsp_lite.bench report` from "
         f"`{results}` ({len(res.by_key)} results, {len(res.records) - len(res.by_key)} older ones superseded by a "
-        f"rerun, {len(res.errors)} failures). Scoring as in `EVALUATION.md` "
+        f"rerun, {len(res.errors)} failures). Scoring as in `docs/EVALUATION.md` "
         f"(GT frame with longest side 1; {_scoring(first)}).",
         "",
         f"- **preset**: `{preset}`; **seed** {seed} in every table but the seed spread",
@@ -352,6 +470,9 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
               "difference of a few points on one or two shapes is not evidence. Tuned Poisson picks its best "
               "setting per case with the ground truth, which no real user can: it is the strictest bar. "
               "NIQE on renders is noisy: compare it with the ground truth's own NIQE in the texture tables.)", ""]
+    lines += _targets_section(res, every_seed) + [""]
+    lines += _claim_section(res) + [""]
+    lines += _stability_section(res, every_seed) + [""]
     if main_text:
         lines += ["## Main table: clean input (25k points)", "",
                   f"Mean over {len(main_shapes)} shapes: {', '.join(main_shapes)}.", "", main_text,
