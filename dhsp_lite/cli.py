@@ -112,7 +112,12 @@ def _print_report(report: dict, out_dir: Path) -> None:
               f"CD {m['cd']:.4f}  NC {m['nc']:.3f}  EMD {m['emd']:.4f}")
     if "texture_metrics" in report:
         t = report["texture_metrics"]
-        print(f"texture vs ground truth: PSNR {t['psnr']:.2f} dB  SSIM {t['ssim']:.3f}  IoU {t['iou']:.3f}")
+        print(f"texture vs ground truth: PSNR {t['psnr']:.2f} dB  SSIM {t['ssim']:.3f}  IoU {t['iou']:.3f}"
+              + (f"  colour error {t['color_error']:.4f}" if "color_error" in t else ""))
+    if "texture_baseline" in report:
+        b = report["texture_baseline"]
+        print(f"  beside it, {b['method']}: PSNR {b['psnr']:.2f} dB  SSIM {b['ssim']:.3f}  "
+              f"colour error {b['color_error']:.4f} (higher PSNR and SSIM, lower error are better)")
 
 
 def _check_out(out: Path, resume: bool) -> None:

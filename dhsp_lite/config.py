@@ -240,9 +240,15 @@ def _presets() -> dict[str, Preset]:
                 cleanup_steps=20,
                 subdivide=0,
             ),
-            texture=TextureConfig(resolution=64, channels=16, depth=4, steps=40),
+            texture=TextureConfig(
+                resolution=192, channels=16, depth=4, steps=40, lr=5e-3, start="baked", bake_bandwidth=0.35
+            ),
         ),
-        "default": Preset(name="default", n_points=25000),
+        "default": Preset(
+            name="default",
+            n_points=25000,
+            texture=TextureConfig(steps=120, lr=5e-3, start="baked", bake_neighbors=16, bake_bandwidth=1.0),
+        ),
         "paper": Preset(
             name="paper",
             n_points=25000,

@@ -346,9 +346,21 @@ def reconstruct(
 
         report["metrics"] = geometry_metrics(mesh, gt)
         if mesh.visual.kind == "texture" and gt.visual.kind == "texture":
-            from dhsp_lite.render import texture_metrics
+            from dhsp_lite.render import color_error, texture_metrics
+            from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
 
-            report["texture_metrics"] = texture_metrics(mesh, gt)
+            report["texture_metrics"] = {**texture_metrics(mesh, gt), "color_error": color_error(mesh, gt)["mae"]}
+            # The baseline a texture must beat on the same mesh: each vertex the colour of its nearest point.
+            baseline = vertex_colored_mesh(
+                norm.invert(state.vertices),
+                state.faces,
+                nearest_point_colors(state.vertices, state.points, state.colors),
+            )
+            report["texture_baseline"] = {
+                "method": "nearest-point vertex colours, same mesh",
+                **texture_metrics(baseline, gt),
+                "color_error": color_error(baseline, gt)["mae"],
+            }
     write_bytes_atomic(out_dir / "report.json", json.dumps(report, indent=1, default=json_default).encode())
     return report
 

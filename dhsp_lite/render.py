@@ -326,3 +326,98 @@ def texture_metrics(
         scores = [s for s in scores if np.isfinite(s)]
         out[key] = float(np.mean(scores)) if scores else float("nan")
     return out
+
+
+# ----------------------------------------------------------------------------- surface colour error
+
+
+def surface_colors(mesh: trimesh.Trimesh, face_index: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """Colour of a mesh at surface points given by face and barycentric coordinates.
+
+    The same lookup as the renders: bilinear texture read at the interpolated uv, interpolated
+    vertex colours, the face colour, or gray.
+
+    Args:
+        mesh: the mesh.
+        face_index: int array (N,), the face of each point.
+        bary: float array (N, 3), barycentric coordinates in that face (corner order of ``mesh.faces``).
+
+    Returns:
+        float64 array (N, 3) in [0, 1].
+
+    Raises:
+        ValueError: mismatched shapes or a face index out of range.
+    """
+    face_index = np.asarray(face_index, dtype=np.int64)
+    bary = np.asarray(bary, dtype=np.float64)
+    if face_index.ndim != 1 or bary.shape != (len(face_index), 3):
+        raise ValueError(f"face_index must be (N,) and bary (N, 3), got {face_index.shape}, {bary.shape}")
+    if len(face_index) and (face_index.min() < 0 or face_index.max() >= len(mesh.faces)):
+        raise ValueError("face_index refers to faces the mesh does not have")
+    return np.clip(np.asarray(_shader(mesh)(face_index, bary), dtype=np.float64), 0.0, 1.0)
+
+
+def sample_surface_points(
+    mesh: trimesh.Trimesh, n: int, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points uniform by area on a mesh, with their faces and barycentric coordinates.
+
+    Args:
+        mesh: a mesh with at least one face of non-zero area.
+        n: number of points (> 0).
+        seed: seed of the ``numpy.random.Generator`` (the same seed gives the same points).
+
+    Returns:
+        points (n, 3), face_index (n,) int64, bary (n, 3).
+
+    Raises:
+        ValueError: ``n`` < 1 or a mesh without area.
+    """
+    if n < 1:
+        raise ValueError(f"n must be at least 1, got {n}")
+    tri = np.asarray(mesh.triangles, dtype=np.float64)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    if len(tri) == 0 or not area.sum() > 0:
+        raise ValueError("mesh has no surface area to sample")
+    rng = np.random.default_rng(seed)
+    face = rng.choice(len(tri), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    bary = np.stack([1.0 - s, s * (1.0 - r2), s * r2], axis=1)
+    points = np.einsum("nk,nkd->nd", bary, tri[face])
+    return points, face.astype(np.int64), bary
+
+
+def color_error(
+    recon: trimesh.Trimesh, gt: trimesh.Trimesh, n_samples: int = 50_000, seed: int = 0
+) -> dict[str, float]:
+    """Surface colour error of a reconstruction against the ground truth's colours.
+
+    ``n_samples`` points are drawn uniformly by area on the reconstruction with their colour
+    (:func:`surface_colors`: texture, vertex or face colours); each is matched with its closest
+    point on the GT surface (point-cloud-utils), whose colour comes from the GT's texture. The
+    errors are taken per colour channel, colours in [0, 1]. Distances do not enter, so no common
+    frame is needed; a geometry error shows up as colours read at the wrong place.
+
+    Args:
+        recon: the reconstruction with colours, in the GT's coordinates.
+        gt: the ground truth with its colours.
+        n_samples: number of surface samples on the reconstruction.
+        seed: sampling seed.
+
+    Returns:
+        dict with ``mae`` (mean absolute channel difference over samples and channels) and
+        ``rmse`` (root mean squared channel difference).
+    """
+    import point_cloud_utils as pcu
+
+    points, face, bary = sample_surface_points(recon, n_samples, seed)
+    got = surface_colors(recon, face, bary)
+    gv = np.ascontiguousarray(gt.vertices, dtype=np.float64)
+    gf = np.ascontiguousarray(gt.faces, dtype=np.int64)
+    _, gface, gbary = pcu.closest_points_on_mesh(np.ascontiguousarray(points), gv, gf)
+    gbary = np.clip(np.nan_to_num(np.asarray(gbary, dtype=np.float64)), 0.0, 1.0)
+    gbary /= np.maximum(gbary.sum(axis=1, keepdims=True), 1e-12)
+    want = surface_colors(gt, np.asarray(gface, dtype=np.int64), gbary)
+    diff = got - want
+    return {"mae": float(np.mean(np.abs(diff))), "rmse": float(np.sqrt(np.mean(diff**2)))}

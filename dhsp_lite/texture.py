@@ -1,23 +1,37 @@
-"""Texture from colored points: project to the mesh, fit a sigmoid DIP, fill the gutter.
+"""Texture from colored points: project to the mesh, fit a DIP, fill the gutter.
 
 The texture is an (H, W, 3) float image in [0, 1] laid out by a
 :class:`~dhsp_lite.uvmap.Atlas` (row 0 at v = 1). Inside the charts it is the
 DIP output; the gutter pixels within ``cfg.gutter`` pixels of a chart copy
 the color of their nearest chart pixel so that bilinear / mip-mapped reads at
 chart borders do not bleed gutter colors.
+
+Two starts (``TextureConfig.start``):
+
+* ``"plain"`` (the paper): a sigmoid DIP paints the whole texture from noise,
+  fitted to the colors at the points' uvs.
+* ``"baked"``: the points' colors are baked into the atlas first
+  (:func:`dhsp_lite.bake.bake_texture`), and a DIP learns a bounded correction
+  on top, ``texture = baked + residual_scale * tanh(net(z))``, with the
+  network's last layer zero-initialised so that step 0 *is* the baked texture.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import torch
+import torch.nn.functional as F
 from scipy import ndimage
+from tqdm.auto import tqdm
 
-from dhsp_lite.config import TextureConfig
-from dhsp_lite.dip import fit_dip_config
-from dhsp_lite.uvmap import Atlas, chart_mask, points_uv, project_points
+from dhsp_lite.bake import bake_texture
+from dhsp_lite.config import TextureConfig, pick_device
+from dhsp_lite.dip import DIPResult, SkipNet, fit_dip_config, make_input_noise
+from dhsp_lite.uvmap import Atlas, chart_mask, points_uv, project_points, sample_map
 
-__all__ = ["fill_gutter", "fit_texture"]
+__all__ = ["fill_gutter", "fit_residual_dip", "fit_texture"]
 
 
 def fill_gutter(image: np.ndarray, mask: np.ndarray, pixels: int | None = None) -> np.ndarray:
@@ -57,6 +71,97 @@ def fill_gutter(image: np.ndarray, mask: np.ndarray, pixels: int | None = None) 
     return out
 
 
+def fit_residual_dip(
+    uv: torch.Tensor,
+    values: torch.Tensor,
+    base: torch.Tensor,
+    cfg: TextureConfig,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    progress: bool = True,
+    snapshot_steps: Sequence[int] = (),
+    input_channels: int = 32,
+    input_scale: float = 0.1,
+    perturb_std: float = 0.02,
+) -> DIPResult:
+    """Fit a bounded DIP correction on top of a start image.
+
+    The image is ``base + cfg.residual_scale * tanh(net(z + eps))``: the
+    :class:`~dhsp_lite.dip.SkipNet` (linear output) has its last 1x1 conv
+    zero-initialised, so the image at step 0 equals ``base`` exactly, and no
+    step can move a color by more than ``residual_scale``. The loss is the
+    mean squared error between the bilinear read of the image at ``uv`` and
+    ``values``; z is fixed normal noise (std ``input_scale``) perturbed every
+    step by fresh noise of std ``perturb_std``. The returned image is the
+    output for the clean z with batch-norm in train mode (the convention of
+    :func:`dhsp_lite.dip.fit_dip`).
+
+    Args:
+        uv: (N, 2) uvs of the known values.
+        values: (N, C) known values.
+        base: (C, H, W) start image, H = W = ``cfg.resolution``.
+        cfg: sizes, steps, learning rate and ``residual_scale``.
+        seed: seed of the weights, z and the perturbations (deterministic on the CPU).
+        device: torch device.
+        progress: show a tqdm bar.
+        snapshot_steps: steps after which to keep a copy of the clean image (0: the start).
+        input_channels: channels of z.
+        input_scale: std of z.
+        perturb_std: std of the per-step perturbation of z (0 disables).
+
+    Returns:
+        The :class:`~dhsp_lite.dip.DIPResult` (``image`` (C, H, W), ``history``, ``snapshots``).
+
+    Raises:
+        ValueError: for mismatched shapes or a resolution the network depth does not allow.
+    """
+    device = pick_device(device)
+    uv = torch.as_tensor(uv, dtype=torch.float32, device=device)
+    values = torch.as_tensor(values, dtype=torch.float32, device=device)
+    base = torch.as_tensor(base, dtype=torch.float32, device=device)
+    res = cfg.resolution
+    if uv.dim() != 2 or uv.shape[1] != 2 or values.dim() != 2 or len(uv) != len(values) or len(uv) == 0:
+        raise ValueError(
+            f"uv must be (N, 2) and values (N, C) with the same N > 0, got {tuple(uv.shape)}, {tuple(values.shape)}"
+        )
+    if base.shape != (values.shape[1], res, res):
+        raise ValueError(f"base must have shape {(values.shape[1], res, res)}, got {tuple(base.shape)}")
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        net = SkipNet(input_channels, values.shape[1], cfg.channels, cfg.depth, output="linear").to(device)
+    net.check_resolution(res, res)
+    with torch.no_grad():
+        net.head.weight.zero_()
+        net.head.bias.zero_()
+    gen = torch.Generator(device=device).manual_seed(seed + 1)
+    z = make_input_noise(input_channels, res, res, "normal", input_scale, gen, device)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+
+    def compose(x: torch.Tensor) -> torch.Tensor:
+        return base + cfg.residual_scale * torch.tanh(net(x)[0])
+
+    def clean_image() -> torch.Tensor:
+        net.train()
+        with torch.no_grad():
+            return compose(z).detach().clone()
+
+    wanted = {int(s) for s in snapshot_steps}
+    snapshots: dict[int, torch.Tensor] = {0: base.clone()} if 0 in wanted else {}
+    history: list[float] = []
+    net.train()
+    for step in tqdm(range(1, cfg.steps + 1), disable=not progress, desc="texture", leave=False):
+        opt.zero_grad(set_to_none=True)
+        zin = z + perturb_std * torch.randn(z.shape, generator=gen, device=device) if perturb_std > 0 else z
+        loss = F.mse_loss(sample_map(compose(zin), uv), values)
+        loss.backward()
+        opt.step()
+        history.append(float(loss.detach()))
+        if step in wanted:
+            snapshots[step] = clean_image()
+    image = clean_image() if cfg.steps > 0 else base.clone()
+    return DIPResult(image=image, history=history, snapshots=snapshots, net=net, noise=z)
+
+
 def fit_texture(
     mesh_vertices: np.ndarray,
     mesh_faces: np.ndarray,
@@ -70,9 +175,14 @@ def fit_texture(
 ) -> tuple[np.ndarray, dict]:
     """Fit a texture to colored points.
 
-    Steps: nearest surface point of every point -> sub-pixel uv -> DIP with
-    sigmoid output fitted to the colors at those uvs -> image ->
-    :func:`fill_gutter` over ``cfg.gutter`` pixels beyond the chart mask.
+    Steps: nearest surface point of every point -> sub-pixel uv -> DIP fitted
+    to the colors at those uvs -> image -> :func:`fill_gutter` over
+    ``cfg.gutter`` pixels beyond the chart mask. With ``cfg.start == "plain"``
+    the DIP has a sigmoid output and starts from noise (the paper); with
+    ``"baked"`` the colors are first baked into the atlas
+    (:func:`dhsp_lite.bake.bake_texture`, gutter filled) and the DIP fits a
+    bounded correction on top (:func:`fit_residual_dip`): with ``steps = 0``
+    the result is the baked texture itself.
 
     Args:
         mesh_vertices: (V, 3) mesh vertices.
@@ -89,7 +199,8 @@ def fit_texture(
         texture: (H, W, 3) float32 image in [0, 1].
         info: ``history`` (loss per step), ``uv`` (N, 2) point uvs,
             ``distance`` (N,) point-to-surface distances, ``mask`` (H, W)
-            chart mask, ``raw`` (H, W, 3) DIP output before the gutter fill.
+            chart mask, ``raw`` (H, W, 3) DIP output before the gutter fill,
+            ``baked`` (H, W, 3) the start image (``"baked"`` only, else None).
 
     Raises:
         ValueError: for mismatched inputs or an atlas at another resolution.
@@ -102,19 +213,24 @@ def fit_texture(
         raise ValueError("colors must lie in [0, 1]")
     if atlas.resolution != cfg.resolution:
         raise ValueError(f"atlas resolution {atlas.resolution} differs from cfg.resolution {cfg.resolution}")
-    face_index, bary, closest = project_points(mesh_vertices, mesh_faces, points)
+    projection = project_points(mesh_vertices, mesh_faces, points)
+    face_index, bary, closest = projection
     uv = points_uv(atlas, face_index, bary)
-    result = fit_dip_config(
-        torch.as_tensor(uv, dtype=torch.float32),
-        torch.as_tensor(colors, dtype=torch.float32),
-        cfg,
-        output="sigmoid",
-        seed=seed,
-        device=device,
-        progress=progress,
-    )
+    uv_t = torch.as_tensor(uv, dtype=torch.float32)
+    colors_t = torch.as_tensor(colors, dtype=torch.float32)
+    baked = None
+    if cfg.start == "baked":
+        bake = bake_texture(
+            mesh_vertices, mesh_faces, atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth, projection
+        )
+        mask = bake.mask
+        baked = fill_gutter(bake.image, mask, None).astype(np.float32)
+        base = torch.as_tensor(baked).permute(2, 0, 1)
+        result = fit_residual_dip(uv_t, colors_t, base, cfg, seed=seed, device=device, progress=progress)
+    else:
+        mask = chart_mask(atlas)
+        result = fit_dip_config(uv_t, colors_t, cfg, output="sigmoid", seed=seed, device=device, progress=progress)
     raw = result.image.detach().cpu().permute(1, 2, 0).numpy().astype(np.float32)
-    mask = chart_mask(atlas)
     texture = np.clip(fill_gutter(raw, mask, cfg.gutter), 0.0, 1.0)
     info = {
         "history": result.history,
@@ -122,5 +238,6 @@ def fit_texture(
         "distance": np.linalg.norm(points - closest, axis=1),
         "mask": mask,
         "raw": raw,
+        "baked": baked,
     }
     return texture, info

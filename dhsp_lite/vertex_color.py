@@ -1,4 +1,8 @@
-"""Vertex-color baseline: the MeshCNN-style 3D prior fitted to per-vertex RGB.
+"""Vertex-color baselines: nearest input point, and the MeshCNN-style 3D prior fitted to per-vertex RGB.
+
+The simplest baseline (:func:`nearest_point_colors`) gives every mesh vertex
+the color of its nearest input point; colors are interpolated over the faces.
+It needs no fitting and is what any texture must beat on the same mesh.
 
 The paper's supplement compares its texture with this baseline: the 3D
 self-prior network (:class:`~dhsp_lite.meshnet.PriorNet`) is fed the final
@@ -26,7 +30,7 @@ from dhsp_lite.config import pick_device
 from dhsp_lite.meshnet import PriorNet, build_edge_topology, edge_to_vertex, random_edge_input, vertex_degrees
 from dhsp_lite.uvmap import project_points
 
-__all__ = ["fit_vertex_colors", "vertex_colored_mesh"]
+__all__ = ["fit_vertex_colors", "nearest_point_colors", "vertex_colored_mesh"]
 
 
 def _check_inputs(
@@ -49,6 +53,42 @@ def _check_inputs(
     if colors.min() < 0.0 or colors.max() > 1.0:
         raise ValueError("colors must lie in [0, 1]")
     return vertices, faces, points, colors
+
+
+def nearest_point_colors(vertices: np.ndarray, points: np.ndarray, colors: np.ndarray) -> np.ndarray:
+    """Every vertex takes the color of its nearest input point (Euclidean, ``cKDTree``).
+
+    With :func:`vertex_colored_mesh` the colors are interpolated linearly over
+    each face: the baseline a texture is compared with on the same mesh.
+
+    Args:
+        vertices: (V, 3) mesh vertices.
+        points: (N, 3) input points.
+        colors: (N, 3) their colors in [0, 1].
+
+    Returns:
+        (V, 3) float64 vertex colors in [0, 1].
+
+    Raises:
+        ValueError: for malformed inputs or colors outside [0, 1].
+    """
+    from scipy.spatial import cKDTree
+
+    vertices = np.asarray(vertices, dtype=np.float64)
+    points = np.asarray(points, dtype=np.float64)
+    colors = np.asarray(colors, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
+        raise ValueError(f"vertices must have shape (V, 3) with V > 0, got {vertices.shape}")
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0 or colors.shape != points.shape:
+        raise ValueError(
+            f"points and colors must both have shape (N, 3) with N > 0, got {points.shape} and {colors.shape}"
+        )
+    if not (np.isfinite(points).all() and np.isfinite(colors).all() and np.isfinite(vertices).all()):
+        raise ValueError("vertices, points and colors must be finite")
+    if colors.min() < 0.0 or colors.max() > 1.0:
+        raise ValueError("colors must lie in [0, 1]")
+    _, idx = cKDTree(points).query(vertices)
+    return colors[idx].copy()
 
 
 def fit_vertex_colors(

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from dhsp_lite.config import TextureConfig
-from dhsp_lite.texture import fill_gutter, fit_texture
+from dhsp_lite.bake import bake_texture
+from dhsp_lite.config import TextureConfig, load_preset
+from dhsp_lite.texture import fill_gutter, fit_residual_dip, fit_texture
 from dhsp_lite.uvmap import make_atlas, points_uv, project_points, sample_map
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -70,3 +73,68 @@ def test_fit_texture_reproduces_smooth_colors() -> None:
         fit_texture(
             mesh.vertices, mesh.faces, atlas, points, colors, TextureConfig(resolution=128), progress=False
         )
+
+
+def test_baked_start_is_the_bake_at_step_zero_and_stays_within_the_bound() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    points, _ = trimesh.sample.sample_surface(mesh, 3000, seed=0)
+    colors = np.clip(_color(points), 0, 1)
+    cfg = TextureConfig(resolution=64, padding=2, channels=16, depth=4, steps=0, gutter=2, start="baked")
+    atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
+    texture, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, seed=0, progress=False)
+    bake = bake_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth)
+    mask = info["mask"]
+    np.testing.assert_array_equal(mask, bake.mask)
+    np.testing.assert_array_equal(texture[mask], bake.image[mask].astype(np.float32))  # step 0 is the bake
+    assert info["history"] == []
+    # With steps, the DIP moves every pixel by at most residual_scale and lowers the loss at the points.
+    cfg = replace(cfg, steps=30, residual_scale=0.05)
+    _, info2 = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, seed=0, progress=False)
+    assert np.abs(info2["raw"] - info["baked"]).max() <= 0.05 + 1e-6
+    assert np.abs(info2["raw"] - info["baked"]).max() > 1e-4  # it did move
+    assert len(info2["history"]) == 30 and info2["history"][-1] < info2["history"][0]
+    # fit_residual_dip on its own: snapshot 0 and a 0-step fit return the base unchanged.
+    base = torch.rand(3, 64, 64)
+    uv = torch.rand(50, 2)
+    res = fit_residual_dip(uv, torch.rand(50, 3), base, replace(cfg, steps=2), progress=False, snapshot_steps=(0,))
+    torch.testing.assert_close(res.snapshots[0], base)
+    with pytest.raises(ValueError, match="base"):
+        fit_residual_dip(uv, torch.rand(50, 3), base[:, :32], cfg, progress=False)
+
+
+def test_texture_config_checks_and_the_paper_preset() -> None:
+    with pytest.raises(ValueError, match="start"):
+        TextureConfig(start="noise")
+    with pytest.raises(ValueError, match="residual_scale"):
+        TextureConfig(residual_scale=0.0)
+    with pytest.raises(ValueError, match="bake_neighbors"):
+        TextureConfig(bake_neighbors=0)
+    with pytest.raises(ValueError, match="bake_bandwidth"):
+        TextureConfig(bake_bandwidth=-0.5)
+    paper = load_preset("paper").texture  # the paper's plain DIP from noise, its settings unchanged
+    assert (paper.start, paper.resolution, paper.padding, paper.channels, paper.depth, paper.steps, paper.lr,
+            paper.gutter) == ("plain", 1024, 8, 128, 5, 2000, 1e-2, 8)  # fmt: skip
+
+
+def test_ci_texture_beats_the_nearest_point_colours_on_a_data_gen_shape() -> None:
+    """At the ``ci`` preset as it is, on the star's own (decimated) geometry and 5k points."""
+    from data_gen import make_shape, sample_colored_points
+    from dhsp_lite.export import textured_mesh
+    from dhsp_lite.remesh import decimate
+    from dhsp_lite.render import color_error
+    from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
+
+    preset = load_preset("ci")
+    cfg = preset.texture
+    gt = make_shape("star")
+    cloud = sample_colored_points(gt, preset.n_points, seed=0)
+    merged = gt.copy()
+    merged.merge_vertices(merge_tex=True, merge_norm=True)
+    v, f = decimate(merged.vertices, merged.faces, preset.prior3d.stage_faces[-1])
+    v, f = np.ascontiguousarray(v), np.ascontiguousarray(f)
+    atlas = make_atlas(v, f, cfg.resolution, cfg.padding)
+    texture, _ = fit_texture(v, f, atlas, cloud.points, cloud.colors, cfg, seed=0, progress=False)
+    tex_err = color_error(textured_mesh(v, f, atlas.vmapping, atlas.faces, atlas.uv, texture), gt)["mae"]
+    base_err = color_error(vertex_colored_mesh(v, f, nearest_point_colors(v, cloud.points, cloud.colors)), gt)["mae"]
+    # The issue's target: at most 0.8x the baseline's error on the same mesh.
+    assert tex_err <= 0.8 * base_err, (tex_err, base_err)

@@ -1,0 +1,162 @@
+"""Bake the points' colors into a UV atlas: the texture a DIP correction starts from.
+
+Every texel whose centre lies inside a uv triangle is a point on the surface
+(the barycentric mix of its face's corners). Its baked color is a weighted
+mean of the colors of the input points nearest to it in 3D (the points where
+they are, not their projections: on a mesh that is off the true surface the
+nearest input point is the best guess of the true color there). The weights are Gaussian in the distance, with a width
+``bandwidth`` times the mean point spacing ``h = sqrt(area / N)``
+(``bandwidth = 0``: the nearest point only); a neighbour whose surface point
+lies on a face facing the other way (the far side of a thin wall) gets no
+weight. Texels outside the charts are left at zero here (the caller fills the
+gutter).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dhsp_lite.uvmap import Atlas, project_points, rasterize_atlas
+
+__all__ = ["BakedTexture", "bake_texture", "texel_density"]
+
+
+@dataclass
+class BakedTexture:
+    """Outcome of :func:`bake_texture`.
+
+    Attributes:
+        image: (H, W, 3) float64 colors in [0, 1], zero outside the charts.
+        mask: (H, W) bool, True where the texel centre lies inside a uv triangle.
+        spacing: mean point spacing ``h = sqrt(area / N)`` on the mesh.
+        face_index: (N,) face of each point's closest surface point.
+        bary: (N, 3) barycentrics of that closest point.
+        closest: (N, 3) the closest surface points.
+    """
+
+    image: np.ndarray
+    mask: np.ndarray
+    spacing: float
+    face_index: np.ndarray
+    bary: np.ndarray
+    closest: np.ndarray
+
+
+def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+def bake_texture(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    atlas: Atlas,
+    points: np.ndarray,
+    colors: np.ndarray,
+    neighbors: int = 8,
+    bandwidth: float = 0.5,
+    projection: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> BakedTexture:
+    """Color every chart texel from the input points nearest to its surface point.
+
+    Args:
+        vertices: (V, 3) mesh vertices.
+        faces: (F, 3) mesh faces (those of ``atlas``).
+        atlas: the mesh's atlas.
+        points: (N, 3) input points.
+        colors: (N, 3) their colors in [0, 1].
+        neighbors: points averaged per texel (k of the k-d tree query).
+        bandwidth: Gaussian width in mean point spacings; 0 takes the nearest point only.
+        projection: optional result of :func:`dhsp_lite.uvmap.project_points` for these
+            points (face index, barycentrics, closest points), to avoid computing it twice.
+
+    Returns:
+        The :class:`BakedTexture`.
+
+    Raises:
+        ValueError: malformed inputs, colors outside [0, 1], ``neighbors`` < 1 or
+            a negative ``bandwidth``.
+    """
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    colors = np.asarray(colors, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0 or colors.shape != points.shape:
+        raise ValueError(f"points and colors must both be (N, 3) with N > 0, got {points.shape} and {colors.shape}")
+    if not (np.isfinite(points).all() and np.isfinite(colors).all()):
+        raise ValueError("points and colors must be finite")
+    if colors.min() < 0.0 or colors.max() > 1.0:
+        raise ValueError("colors must lie in [0, 1]")
+    if neighbors < 1:
+        raise ValueError(f"neighbors must be >= 1, got {neighbors}")
+    if not bandwidth >= 0:
+        raise ValueError(f"bandwidth must be >= 0, got {bandwidth}")
+    if not np.array_equal(atlas.vmapping[atlas.faces], faces):
+        raise ValueError("the atlas does not belong to these faces (vmapping[atlas.faces] != faces)")
+    fid, bary, closest = projection if projection is not None else project_points(vertices, faces, points)
+    normals = _face_normals(vertices, faces)
+    area = 0.5 * np.linalg.norm(
+        np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]),
+        axis=1,
+    ).sum()
+    spacing = float(np.sqrt(area / len(points)))
+
+    face_img, bary_img = rasterize_atlas(atlas)
+    mask = face_img >= 0
+    tex_face = face_img[mask]
+    tex_pos = np.einsum("nk,nkd->nd", bary_img[mask], vertices[faces[tex_face]])
+    k = min(int(neighbors) if bandwidth > 0 else 1, len(points))
+    tree = cKDTree(points)
+    dist, idx = tree.query(tex_pos, k=k)
+    if k == 1:
+        dist, idx = dist[:, None], idx[:, None]
+    facing = np.einsum("nd,nkd->nk", normals[tex_face], normals[fid[idx]]) > 0.0
+    if bandwidth > 0:
+        sigma = bandwidth * spacing
+        weight = np.exp(-0.5 * (dist / sigma) ** 2 + 0.5 * (dist[:, :1] / sigma) ** 2)  # nearest has weight 1
+    else:
+        weight = np.ones_like(dist)
+    weight = weight * facing
+    mixed = np.zeros((len(tex_pos), 3))
+    ok = weight.sum(axis=1) > 0
+    mixed[ok] = np.einsum("nk,nkc->nc", weight[ok], colors[idx[ok]]) / weight[ok].sum(axis=1, keepdims=True)
+    if not ok.all():  # no neighbour faces the texel's way: the nearest facing one of more, else the nearest
+        rows = np.nonzero(~ok)[0]
+        k2 = min(8 * max(k, 4), len(points))
+        _, idx2 = tree.query(tex_pos[rows], k=k2)
+        idx2 = idx2.reshape(len(rows), k2)
+        facing2 = np.einsum("nd,nkd->nk", normals[tex_face[rows]], normals[fid[idx2]]) > 0.0
+        first = np.where(facing2.any(axis=1), np.argmax(facing2, axis=1), 0)
+        mixed[rows] = colors[idx2[np.arange(len(rows)), first]]
+    image = np.zeros(mask.shape + (3,))
+    image[mask] = np.clip(mixed, 0.0, 1.0)
+    return BakedTexture(image=image, mask=mask, spacing=spacing, face_index=fid, bary=bary, closest=closest)
+
+
+def texel_density(atlas: Atlas, n_points: int) -> dict[str, float]:
+    """How many texels the atlas gives each triangle and each input point.
+
+    Args:
+        atlas: the atlas.
+        n_points: number of input points.
+
+    Returns:
+        dict with ``chart_texels`` (texel centres inside a uv triangle), ``coverage`` (their share
+        of the image), ``texels_per_face`` and ``texels_per_point``.
+
+    Raises:
+        ValueError: ``n_points`` < 1.
+    """
+    if n_points < 1:
+        raise ValueError(f"n_points must be >= 1, got {n_points}")
+    inside = int((rasterize_atlas(atlas)[0] >= 0).sum())
+    return {
+        "chart_texels": float(inside),
+        "coverage": inside / atlas.resolution**2,
+        "texels_per_face": inside / len(atlas.faces),
+        "texels_per_point": inside / n_points,
+    }
