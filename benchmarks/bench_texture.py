@@ -1,81 +1,108 @@
-"""Texture quality: dhsp-lite's DIP texture vs the vertex-color baseline vs Poisson vertex colors.
+"""Texture quality: dhsp-lite's texture vs the points' own colours on the same mesh, and vs Poisson.
 
-Follows ``/work/shared/EVALUATION.md`` (*Texture*): 16 unlit albedo renders at 256² of each result
-and of the ground truth from the same cameras (``dhsp_lite.render.texture_metrics``): PSNR and SSIM
-on the pixels both cover, silhouette IoU, NIQE of the renders (lower is better).
+Colourings, per (preset, geometry, condition, shape):
 
-To separate texture error from geometry error, the DIP texture and the vertex-color baseline
-paint the **same geometry**: the ground-truth mesh (seam vertices merged), decimated to the
-default preset's final face count when it is much larger. 25k colored points are sampled from the
-GT (clean). The texture is fitted on that mesh's own xatlas atlas (``make_atlas``, not the GT's uv
-layout) with the ``default`` preset's ``TextureConfig``; the baseline is
-``fit_vertex_colors`` (MeshCNN-style prior predicting per-vertex RGB). Screened Poisson
-(``peers.screened_poisson``, depth 8, k = 10 normals: clean input) reconstructs its own geometry
-from the points, with colors at its vertices, so its scores mix geometry and color.
+* ``texture``: the preset's texture stage (``TextureConfig``: the baked start with a DIP
+  correction at ``ci`` / ``default``), on the mesh's own xatlas atlas (``make_atlas``);
+* ``plain DIP``: the same settings with ``start="plain"`` (the paper's DIP from noise): the ablation;
+* ``bake only``: the same settings with ``steps=0``: the baked start without the DIP correction;
+* ``nearest-point vertex colours``: every vertex of the same mesh takes the colour of its nearest
+  input point, interpolated over the faces (``nearest_point_colors``): the baseline;
+* ``Poisson vertex colours``: screened Poisson (``peers.screened_poisson``, depth 8, k = 10 normals)
+  on its own geometry, with its colours at its vertices (scored on its own mesh).
+
+Geometry ``gt``: the texture and the baseline paint the ground-truth mesh (seam vertices merged,
+decimated to the preset's final face count when it has over 1.5x that), so the colour alone is
+compared. Geometry ``own``: they paint the pipeline's own mesh (``prior3d`` and the 3D <-> 2D
+iterations of the preset, then the texture as the pipeline's texture stage does it).
+
+Scores: ``dhsp_lite.render.texture_metrics`` (16 unlit albedo renders at 256² from the same cameras
+for the result and the ground truth: PSNR and SSIM on the pixels both cover, silhouette IoU) and
+``dhsp_lite.render.color_error`` (50k samples on the result, each compared with the ground truth's
+colour at its closest surface point: mean absolute channel error, colours in [0, 1]).
+
+Conditions (``dhsp_lite.bench.cases``): ``pts5k`` (5k clean points), ``clean`` (25k) and
+``color10`` (25k, Gaussian colour noise sigma 0.1). Shapes: the data_gen shapes and the shared
+meshes (``$DHSP_DATA``, default ``../shared/data`` next to the repository); a missing mesh or one
+without colours is skipped.
 
 Usage::
 
-    python benchmarks/bench_texture.py                       # all shapes, writes docs/TEXTURE_RESULTS.md
-    python benchmarks/bench_texture.py --shapes star kc_spot --out -   # print only
-    python benchmarks/bench_texture.py --quick --out -       # ci-sized smoke run
+    python benchmarks/bench_texture.py --threads 1                     # default preset, GT geometry
+    python benchmarks/bench_texture.py --threads 1 --preset ci --geometry gt own
+    python benchmarks/bench_texture.py --quick --out -                 # ci-sized smoke run, prints only
 
-Every row goes to ``docs/results/texture.jsonl`` (with its date, command, load average and thread
-count) as soon as its shape is done, and a rerun skips the shapes already there (``--fresh``
-starts over), so the table can be built over several sessions; the markdown is rebuilt from all
-rows each time.
+Every result is one JSON line in ``docs/results/texture_colourings.jsonl`` (date, command, load
+average, CPU model, library versions), written as soon as it is measured; a rerun skips what is
+already there for the same settings, so the grid can be built over several sessions.
+``docs/TEXTURE_RESULTS.md`` is rebuilt from all rows each time (hand notes below the marker kept).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as _dt
+import json
 import os
-import platform
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pymeshlab
 import torch
 import trimesh
+from tqdm.auto import tqdm
 
-from data_gen import SHAPES, sample_colored_points
-from dhsp_lite.bench.cases import load_gt as bench_load_gt
-from dhsp_lite.bench.quality import append_record, read_records
+from data_gen import SHAPES, make_shape
+from dhsp_lite.bake import texel_density
+from dhsp_lite.bench.cases import DATA_MESHES, get_condition, make_input
+from dhsp_lite.bench.quality import append_record, machine_info, read_records
 from dhsp_lite.bench.tables import write_keeping_notes
-from dhsp_lite.config import load_preset
+from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.export import textured_mesh
-from dhsp_lite.io import PointCloud
+from dhsp_lite.io import PointCloud, read_mesh
 from dhsp_lite.peers import screened_poisson
 from dhsp_lite.remesh import decimate
-from dhsp_lite.render import texture_metrics
+from dhsp_lite.render import color_error, texture_metrics
 from dhsp_lite.texture import fit_texture
 from dhsp_lite.uvmap import make_atlas
-from dhsp_lite.vertex_color import fit_vertex_colors, vertex_colored_mesh
+from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
 
-#: Shared meshes with a texture, scored beside the data_gen shapes.
-SHARED_MESHES = ("kc_spot", "kc_bob", "trimesh_capsule", "gltf_duck")
-METHODS = ("dhsp-lite texture", "vertex colors (MeshCNN)", "Poisson vertex colors")
-ROWS = Path("docs/results/texture.jsonl")
+ROOT = Path(__file__).resolve().parents[1]
+ROWS = Path("docs/results/texture_colourings.jsonl")
+#: Shared meshes scored beside the data_gen shapes (ut_fandisk has no colours: skipped).
+SHARED_MESHES = ("kc_spot", "kc_bob", "o3d_sword", "ut_fandisk")
+CONDITIONS = ("pts5k", "clean", "color10")
+TEXTURE, PLAIN, BAKE = "texture", "plain DIP", "bake only"
+NEAREST, POISSON = "nearest-point vertex colours", "Poisson vertex colours"
+METHODS = (TEXTURE, PLAIN, BAKE, NEAREST, POISSON)
+TEXTURES = (TEXTURE, PLAIN, BAKE)
+POISSON_SETTINGS = {"depth": 8, "k_normals": 10}
 
 
-def read_rows(path: Path) -> list[dict]:
-    """Rows of earlier runs, the last one per (shape, method) (empty when the file does not exist)."""
-    return list({(r["shape"], r["method"]): r for r in read_records(path)}.values())
+def data_dir() -> Path:
+    """The shared data folder: ``$DHSP_DATA``, else ``../shared/data`` next to the repository."""
+    return Path(os.environ.get("DHSP_DATA", str(ROOT.parent / "shared" / "data")))
 
 
 def load_gt(name: str) -> trimesh.Trimesh | None:
-    """A data_gen shape or a shared textured mesh (None when the shared file is missing)."""
-    try:
-        return bench_load_gt(name)
-    except ValueError:
-        return None
+    """A data_gen shape or a shared mesh (None when its file is missing)."""
+    if name in SHAPES:
+        return make_shape(name)
+    if name not in DATA_MESHES:
+        raise ValueError(f"unknown shape {name!r}: choose from {', '.join(list(SHAPES) + list(DATA_MESHES))}")
+    path = data_dir() / DATA_MESHES[name]
+    return read_mesh(path) if path.exists() else None
 
 
 def paint_mesh(gt: trimesh.Trimesh, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    """The GT geometry with seam vertices merged, decimated to ``max_faces`` if it has over 1.5x that."""
+    """The GT geometry with seam vertices merged, decimated to ``max_faces`` if it has over 1.5x that.
+
+    Returns:
+        vertices (V, 3) and faces (F, 3), C-contiguous.
+    """
     mesh = trimesh.Trimesh(np.asarray(gt.vertices), np.asarray(gt.faces), process=False)
     mesh.merge_vertices()
     mesh.remove_unreferenced_vertices()
@@ -83,7 +110,7 @@ def paint_mesh(gt: trimesh.Trimesh, max_faces: int) -> tuple[np.ndarray, np.ndar
     if len(f) > 1.5 * max_faces:
         try:
             v, f = decimate(v, f, max_faces)
-        except (RuntimeError, ValueError):  # open or non-manifold GT: plain quadric decimation
+        except (RuntimeError, ValueError, pymeshlab.PyMeshLabException):  # open or non-manifold GT: plain quadric
             ms = pymeshlab.MeshSet()
             ms.add_mesh(pymeshlab.Mesh(v, f))
             ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(max_faces), preservenormal=True)
@@ -91,151 +118,282 @@ def paint_mesh(gt: trimesh.Trimesh, max_faces: int) -> tuple[np.ndarray, np.ndar
     return np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
 
 
-def run_shape(name: str, gt: trimesh.Trimesh, args: argparse.Namespace, tex_cfg, max_faces: int) -> list[dict]:
-    cloud = sample_colored_points(gt, args.points, seed=args.seed)
-    v, f = paint_mesh(gt, max_faces)
-    rows = []
+def own_mesh(cloud: PointCloud, preset: Preset, seed: int) -> tuple[np.ndarray, ...]:
+    """The pipeline's mesh of ``cloud`` (3D prior and 3D <-> 2D iterations, no texture).
 
-    def score(method: str, mesh: trimesh.Trimesh | None, seconds: float, note: str = "") -> None:
-        if mesh is None:
-            rows.append({"shape": name, "method": method, "faces": 0, "note": note, "seconds": seconds})
-            print(f"  {method:26s} failed: {note}", flush=True)
-            return
+    Returns:
+        vertices (V, 3) and faces (F, 3) in the normalised frame, the points used (N, 3) in that
+        frame, their colours (N, 3), and the normalisation (``invert`` maps back to the input's
+        coordinates).
+    """
+    from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_stages
+
+    settings = RunSettings(preset=preset, device="cpu", seed=seed, texture=False)
+    points, colors, norm = prepare_input(cloud, preset.n_points, seed)
+    state = run_stages(State(points=points, colors=colors), settings, progress=False)
+    return np.ascontiguousarray(state.vertices), np.ascontiguousarray(state.faces), points, colors, norm
+
+
+def method_config(method: str, preset: Preset):
+    """The ``TextureConfig`` a texture method runs with (the preset's, or its plain / 0-step variant)."""
+    if method == PLAIN:
+        return dataclasses.replace(preset.texture, start="plain")
+    if method == BAKE:
+        return dataclasses.replace(preset.texture, steps=0)
+    return preset.texture
+
+
+def settings_key(method: str, preset: Preset, geometry: str) -> str:
+    """What a result depends on besides (shape, condition, seed), as a JSON string (the resume key)."""
+    tex = dataclasses.asdict(method_config(method, preset))
+    if method == POISSON:
+        return json.dumps(POISSON_SETTINGS, sort_keys=True)
+    key: dict = {"faces": preset.prior3d.stage_faces[-1], "n_points": preset.n_points}
+    if method in TEXTURES:
+        key["texture"] = tex
+    if geometry == "own":
+        key["preset"] = dataclasses.asdict(preset)
+    return json.dumps(key, sort_keys=True, default=str)
+
+
+def score(mesh: trimesh.Trimesh, gt: trimesh.Trimesh, args: argparse.Namespace) -> dict:
+    """Render scores and the surface colour error of one coloured mesh."""
+    out = texture_metrics(mesh, gt, size=args.size, n_views=args.views)
+    err = color_error(mesh, gt, n_samples=args.samples, seed=0)
+    return {**out, "color_mae": err["mae"], "color_rmse": err["rmse"], "faces": int(len(mesh.faces))}
+
+
+def run_case(
+    name: str, gt: trimesh.Trimesh, condition: str, geometry: str, methods: list[str], preset: Preset,
+    args: argparse.Namespace,
+) -> list[dict]:  # fmt: skip
+    """Every asked-for colouring of one (shape, condition, geometry) case, scored."""
+    cloud = make_input(gt, get_condition(condition), max_points=preset.n_points, seed=args.seed)
+    if cloud.colors is None:
+        return []
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+    if geometry == "gt":
+        v, f = paint_mesh(gt, preset.prior3d.stage_faces[-1])
+        points, colors, invert = cloud.points, cloud.colors, (lambda x: x)  # noqa: E731
+    else:
+        v, f, points, colors, norm = own_mesh(cloud, preset, args.seed)
+        invert = norm.invert
+    mesh_seconds = time.perf_counter() - t0
+    for method in methods:
         t0 = time.perf_counter()
-        m = texture_metrics(mesh, gt, size=args.size, n_views=args.views, niqe_size=args.niqe_size)
-        rows.append({"shape": name, "method": method, "faces": len(mesh.faces), "seconds": seconds,
-                     "note": note, **m})  # fmt: skip
-        print(f"  {method:26s} PSNR {m['psnr']:6.2f}  SSIM {m['ssim']:.3f}  IoU {m['iou']:.3f}  "
-              f"NIQE {m['niqe']:6.2f}  fit {seconds:6.1f} s  score {time.perf_counter() - t0:5.1f} s",
-              flush=True)  # fmt: skip
-
-    t0 = time.perf_counter()
-    atlas = make_atlas(v, f, tex_cfg.resolution, tex_cfg.padding)
-    texture, _ = fit_texture(v, f, atlas, cloud.points, cloud.colors, tex_cfg, seed=args.seed, progress=False)
-    tex_mesh = textured_mesh(v, f, atlas.vmapping, atlas.faces, atlas.uv, texture)
-    score(METHODS[0], tex_mesh, time.perf_counter() - t0)
-
-    t0 = time.perf_counter()
-    try:
-        vc = fit_vertex_colors(v, f, cloud.points, cloud.colors, steps=args.vc_steps, seed=args.seed, progress=False)
-        score(METHODS[1], vertex_colored_mesh(v, f, vc), time.perf_counter() - t0)
-    except ValueError as err:
-        score(METHODS[1], None, time.perf_counter() - t0, str(err)[:80])
-
-    t0 = time.perf_counter()
-    poisson = screened_poisson(PointCloud(cloud.points, cloud.colors), k_normals=10, depth=8)
-    score(METHODS[2], poisson, time.perf_counter() - t0, "own geometry")
+        extra: dict = {}
+        if method in TEXTURES:
+            cfg = method_config(method, preset)
+            atlas = make_atlas(v, f, cfg.resolution, cfg.padding)
+            image, info = fit_texture(v, f, atlas, points, colors, cfg, seed=args.seed, progress=False)
+            mesh = textured_mesh(invert(v), f, atlas.vmapping, atlas.faces, atlas.uv, image)
+            extra = {k: round(x, 3) for k, x in texel_density(atlas, len(points)).items()}
+            extra["final_loss"] = info["history"][-1] if info["history"] else None
+        elif method == NEAREST:
+            mesh = vertex_colored_mesh(invert(v), f, nearest_point_colors(v, points, colors))
+        else:
+            mesh = screened_poisson(cloud, k_normals=POISSON_SETTINGS["k_normals"], depth=POISSON_SETTINGS["depth"])
+        seconds = time.perf_counter() - t0
+        m = score(mesh, gt, args)
+        rows.append({"shape": name, "condition": condition, "geometry": geometry, "method": method,
+                     "seconds": seconds, "mesh_seconds": mesh_seconds if geometry == "own" else None,
+                     **m, **extra})  # fmt: skip
+        tqdm.write(f"  {name:10s} {condition:8s} {geometry:3s} {method:30s} colour err {m['color_mae']:.4f}  "
+                   f"PSNR {m['psnr']:6.2f}  SSIM {m['ssim']:.3f}  {seconds:6.1f} s")  # fmt: skip
     return rows
 
 
-def _fmt(x: float, digits: int) -> str:
+# ----------------------------------------------------------------------------- tables
+
+
+def _fmt(x: float | None, digits: int) -> str:
     return "–" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
 
 
-def markdown(rows: list[dict], header: str) -> str:
-    lines = [header, "", "| shape | method | faces | PSNR ↑ | SSIM ↑ | IoU ↑ | NIQE ↓ | fit s |", "|---|---|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+def _latest(rows: list[dict]) -> dict[tuple, dict]:
+    """The newest row of each (preset, geometry, condition, shape, method)."""
+    out: dict[tuple, dict] = {}
     for r in rows:
-        lines.append(
-            f"| {r['shape']} | {r['method']} | {r['faces']} | {_fmt(r.get('psnr'), 2)} | {_fmt(r.get('ssim'), 3)} "
-            f"| {_fmt(r.get('iou'), 3)} | {_fmt(r.get('niqe'), 1)} | {r['seconds']:.1f} |"
-        )
-    lines += ["", "**Mean over shapes** (shapes where all three ran)", "",
-              "| method | PSNR ↑ | SSIM ↑ | IoU ↑ | NIQE ↓ | fit s |", "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
-    shapes = [s for s in dict.fromkeys(r["shape"] for r in rows)
-              if sum(1 for r in rows if r["shape"] == s and "psnr" in r) == len(METHODS)]  # fmt: skip
-    for method in METHODS:
-        sel = [r for r in rows if r["method"] == method and r["shape"] in shapes]
-        if not sel:
+        out[(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"])] = r
+    return out
+
+
+def case_table(rows: dict[tuple, dict], preset: str, geometry: str, condition: str) -> list[str]:
+    """Markdown lines of one (preset, geometry, condition) block: per shape, every colouring."""
+    shapes = list(dict.fromkeys(k[3] for k in rows if k[:3] == (preset, geometry, condition)))
+    if not shapes:
+        return []
+    methods = [m for m in METHODS if any((preset, geometry, condition, s, m) in rows for s in shapes)]
+    head = "| shape | " + " | ".join(f"{m}: err ↓ / PSNR ↑ / SSIM ↑" for m in methods)
+    lines = [head + " | texture err ÷ nearest | texture PSNR best? |",
+             "|---|" + "---:|" * len(methods) + "---:|:---:|"]  # fmt: skip
+    sums: dict[str, list] = {m: [] for m in methods}
+    ratios, wins, complete = [], 0, 0
+    for s in shapes:
+        cells = []
+        for m in methods:
+            r = rows.get((preset, geometry, condition, s, m))
+            if r is None:
+                cells.append("–")
+                continue
+            cells.append(f"{_fmt(r['color_mae'], 4)} / {_fmt(r['psnr'], 2)} / {_fmt(r['ssim'], 3)}")
+        tex, near = rows.get((preset, geometry, condition, s, TEXTURE)), rows.get((preset, geometry, condition, s, NEAREST))
+        ratio = tex["color_mae"] / near["color_mae"] if tex and near else float("nan")
+        peers = [rows.get((preset, geometry, condition, s, m)) for m in (NEAREST, POISSON)]
+        best = "–"
+        if tex and all(peers):
+            complete += 1
+            ahead = all(tex["psnr"] > p["psnr"] for p in peers)
+            wins += ahead
+            best = "yes" if ahead else "no"
+            for m in methods:
+                r = rows.get((preset, geometry, condition, s, m))
+                if r is not None:
+                    sums[m].append(r)
+        if np.isfinite(ratio):
+            ratios.append(ratio)
+        lines.append(f"| {s} | " + " | ".join(cells) + f" | {_fmt(ratio, 2)} | {best} |")
+    mean_cells = []
+    for m in methods:
+        sel = sums[m]
+        if len(sel) != complete or not sel:
+            mean_cells.append("–")
             continue
+        mean_cells.append(" / ".join(_fmt(float(np.mean([r[k] for r in sel])), d)
+                                     for k, d in (("color_mae", 4), ("psnr", 2), ("ssim", 3))))  # fmt: skip
+    lines.append(f"| **mean** ({complete} shapes with all of texture, nearest, Poisson) | " + " | ".join(mean_cells)
+                 + f" | max {_fmt(max(ratios) if ratios else None, 2)} | {wins} of {complete} |")  # fmt: skip
+    return lines
 
-        def mean(key: str, sel=sel) -> float:
-            vals = [r[key] for r in sel if np.isfinite(r.get(key, np.nan))]
-            return float(np.mean(vals)) if vals else float("nan")
 
-        lines.append(f"| {method} | {_fmt(mean('psnr'), 2)} | {_fmt(mean('ssim'), 3)} | {_fmt(mean('iou'), 3)} "
-                     f"| {_fmt(mean('niqe'), 1)} | {mean('seconds'):.1f} |")  # fmt: skip
-    wins = sum(
-        1 for s in shapes
-        if max((r for r in rows if r["shape"] == s), key=lambda r: r["psnr"])["method"] == METHODS[0]
-    )  # fmt: skip
-    lines += ["", f"dhsp-lite texture has the best PSNR on {wins} of {len(shapes)} shapes."]
+def timing_lines(rows: dict[tuple, dict]) -> list[str]:
+    """Texture-stage seconds (atlas + bake + DIP) per preset and method: median and max."""
+    lines = ["| preset | geometry | method | cases | median s | max s | texels per point (median) | per face |",
+             "|---|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    keys = sorted({(k[0], k[1], k[4]) for k in rows if k[4] in TEXTURES})
+    for preset, geometry, method in keys:
+        sel = [r for k, r in rows.items() if (k[0], k[1], k[4]) == (preset, geometry, method)]
+        secs = [r["seconds"] for r in sel]
+        tpp = [r.get("texels_per_point", np.nan) for r in sel]
+        tpf = [r.get("texels_per_face", np.nan) for r in sel]
+        lines.append(f"| {preset} | {geometry} | {method} | {len(sel)} | {np.median(secs):.1f} | {max(secs):.1f} "
+                     f"| {np.nanmedian(tpp):.2f} | {np.nanmedian(tpf):.1f} |")  # fmt: skip
+    return lines
+
+
+def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
+    """The whole results page from every row measured so far."""
+    rows = _latest([r for r in all_rows if "color_mae" in r])
+    runs: dict[tuple, list[float]] = {}
+    for r in all_rows:
+        runs.setdefault((r.get("date", "?"), r.get("command", "?"), r.get("cpu_model", "?"), r.get("torch_threads", 0)),
+                        []).append(float(r.get("load", np.nan)))  # fmt: skip
+    lines = [
+        "# Texture quality: the texture vs the points' own colours vs Poisson",
+        "",
+        "Made by `benchmarks/bench_texture.py` (its docstring says what each colouring is). **err** is the "
+        "surface colour error: 50k points sampled on the result, each compared with the ground truth's colour "
+        "at its closest surface point, mean absolute difference per channel (colours in [0, 1]; lower is "
+        "better). **PSNR** (dB) and **SSIM** compare 16 unlit albedo renders at 256² of the result and of the "
+        "ground truth from the same cameras, on the pixels both cover. *texture err ÷ nearest* is the "
+        "texture's error over the nearest-point vertex colours' on the same mesh; *texture PSNR best?* says "
+        "whether the texture's PSNR is above both the nearest-point colours' and Poisson's.",
+        "",
+        "- `gt` geometry: texture, plain DIP and nearest-point colours paint the ground-truth mesh (decimated "
+        "to the preset's final face count); `own`: the pipeline's own mesh of the same preset. Poisson "
+        "(depth 8, k = 10) always builds its own mesh.",
+        "- conditions: `pts5k` 5k clean points, `clean` 25k, `color10` 25k with colour noise σ 0.1; at most "
+        "the preset's point count (`ci`: 5k, so its `color10` has 5k points).",
+        "- runs (date, command, CPU, torch threads, highest load average seen):",
+    ]
+    lines += [f"  - {d}: `{c.strip()}` ({cpu}, {t} thread(s), load ≤ {np.nanmax(ld):.1f})"
+              for (d, c, cpu, t), ld in sorted(runs.items())]  # fmt: skip
+    if skipped:
+        lines.append("- not scored: " + "; ".join(f"{s} ({why})" for s, why in sorted(skipped.items())))
+    for preset in dict.fromkeys(k[0] for k in rows):
+        tex = next((r["texture_config"] for k, r in rows.items() if k[0] == preset and k[4] == TEXTURE), None)
+        lines += ["", f"## Preset `{preset}`", ""]
+        if tex:
+            lines.append(f"TextureConfig: `{tex}`")
+        for geometry in ("gt", "own"):
+            for condition in CONDITIONS:
+                block = case_table(rows, preset, geometry, condition)
+                if block:
+                    lines += ["", f"### {preset}, {geometry} geometry, {condition}", "", *block]
+    lines += ["", "## Texture-stage time", "", "Atlas, bake and DIP of one case, one torch thread, on the machine "
+              "named above (shared with other jobs: upper bounds).", "", *timing_lines(rows)]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
-def _header(rows: list[dict], preset: str, tex_cfg, args: argparse.Namespace, max_faces: int, done: bool) -> str:
-    runs: dict[tuple, list[float]] = {}
-    for r in rows:
-        key = (r.get("date", "?"), r.get("command", "?"), r.get("threads", 0))
-        runs.setdefault(key, []).append(float(r.get("load", float("nan"))))
-    lines = [
-        "# Texture quality: DIP texture vs vertex colors vs Poisson",
-        "",
-        f"- preset: `{preset}` TextureConfig ({tex_cfg.resolution}², {tex_cfg.channels} ch, depth "
-        f"{tex_cfg.depth}, {tex_cfg.steps} steps, gutter {tex_cfg.gutter}); vertex colors {args.vc_steps} steps "
-        f"(32 ch, 3 res blocks); {args.points} clean points; renders {args.views} views at {args.size}²",
-        f"- geometry: texture and vertex colors paint the GT mesh (seams merged, decimated to {max_faces} faces "
-        "when over 1.5x that); Poisson (depth 8, k = 10) builds its own",
-        f"- machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}",
-        "- rows from `docs/results/texture.jsonl`; runs (date, command, highest load average at a shape's "
-        "end, torch threads):" + ("" if done else " (**the last run is partial: still running or interrupted**)"),
-    ]
-    lines += [f"  - {d}: `{c.strip()}` (load ≤ {max(ld):.1f}, {t} threads)" for (d, c, t), ld in sorted(runs.items())]
-    return "\n".join(lines)
+# ----------------------------------------------------------------------------- main
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--preset", default="default", choices=("ci", "default"))
     parser.add_argument("--shapes", nargs="*", default=[*SHAPES, *SHARED_MESHES])
-    parser.add_argument("--points", type=int, default=25000)
-    parser.add_argument("--size", type=int, default=256, help="render side (EVALUATION.md: 256)")
+    parser.add_argument("--conditions", nargs="*", default=None, choices=CONDITIONS,
+                        help="default: all three; at ci pts5k and color10 (ci uses 5k points, so clean = pts5k)")
+    parser.add_argument("--geometry", nargs="*", default=["gt"], choices=("gt", "own"))
+    parser.add_argument("--methods", nargs="*", default=list(METHODS), choices=METHODS)
+    parser.add_argument("--size", type=int, default=256, help="render side")
     parser.add_argument("--views", type=int, default=16)
-    parser.add_argument("--niqe-size", type=int, default=None, help="NIQE render side (default: --size)")
-    parser.add_argument("--vc-steps", type=int, default=500)
+    parser.add_argument("--samples", type=int, default=50_000, help="surface samples of the colour error")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
-    parser.add_argument("--quick", action="store_true", help="ci texture, 2 shapes, 4 views at 128²")
+    parser.add_argument("--quick", action="store_true", help="ci preset, 2 shapes, pts5k, 4 views at 128²")
     parser.add_argument("--out", default="docs/TEXTURE_RESULTS.md", help="'-' prints only (and keeps no rows)")
     parser.add_argument("--rows", default=str(ROWS), help="JSON-lines file of all rows (resumed from)")
-    parser.add_argument("--fresh", action="store_true", help="ignore the rows already measured")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    preset = load_preset("ci" if args.quick else "default")
-    tex_cfg = preset.texture
-    max_faces = preset.prior3d.stage_faces[-1]
     if args.quick:
-        args.shapes, args.points, args.size, args.views, args.vc_steps = ["star", "torus"], 5000, 128, 4, 50
-        tex_cfg = replace(tex_cfg, resolution=128, steps=100)
+        args.preset, args.shapes, args.conditions, args.size, args.views = "ci", ["star", "kc_spot"], ["pts5k"], 128, 4
+    preset = load_preset(args.preset)
+    if args.conditions is None:
+        args.conditions = ["pts5k", "color10"] if preset.n_points <= 5000 else list(CONDITIONS)
     keep = args.out != "-"
     rows_path = Path(args.rows)
-    # the table shows every shape measured so far; only the shapes asked for are (re)run
-    rows = [] if not keep else [r for r in read_rows(rows_path) if not (args.fresh and r["shape"] in args.shapes)]
-    done_shapes = {s for s in args.shapes if sum(r["shape"] == s for r in rows) >= len(METHODS)}
+    rows = read_records(rows_path) if keep else []
+    done = {(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"], r["settings"])
+            for r in rows if "settings" in r}  # fmt: skip
+    current = [r for r in rows if r.get("settings") == settings_key(r["method"], preset, r["geometry"])
+               or r.get("preset") != preset.name]  # fmt: skip
     cmd = "python benchmarks/bench_texture.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    names = [n for n in args.shapes if n not in done_shapes]
-    if done_shapes:
-        print(f"already measured (skipped): {', '.join(sorted(done_shapes))}", flush=True)
-    text = markdown(rows, _header(rows, preset.name, tex_cfg, args, max_faces, True))
-    for k, name in enumerate(names):
+    skipped: dict[str, str] = {}
+    cases = [(s, c, g) for g in args.geometry for c in args.conditions for s in args.shapes]
+    for name, condition, geometry in tqdm(cases, desc="cases", disable=None):
+        todo = [m for m in args.methods if not (geometry == "own" and m == POISSON)]
+        todo = [m for m in todo if (preset.name, geometry, condition, name, m, args.seed,
+                                    settings_key(m, preset, geometry)) not in done]  # fmt: skip
+        if not todo:
+            continue
         gt = load_gt(name)
         if gt is None:
-            print(f"{name}: not found, skipped", flush=True)
+            skipped[name] = f"no file in {DATA_MESHES.get(name, name)!r} under $DHSP_DATA"
             continue
-        print(f"{name}: {len(gt.faces)} GT faces", flush=True)
-        new = run_shape(name, gt, args, tex_cfg, max_faces)
-        stamp = {"date": _dt.date.today().isoformat(), "command": cmd, "load": os.getloadavg()[0],
-                 "threads": torch.get_num_threads()}  # fmt: skip
-        new = [{**r, **stamp} for r in new]
-        rows = [r for r in rows if r["shape"] != name] + new
-        text = markdown(rows, _header(rows, preset.name, tex_cfg, args, max_faces, k + 1 == len(names)))
-        if keep:  # after every shape, so an interrupted run keeps what it measured
-            for r in new:
+        if gt.visual.kind not in ("texture", "vertex", "face"):
+            skipped[name] = "the mesh has no colours"
+            continue
+        new = run_case(name, gt, condition, geometry, todo, preset, args)
+        stamp = {"preset": preset.name, "seed": args.seed, "date": _dt.date.today().isoformat(), "command": cmd,
+                 "load": os.getloadavg()[0], "views": args.views, "size": args.size, **machine_info()}  # fmt: skip
+        for r in new:
+            r = {**r, **stamp, "settings": settings_key(r["method"], preset, geometry)}
+            if r["method"] in TEXTURES:
+                r["texture_config"] = json.loads(r["settings"])["texture"]
+            current.append(r)
+            if keep:
                 append_record(rows_path, r)
-            write_keeping_notes(args.out, text)
-    print(text)
+        if keep:
+            write_keeping_notes(args.out, markdown(current, skipped))
+    text = markdown(current, skipped)
     if keep:
         write_keeping_notes(args.out, text)
         print(f"written {args.out}")
+    else:
+        print(text)
     return 0
 
 
