@@ -18,7 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from dhsp_lite import __version__
-from dhsp_lite.config import INIT_KINDS, PRESET_NAMES, load_preset, with_init
+from dhsp_lite.config import INIT_KINDS, PRESET_NAMES, auto_threads, free_cores, load_preset, with_init
 from dhsp_lite.io import InputError, OutputWarning, check_output_dir
 
 EXIT_BAD_INPUT = 2
@@ -40,8 +40,9 @@ def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> 
     p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")
     p.add_argument("--no-texture", action="store_true", help="geometry only, no texture stage")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument("--threads", type=int, default=None,
-                   help="torch CPU threads (default: torch's choice; 1 is faster on a busy 2-core machine)")
+    p.add_argument("--threads", default="auto",
+                   help="torch CPU threads: a number, or auto (default: the cores that are free now, the "
+                        "usable cores minus the load average, at least 1)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -79,10 +80,21 @@ def _settings(args: argparse.Namespace):
 
     from dhsp_lite.pipeline import RunSettings
 
-    if args.threads is not None:
-        if args.threads < 1:
-            raise InputError(f"--threads must be >= 1, got {args.threads}")
-        torch.set_num_threads(args.threads)
+    if args.threads == "auto":
+        threads = auto_threads()
+        cores, load = free_cores()
+        why = f"auto: {cores} cores, load {load:.1f}"
+    else:
+        try:
+            threads = int(args.threads)
+        except ValueError:
+            raise InputError(f"--threads must be a number or 'auto', got {args.threads!r}") from None
+        if threads < 1:
+            raise InputError(f"--threads must be >= 1, got {threads}")
+        why = "--threads"
+    torch.set_num_threads(threads)
+    if not args.quiet:
+        print(f"dhsp-lite: {threads} torch thread{'s' if threads > 1 else ''} ({why}; change with --threads N)")
 
     preset = with_init(load_preset(args.preset), args.init)
     if args.max_move is not None:
@@ -184,6 +196,11 @@ def main(argv: list[str] | None = None) -> int:
     handlers = {"reconstruct": _reconstruct, "demo": _demo, "evaluate": _evaluate}
     warnings.simplefilter("default")
     warnings.formatwarning = lambda message, category, *rest: f"dhsp-lite: warning: {message}\n"
+    threads = None
+    if hasattr(args, "threads"):  # the run commands set torch's thread count: restore it afterwards
+        import torch
+
+        threads = torch.get_num_threads()
     try:
         return handlers[args.command](args)
     except InputError as err:
@@ -195,6 +212,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\ndhsp-lite: interrupted; finished stages are kept{where}: rerun with --resume",
               file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        if threads is not None:
+            import torch
+
+            torch.set_num_threads(threads)
 
 
 if __name__ == "__main__":

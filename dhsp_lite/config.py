@@ -113,6 +113,8 @@ class Prior2DConfig:
         zero_head: start the DIP's last layer at zero, so that in the residual mode the first
             dense map is exactly the current mesh's own map (False: random, as the paper's
             network; it must then first unlearn a random offset of ~``output_scale``).
+        bf16: run the DIP under bfloat16 autocast with the channels-last layout (faster on CPUs
+            with AVX-512 bf16; the loss and the map stay float32). False: float32 throughout.
         max_move: when reading the dense map back, atlas copies of a vertex
             whose reading lies farther than this many mean edge lengths from the
             vertex are ignored, and a vertex with none left keeps its position
@@ -137,6 +139,7 @@ class Prior2DConfig:
     residual: bool = True
     output_scale: float = 0.1
     zero_head: bool = False
+    bf16: bool = False
     max_move: float | None = None
 
     def __post_init__(self) -> None:
@@ -325,6 +328,28 @@ def set_seed(seed: int) -> None:
     np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
+
+
+def free_cores() -> tuple[int, float]:
+    """The cores this process may use and the machine's 1-minute load average (0 where unknown)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        load = 0.0
+    return cores, load
+
+
+def auto_threads() -> int:
+    """Torch CPU threads for the cores that are free now: the usable cores minus the load, at least 1.
+
+    Torch's own default uses every core; on a 2-core machine that is doing anything else its
+    threads then wait on each other (measured here: a 3D-prior step 0.30 s with one thread, 0.68-1.02 s
+    with two under load). Results on the CPU are exactly repeatable for one thread count; another
+    count changes the last bits of the sums and so, after many steps, the result slightly.
+    """
+    cores, load = free_cores()
+    return max(1, min(cores, int(cores - load + 0.5)))
 
 
 def pick_device(device: str | torch.device = "auto") -> torch.device:

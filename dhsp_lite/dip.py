@@ -369,8 +369,10 @@ def fit_dip_config(
         The :class:`DIPResult`.
     """
     args = dict(resolution=cfg.resolution, channels=cfg.channels, depth=cfg.depth, steps=cfg.steps, lr=cfg.lr)
-    for name in ("input_channels", "input_noise", "input_scale", "perturb_std", "zero_head"):
+    for name in ("input_channels", "input_noise", "input_scale", "perturb_std", "zero_head", "bf16"):
         if hasattr(cfg, name):
             args[name] = getattr(cfg, name)
+    if args.get("bf16"):
+        args["channels_last"] = True  # measured faster together on this CPU
     args.update(kwargs)
     return fit_dip(uv, values, output=output, seed=seed, device=device, progress=progress, **args)

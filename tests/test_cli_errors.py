@@ -196,3 +196,29 @@ def test_version(capsys):
         main(["--version"])
     assert stop.value.code == 0
     assert capsys.readouterr().out.strip() == f"dhsp-lite {__version__}"
+
+
+def test_auto_threads_follow_the_free_cores(monkeypatch) -> None:
+    import os
+
+    from dhsp_lite import config
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    for load, want in ((0.0, 2), (0.4, 2), (0.6, 1), (1.7, 1), (9.0, 1)):
+        monkeypatch.setattr(os, "getloadavg", lambda load=load: (load, 0.0, 0.0))
+        assert config.auto_threads() == want, load
+
+
+def test_threads_option_is_checked_said_and_restored(tmp_path, capsys) -> None:
+    import torch
+
+    from dhsp_lite.cli import main
+
+    before = torch.get_num_threads()
+    assert main(["reconstruct", str(tmp_path / "missing.ply"), "-o", str(tmp_path / "o"), "--threads", "x"]) == 2
+    assert "--threads must be a number or 'auto'" in capsys.readouterr().err
+    assert main(["reconstruct", str(tmp_path / "missing.ply"), "-o", str(tmp_path / "o"), "--threads", "0"]) == 2
+    assert main(["reconstruct", str(tmp_path / "missing.ply"), "-o", str(tmp_path / "o"), "--threads", "2"]) == 2
+    out = capsys.readouterr()
+    assert "2 torch threads (--threads; change with --threads N)" in out.out and "file not found" in out.err
+    assert torch.get_num_threads() == before  # the command's choice does not outlive it

@@ -37,7 +37,7 @@ def full_run(example, tmp_path_factory) -> Path:
     inp, gt = example
     out = tmp_path_factory.mktemp("full")
     proc = subprocess.run(
-        [*_cmd(), "reconstruct", str(inp), "-o", str(out), "--preset", "ci", "--seed", "1", "--quiet",
+        [*_cmd(), "reconstruct", str(inp), "-o", str(out), "--preset", "ci", "--seed", "1", "--quiet", "--threads", "1",
          "--gt", str(gt)],
         capture_output=True, text=True, timeout=600,
     )
@@ -68,7 +68,7 @@ def test_full_run_writes_textured_mesh_and_report(full_run, example):
 def test_kill_9_then_resume_gives_the_same_files(full_run, example, tmp_path):
     inp, _ = example
     out = tmp_path / "killed"
-    args = [*_cmd(), "reconstruct", str(inp), "-o", str(out), "--preset", "ci", "--seed", "1", "--quiet"]
+    args = [*_cmd(), "reconstruct", str(inp), "-o", str(out), "--preset", "ci", "--seed", "1", "--quiet", "--threads", "1"]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = out / "checkpoints" / "00_prior3d.npz"
     deadline = time.monotonic() + 400
@@ -97,7 +97,7 @@ def test_resume_refuses_other_settings(full_run, example, tmp_path):
     out = tmp_path / "copy"
     shutil.copytree(full_run / "checkpoints", out / "checkpoints")
     proc = subprocess.run(
-        [*_cmd(), "reconstruct", str(inp), "-o", str(out), "--preset", "ci", "--seed", "2", "--quiet", "--resume"],
+        [*_cmd(), "reconstruct", str(inp), "-o", str(out), "--preset", "ci", "--seed", "2", "--quiet", "--resume", "--threads", "1"],
         capture_output=True, text=True, timeout=120,
     )
     assert proc.returncode == 2
