@@ -46,6 +46,10 @@ class Prior3DConfig:
         chamfer_surface_weight: weight of the Chamfer term that pulls the mesh's samples to
             their nearest points (1: the paper's symmetric Chamfer); see
             :func:`dhsp_lite.losses.chamfer_kdtree`.
+        chamfer_balance: that weight is further multiplied by ``min(1, N / n_samples) **
+            chamfer_balance`` for N input points (0: not at all, as the paper). With fewer points
+            than samples, each point attracts several samples and dents the surface toward
+            itself; the factor keeps a sparse cloud's total pull on the surface in proportion.
         edge_loss: ``"squared"`` (the paper's mean squared edge length) or ``"uniform"`` (the
             variance of the edge lengths, which evens the triangles without shrinking the
             surface): see :func:`dhsp_lite.losses.edge_loss`.
@@ -66,6 +70,7 @@ class Prior3DConfig:
     lr_final: float = 1.0
     edge_weight: float = 0.2
     chamfer_surface_weight: float = 1.0
+    chamfer_balance: float = 0.0
     edge_loss: str = "squared"
     n_samples: int = 10000
     max_part_faces: int = 6000
@@ -81,6 +86,8 @@ class Prior3DConfig:
             raise ValueError(f"unknown edge_loss {self.edge_loss!r}: choose from {', '.join(EDGE_LOSSES)}")
         if not 0 < self.lr_final <= 1:
             raise ValueError(f"lr_final must lie in (0, 1], got {self.lr_final}")
+        if not self.chamfer_balance >= 0:
+            raise ValueError(f"chamfer_balance must be >= 0, got {self.chamfer_balance}")
         if not self.chamfer_surface_weight >= 0:
             raise ValueError(f"chamfer_surface_weight must be >= 0, got {self.chamfer_surface_weight}")
         if not self.wrap_spacing > 0:
@@ -173,7 +180,15 @@ class TextureConfig:
         residual_scale: largest change the correction can make to a baked color (``"baked"``).
         bake_neighbors: input points averaged per texel by the bake.
         bake_bandwidth: Gaussian width of the bake's weights in mean point spacings
-            (0: the nearest point only).
+            (0: the nearest point only; None: chosen per input by leave-one-out prediction of
+            the points' colours, :func:`dhsp_lite.bake.choose_bandwidth`).
+        residual_support: the correction is weighted by ``exp(-d² / 2 (s h)²)``, d the distance
+            from a texel's surface point to the nearest projected input point, h the mean
+            point spacing and s this value, so that it fades where no point constrains it
+            (None: no fading).
+        holdout: share of the points left out of the correction's loss (``"baked"``); the
+            correction is kept at the check with the smallest error at those points (every 10
+            steps, step 0 included), so it stops where it stops generalising (0: the last step).
     """
 
     resolution: int = 256
@@ -186,7 +201,9 @@ class TextureConfig:
     start: str = "plain"
     residual_scale: float = 0.5
     bake_neighbors: int = 8
-    bake_bandwidth: float = 0.5
+    bake_bandwidth: float | None = 0.5
+    residual_support: float | None = None
+    holdout: float = 0.0
 
     def __post_init__(self) -> None:
         if self.start not in TEXTURE_STARTS:
@@ -195,8 +212,12 @@ class TextureConfig:
             raise ValueError(f"residual_scale must be > 0, got {self.residual_scale}")
         if self.bake_neighbors < 1:
             raise ValueError(f"bake_neighbors must be >= 1, got {self.bake_neighbors}")
-        if not self.bake_bandwidth >= 0:
-            raise ValueError(f"bake_bandwidth must be >= 0, got {self.bake_bandwidth}")
+        if self.bake_bandwidth is not None and not self.bake_bandwidth >= 0:
+            raise ValueError(f"bake_bandwidth must be >= 0 or None, got {self.bake_bandwidth}")
+        if self.residual_support is not None and not self.residual_support > 0:
+            raise ValueError(f"residual_support must be > 0 or None, got {self.residual_support}")
+        if not 0 <= self.holdout < 1:
+            raise ValueError(f"holdout must lie in [0, 1), got {self.holdout}")
 
 
 @dataclass(frozen=True)
@@ -244,13 +265,17 @@ def _presets() -> dict[str, Preset]:
                 subdivide=0,
             ),
             texture=TextureConfig(
-                resolution=192, channels=16, depth=4, steps=40, lr=5e-3, start="baked", bake_bandwidth=0.35
+                resolution=192, channels=16, depth=4, steps=40, lr=5e-3, start="baked", bake_neighbors=16,
+                bake_bandwidth=None, residual_support=2.0, holdout=0.1,
             ),
         ),
         "default": Preset(
             name="default",
             n_points=25000,
-            texture=TextureConfig(steps=120, lr=5e-3, start="baked", bake_neighbors=16, bake_bandwidth=1.0),
+            texture=TextureConfig(
+                steps=120, lr=5e-3, start="baked", bake_neighbors=16, bake_bandwidth=1.0, residual_support=2.0,
+                holdout=0.1,
+            ),
         ),
         "paper": Preset(
             name="paper",

@@ -37,7 +37,15 @@ from .meshnet import PriorNet, build_edge_topology, edge_to_vertex, random_edge_
 from .remesh import check_points, initial_mesh, watertight_remesh
 from .sampling import sample_surface_points
 
-__all__ = ["Prior3DResult", "MeshPriorModel", "split_into_parts", "cosine_lr", "fit_stage", "fit_prior3d"]
+__all__ = [
+    "Prior3DResult",
+    "MeshPriorModel",
+    "split_into_parts",
+    "surface_term_weight",
+    "cosine_lr",
+    "fit_stage",
+    "fit_prior3d",
+]
 
 
 @dataclass
@@ -198,6 +206,23 @@ class MeshPriorModel(nn.Module):
         return self.base + total / self.cover.unsqueeze(1)
 
 
+def surface_term_weight(cfg: Prior3DConfig, n_points: int) -> float:
+    """Weight of the Chamfer term that pulls mesh samples to their nearest points.
+
+    ``cfg.chamfer_surface_weight * min(1, n_points / cfg.n_samples) ** cfg.chamfer_balance``
+    (see :class:`~dhsp_lite.config.Prior3DConfig`).
+
+    Args:
+        cfg: 3D-prior settings.
+        n_points: number of input points N.
+
+    Returns:
+        The weight (>= 0).
+    """
+    ratio = min(1.0, n_points / cfg.n_samples)
+    return float(cfg.chamfer_surface_weight * ratio**cfg.chamfer_balance)
+
+
 def cosine_lr(
     optimizer: torch.optim.Optimizer, steps: int, final: float
 ) -> torch.optim.lr_scheduler.LambdaLR | None:
@@ -286,6 +311,7 @@ def fit_stage(
     target = torch.as_tensor(points, dtype=torch.float32, device=dev)
     faces_t = torch.as_tensor(faces, device=dev)
     edges_t = torch.as_tensor(build_edge_topology(faces, len(vertices)).edges, device=dev)
+    surface_weight = surface_term_weight(cfg, len(points))
     generator = torch.Generator(device=dev)
     generator.manual_seed(seed)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -302,7 +328,7 @@ def fit_stage(
         if snapshot_every and step % snapshot_every == 0:
             snapshots.append((stage, step, verts.detach().cpu().numpy().astype(np.float64), faces))
         samples = sample_surface_points(verts, faces_t, cfg.n_samples, generator)
-        chamfer = chamfer_kdtree(samples, target, target_tree, surface_weight=cfg.chamfer_surface_weight)
+        chamfer = chamfer_kdtree(samples, target, target_tree, surface_weight=surface_weight)
         edge = edge_loss(verts, edges_t, cfg.edge_loss)
         loss = chamfer + weight * edge
         loss.backward()

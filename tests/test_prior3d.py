@@ -156,10 +156,24 @@ def test_cosine_lr_decays_to_the_final_fraction() -> None:
     assert cosine_lr(opt, 11, 1.0) is None
 
 
+def test_surface_term_weight_balances_sparse_clouds() -> None:
+    from dhsp_lite.config import Prior3DConfig
+    from dhsp_lite.prior3d import surface_term_weight
+
+    paper = Prior3DConfig(n_samples=10_000)
+    assert surface_term_weight(paper, 1000) == 1.0  # the paper's symmetric Chamfer at any density
+    linear = Prior3DConfig(n_samples=10_000, chamfer_balance=1.0, chamfer_surface_weight=0.5)
+    assert surface_term_weight(linear, 25_000) == 0.5  # as many points as samples or more: no change
+    assert surface_term_weight(linear, 1000) == pytest.approx(0.05)
+    root = Prior3DConfig(n_samples=10_000, chamfer_balance=0.5)
+    assert surface_term_weight(root, 2500) == pytest.approx(0.5)
+
+
 def test_prior3d_config_refuses_bad_values() -> None:
     from dhsp_lite.config import Prior3DConfig
 
-    for bad in ({"edge_loss": "cubic"}, {"lr_final": 0.0}, {"lr_final": 1.5}, {"init": "sphere"}, {"wrap_spacing": 0}):
+    for bad in ({"edge_loss": "cubic"}, {"lr_final": 0.0}, {"lr_final": 1.5}, {"init": "sphere"}, {"wrap_spacing": 0},
+                {"chamfer_balance": -1.0}, {"chamfer_surface_weight": -0.1}):
         with pytest.raises(ValueError):
             Prior3DConfig(**bad)
 
