@@ -190,6 +190,7 @@ def run_case(
             mesh = textured_mesh(invert(v), f, atlas.vmapping, atlas.faces, atlas.uv, image)
             extra = {k: round(x, 3) for k, x in texel_density(atlas, len(points)).items()}
             extra["final_loss"] = info["history"][-1] if info["history"] else None
+            extra["best_step"], extra["bandwidth"] = info.get("best_step"), info.get("bandwidth")
         elif method == NEAREST:
             mesh = vertex_colored_mesh(invert(v), f, nearest_point_colors(v, points, colors))
         else:

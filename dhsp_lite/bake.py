@@ -6,7 +6,10 @@ mean of the colors of the input points nearest to it in 3D (the points where
 they are, not their projections: on a mesh that is off the true surface the
 nearest input point is the best guess of the true color there). The weights are Gaussian in the distance, with a width
 ``bandwidth`` times the mean point spacing ``h = sqrt(area / N)``
-(``bandwidth = 0``: the nearest point only); a neighbour whose surface point
+(``bandwidth = 0``: the nearest point only; ``None``: the width whose
+leave-one-out prediction of the points' own colours has the smallest mean
+absolute error, :func:`choose_bandwidth`, which picks narrow kernels for clean
+colours with sharp edges and wide ones for noisy colours); a neighbour whose surface point
 lies on a face facing the other way (the far side of a thin wall) gets no
 weight. Texels outside the charts are left at zero here (the caller fills the
 gutter).
@@ -21,7 +24,10 @@ from scipy.spatial import cKDTree
 
 from dhsp_lite.uvmap import Atlas, project_points, rasterize_atlas
 
-__all__ = ["BakedTexture", "bake_texture", "texel_density"]
+__all__ = ["BANDWIDTHS", "BakedTexture", "bake_texture", "choose_bandwidth", "texel_density"]
+
+#: Kernel widths (in mean point spacings) that :func:`choose_bandwidth` tries.
+BANDWIDTHS: tuple[float, ...] = (0.25, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0)
 
 
 @dataclass
@@ -32,6 +38,9 @@ class BakedTexture:
         image: (H, W, 3) float64 colors in [0, 1], zero outside the charts.
         mask: (H, W) bool, True where the texel centre lies inside a uv triangle.
         spacing: mean point spacing ``h = sqrt(area / N)`` on the mesh.
+        bandwidth: the kernel width used, in mean point spacings.
+        distance: (H, W) distance from each chart texel's surface point to the nearest
+            point's closest surface point (inf outside the charts).
         face_index: (N,) face of each point's closest surface point.
         bary: (N, 3) barycentrics of that closest point.
         closest: (N, 3) the closest surface points.
@@ -40,6 +49,8 @@ class BakedTexture:
     image: np.ndarray
     mask: np.ndarray
     spacing: float
+    bandwidth: float
+    distance: np.ndarray
     face_index: np.ndarray
     bary: np.ndarray
     closest: np.ndarray
@@ -51,6 +62,49 @@ def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
+def choose_bandwidth(
+    points: np.ndarray,
+    colors: np.ndarray,
+    spacing: float,
+    neighbors: int = 16,
+    candidates: tuple[float, ...] = BANDWIDTHS,
+) -> tuple[float, dict[float, float]]:
+    """The kernel width that predicts each point's colour best from its neighbours (leave-one-out).
+
+    For every point, its colour is predicted by the Gaussian-weighted mean of its ``neighbors``
+    nearest other points (the bake's weights, without the facing check); the width with the
+    smallest mean absolute error over points and channels wins (ties: the narrower).
+
+    Args:
+        points: (N, 3) points, N >= 2.
+        colors: (N, 3) their colours.
+        spacing: mean point spacing ``h``.
+        neighbors: neighbours per prediction.
+        candidates: widths to try, in spacings (> 0).
+
+    Returns:
+        The chosen width and the error of every candidate.
+
+    Raises:
+        ValueError: fewer than two points, a non-positive spacing or candidate.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    colors = np.asarray(colors, dtype=np.float64)
+    if len(points) < 2 or not spacing > 0 or not candidates or min(candidates) <= 0:
+        raise ValueError("choose_bandwidth needs >= 2 points, a spacing > 0 and candidates > 0")
+    k = min(int(neighbors), len(points) - 1)
+    dist, idx = cKDTree(points).query(points, k=k + 1)
+    dist, idx = dist[:, 1:], idx[:, 1:]  # leave the point itself out
+    errors: dict[float, float] = {}
+    for bw in candidates:
+        sigma = bw * spacing
+        weight = np.exp(-0.5 * ((dist / sigma) ** 2 - (dist[:, :1] / sigma) ** 2))
+        pred = np.einsum("nk,nkc->nc", weight, colors[idx]) / weight.sum(axis=1, keepdims=True)
+        errors[float(bw)] = float(np.mean(np.abs(pred - colors)))
+    best = min(sorted(errors), key=lambda b: errors[b])
+    return best, errors
+
+
 def bake_texture(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -58,7 +112,7 @@ def bake_texture(
     points: np.ndarray,
     colors: np.ndarray,
     neighbors: int = 8,
-    bandwidth: float = 0.5,
+    bandwidth: float | None = 0.5,
     projection: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> BakedTexture:
     """Color every chart texel from the input points nearest to its surface point.
@@ -70,7 +124,8 @@ def bake_texture(
         points: (N, 3) input points.
         colors: (N, 3) their colors in [0, 1].
         neighbors: points averaged per texel (k of the k-d tree query).
-        bandwidth: Gaussian width in mean point spacings; 0 takes the nearest point only.
+        bandwidth: Gaussian width in mean point spacings; 0 takes the nearest point only;
+            None chooses it with :func:`choose_bandwidth`.
         projection: optional result of :func:`dhsp_lite.uvmap.project_points` for these
             points (face index, barycentrics, closest points), to avoid computing it twice.
 
@@ -93,7 +148,7 @@ def bake_texture(
         raise ValueError("colors must lie in [0, 1]")
     if neighbors < 1:
         raise ValueError(f"neighbors must be >= 1, got {neighbors}")
-    if not bandwidth >= 0:
+    if bandwidth is not None and not bandwidth >= 0:
         raise ValueError(f"bandwidth must be >= 0, got {bandwidth}")
     if not np.array_equal(atlas.vmapping[atlas.faces], faces):
         raise ValueError("the atlas does not belong to these faces (vmapping[atlas.faces] != faces)")
@@ -104,6 +159,8 @@ def bake_texture(
         axis=1,
     ).sum()
     spacing = float(np.sqrt(area / len(points)))
+    if bandwidth is None:
+        bandwidth = choose_bandwidth(points, colors, spacing, max(int(neighbors), 2))[0] if len(points) > 1 else 0.0
 
     face_img, bary_img = rasterize_atlas(atlas)
     mask = face_img >= 0
@@ -134,7 +191,12 @@ def bake_texture(
         mixed[rows] = colors[idx2[np.arange(len(rows)), first]]
     image = np.zeros(mask.shape + (3,))
     image[mask] = np.clip(mixed, 0.0, 1.0)
-    return BakedTexture(image=image, mask=mask, spacing=spacing, face_index=fid, bary=bary, closest=closest)
+    distance = np.full(mask.shape, np.inf)
+    distance[mask] = cKDTree(closest).query(tex_pos)[0]
+    return BakedTexture(
+        image=image, mask=mask, spacing=spacing, bandwidth=float(bandwidth), distance=distance,
+        face_index=fid, bary=bary, closest=closest,
+    )
 
 
 def texel_density(atlas: Atlas, n_points: int) -> dict[str, float]:

@@ -19,6 +19,7 @@ Two starts (``TextureConfig.start``):
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -31,7 +32,23 @@ from dhsp_lite.config import TextureConfig, pick_device
 from dhsp_lite.dip import DIPResult, SkipNet, fit_dip_config, make_input_noise
 from dhsp_lite.uvmap import Atlas, chart_mask, points_uv, project_points, sample_map
 
-__all__ = ["fill_gutter", "fit_residual_dip", "fit_texture"]
+__all__ = ["ResidualDIPResult", "fill_gutter", "fit_residual_dip", "fit_texture"]
+
+#: Steps between two checks of the held-out error (``TextureConfig.holdout``).
+CHECK_EVERY = 10
+
+
+@dataclass
+class ResidualDIPResult(DIPResult):
+    """Outcome of :func:`fit_residual_dip`: a :class:`~dhsp_lite.dip.DIPResult` and its hold-out checks.
+
+    Attributes:
+        best_step: the step whose image is returned (the last one without a hold-out).
+        validation: step -> mean absolute error at the held-out points (empty without a hold-out).
+    """
+
+    best_step: int = 0
+    validation: dict[int, float] = field(default_factory=dict)
 
 
 def fill_gutter(image: np.ndarray, mask: np.ndarray, pixels: int | None = None) -> np.ndarray:
@@ -80,13 +97,16 @@ def fit_residual_dip(
     device: str | torch.device = "cpu",
     progress: bool = True,
     snapshot_steps: Sequence[int] = (),
+    support: torch.Tensor | None = None,
+    held: np.ndarray | torch.Tensor | None = None,
     input_channels: int = 32,
     input_scale: float = 0.1,
     perturb_std: float = 0.02,
-) -> DIPResult:
+) -> ResidualDIPResult:
     """Fit a bounded DIP correction on top of a start image.
 
-    The image is ``base + cfg.residual_scale * tanh(net(z + eps))``: the
+    The image is ``base + cfg.residual_scale * support * tanh(net(z + eps))``
+    (``support`` defaults to 1): the
     :class:`~dhsp_lite.dip.SkipNet` (linear output) has its last 1x1 conv
     zero-initialised, so the image at step 0 equals ``base`` exactly, and no
     step can move a color by more than ``residual_scale``. The loss is the
@@ -95,6 +115,13 @@ def fit_residual_dip(
     step by fresh noise of std ``perturb_std``. The returned image is the
     output for the clean z with batch-norm in train mode (the convention of
     :func:`dhsp_lite.dip.fit_dip`).
+
+    With ``held`` (a mask of points left out of the loss), every
+    :data:`CHECK_EVERY` steps and at the last one the mean absolute error at
+    the held-out points is measured, and the image of the best check (step 0,
+    the start, included) is returned: the correction stops where it stops
+    generalising to points it has not seen, e.g. when it begins to fit colour
+    noise. (``base`` should then not have seen them either.)
 
     Args:
         uv: (N, 2) uvs of the known values.
@@ -105,12 +132,16 @@ def fit_residual_dip(
         device: torch device.
         progress: show a tqdm bar.
         snapshot_steps: steps after which to keep a copy of the clean image (0: the start).
+        support: optional (H, W) weights in [0, 1] of the correction per pixel (where no point
+            constrains the correction, e.g. far from every projected point, it should fade).
+        held: optional (N,) bool, the points left out of the loss and used to pick the step.
         input_channels: channels of z.
         input_scale: std of z.
         perturb_std: std of the per-step perturbation of z (0 disables).
 
     Returns:
-        The :class:`~dhsp_lite.dip.DIPResult` (``image`` (C, H, W), ``history``, ``snapshots``).
+        The :class:`ResidualDIPResult` (``image`` (C, H, W), ``history``, ``snapshots``,
+        ``best_step``, ``validation``).
 
     Raises:
         ValueError: for mismatched shapes or a resolution the network depth does not allow.
@@ -126,6 +157,12 @@ def fit_residual_dip(
         )
     if base.shape != (values.shape[1], res, res):
         raise ValueError(f"base must have shape {(values.shape[1], res, res)}, got {tuple(base.shape)}")
+    scale: torch.Tensor | float = cfg.residual_scale
+    if support is not None:
+        support = torch.as_tensor(support, dtype=torch.float32, device=device)
+        if support.shape != (res, res):
+            raise ValueError(f"support must have shape {(res, res)}, got {tuple(support.shape)}")
+        scale = cfg.residual_scale * support
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         net = SkipNet(input_channels, values.shape[1], cfg.channels, cfg.depth, output="linear").to(device)
@@ -138,28 +175,55 @@ def fit_residual_dip(
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
 
     def compose(x: torch.Tensor) -> torch.Tensor:
-        return base + cfg.residual_scale * torch.tanh(net(x)[0])
+        return base + scale * torch.tanh(net(x)[0])
 
     def clean_image() -> torch.Tensor:
         net.train()
         with torch.no_grad():
             return compose(z).detach().clone()
 
+    train_uv, train_values = uv, values
+    held_uv = held_values = None
+    if held is not None:
+        held = torch.as_tensor(np.asarray(held, dtype=bool), device=device)
+        if held.shape != (len(uv),) or held.all():
+            raise ValueError(f"held must be an (N,) bool mask that keeps some points, got {tuple(held.shape)}")
+        if held.any():
+            held_uv, held_values = uv[held], values[held]
+            train_uv, train_values = uv[~held], values[~held]
+
+    def held_error(img: torch.Tensor) -> float:
+        return float(torch.mean(torch.abs(sample_map(img, held_uv) - held_values)))
+
     wanted = {int(s) for s in snapshot_steps}
     snapshots: dict[int, torch.Tensor] = {0: base.clone()} if 0 in wanted else {}
     history: list[float] = []
+    validation: dict[int, float] = {0: held_error(base)} if held_uv is not None else {}
+    best_step, best_image = 0, base.clone()
     net.train()
     for step in tqdm(range(1, cfg.steps + 1), disable=not progress, desc="texture", leave=False):
         opt.zero_grad(set_to_none=True)
         zin = z + perturb_std * torch.randn(z.shape, generator=gen, device=device) if perturb_std > 0 else z
-        loss = F.mse_loss(sample_map(compose(zin), uv), values)
+        loss = F.mse_loss(sample_map(compose(zin), uv if held_uv is None else train_uv),
+                          values if held_uv is None else train_values)  # fmt: skip
         loss.backward()
         opt.step()
         history.append(float(loss.detach()))
-        if step in wanted:
-            snapshots[step] = clean_image()
-    image = clean_image() if cfg.steps > 0 else base.clone()
-    return DIPResult(image=image, history=history, snapshots=snapshots, net=net, noise=z)
+        check = held_uv is not None and (step % CHECK_EVERY == 0 or step == cfg.steps)
+        if step in wanted or check or (held_uv is None and step == cfg.steps):
+            img = clean_image()
+            if step in wanted:
+                snapshots[step] = img
+            if check:
+                validation[step] = held_error(img)
+                if validation[step] < validation[best_step]:
+                    best_step, best_image = step, img
+            elif held_uv is None and step == cfg.steps:
+                best_step, best_image = step, img
+    return ResidualDIPResult(
+        image=best_image, history=history, snapshots=snapshots, net=net, noise=z, best_step=best_step,
+        validation=validation,
+    )
 
 
 def fit_texture(
@@ -181,8 +245,9 @@ def fit_texture(
     the DIP has a sigmoid output and starts from noise (the paper); with
     ``"baked"`` the colors are first baked into the atlas
     (:func:`dhsp_lite.bake.bake_texture`, gutter filled) and the DIP fits a
-    bounded correction on top (:func:`fit_residual_dip`): with ``steps = 0``
-    the result is the baked texture itself.
+    bounded correction on top (:func:`fit_residual_dip`), faded with
+    ``cfg.residual_support`` where no projected point lies near a texel:
+    with ``steps = 0`` the result is the baked texture itself.
 
     Args:
         mesh_vertices: (V, 3) mesh vertices.
@@ -200,7 +265,9 @@ def fit_texture(
         info: ``history`` (loss per step), ``uv`` (N, 2) point uvs,
             ``distance`` (N,) point-to-surface distances, ``mask`` (H, W)
             chart mask, ``raw`` (H, W, 3) DIP output before the gutter fill,
-            ``baked`` (H, W, 3) the start image (``"baked"`` only, else None).
+            ``baked`` (H, W, 3) the start image, ``bandwidth`` the bake's kernel width
+            in point spacings and ``best_step`` the step of the returned correction
+            (``"baked"`` only, else None).
 
     Raises:
         ValueError: for mismatched inputs or an atlas at another resolution.
@@ -218,15 +285,37 @@ def fit_texture(
     uv = points_uv(atlas, face_index, bary)
     uv_t = torch.as_tensor(uv, dtype=torch.float32)
     colors_t = torch.as_tensor(colors, dtype=torch.float32)
-    baked = None
+    baked = bandwidth = None
     if cfg.start == "baked":
+        held = np.zeros(len(points), dtype=bool)
+        n_held = int(round(cfg.holdout * len(points)))
+        if cfg.steps > 0 and 0 < n_held < len(points):
+            held[np.random.default_rng(seed + 2).choice(len(points), n_held, replace=False)] = True
         bake = bake_texture(
             mesh_vertices, mesh_faces, atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth, projection
         )
         mask = bake.mask
         baked = fill_gutter(bake.image, mask, None).astype(np.float32)
-        base = torch.as_tensor(baked).permute(2, 0, 1)
-        result = fit_residual_dip(uv_t, colors_t, base, cfg, seed=seed, device=device, progress=progress)
+        bandwidth = bake.bandwidth
+        start = baked
+        if held.any():  # the correction's start must not have seen the held-out points
+            keep = ~held
+            train_bake = bake_texture(
+                mesh_vertices, mesh_faces, atlas, points[keep], colors[keep], cfg.bake_neighbors, bake.bandwidth,
+                (face_index[keep], bary[keep], closest[keep]),
+            )
+            start = fill_gutter(train_bake.image, mask, None).astype(np.float32)
+        support = None
+        if cfg.residual_support is not None:
+            near = fill_gutter(bake.distance[..., None], mask, None)[..., 0]
+            support = torch.as_tensor(np.exp(-0.5 * (near / (cfg.residual_support * bake.spacing)) ** 2))
+        result = fit_residual_dip(
+            uv_t, colors_t, torch.as_tensor(start).permute(2, 0, 1), cfg, seed=seed, device=device,
+            progress=progress, support=support, held=held if held.any() else None,
+        )
+        # The correction found against the training bake, added to the bake of all points.
+        correction = result.image - torch.as_tensor(start).permute(2, 0, 1)
+        result.image = torch.as_tensor(baked).permute(2, 0, 1) + correction
     else:
         mask = chart_mask(atlas)
         result = fit_dip_config(uv_t, colors_t, cfg, output="sigmoid", seed=seed, device=device, progress=progress)
@@ -239,5 +328,7 @@ def fit_texture(
         "mask": mask,
         "raw": raw,
         "baked": baked,
+        "bandwidth": bandwidth,
+        "best_step": getattr(result, "best_step", None),
     }
     return texture, info

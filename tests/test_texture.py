@@ -102,6 +102,47 @@ def test_baked_start_is_the_bake_at_step_zero_and_stays_within_the_bound() -> No
         fit_residual_dip(uv, torch.rand(50, 3), base[:, :32], cfg, progress=False)
 
 
+def test_correction_fades_where_no_point_projects() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    points, _ = trimesh.sample.sample_surface(mesh, 4000, seed=0)
+    points = points[points[:, 2] > 0.3]  # only the top of the sphere is scanned
+    colors = np.clip(_color(points), 0, 1)
+    cfg = TextureConfig(resolution=64, padding=2, channels=16, depth=4, steps=30, gutter=2, start="baked",
+                        residual_support=2.0)  # fmt: skip
+    atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
+    _, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, seed=0, progress=False)
+    bake = bake_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth)
+    change = np.abs(info["raw"] - info["baked"]).max(axis=2)
+    far = bake.mask & (bake.distance > 6 * bake.spacing)  # support below exp(-4.5)
+    near = bake.mask & (bake.distance < bake.spacing)
+    assert far.sum() > 100 and near.sum() > 100
+    assert change[far].max() <= cfg.residual_scale * np.exp(-4.5) + 1e-6
+    assert change[near].mean() > 20 * change[far].mean()  # it does correct where the points are
+    with pytest.raises(ValueError, match="residual_support"):
+        TextureConfig(residual_support=0.0)
+
+
+def test_holdout_returns_the_best_checked_step() -> None:
+    torch.manual_seed(0)
+    base = torch.full((3, 64, 64), 0.5)
+    uv = torch.rand(400, 2)
+    values = (0.5 + 0.2 * torch.randn(400, 3)).clamp(0, 1)  # pure noise around the start: nothing to learn
+    held = np.zeros(400, dtype=bool)
+    held[:80] = True
+    cfg = TextureConfig(resolution=64, channels=16, depth=4, steps=35, start="baked", holdout=0.2)
+    res = fit_residual_dip(uv, values, base, cfg, progress=False, held=held, snapshot_steps=(10, 20, 30, 35))
+    assert sorted(res.validation) == [0, 10, 20, 30, 35]
+    assert res.best_step == min(res.validation, key=res.validation.get)
+    expected = base if res.best_step == 0 else res.snapshots[res.best_step]
+    torch.testing.assert_close(res.image, expected)
+    # The loss only saw the 320 training points: it fell, while the held-out error did not improve on the start.
+    assert res.history[-1] < res.history[0] and res.validation[35] >= res.validation[0] - 1e-3
+    with pytest.raises(ValueError, match="held"):
+        fit_residual_dip(uv, values, base, cfg, progress=False, held=np.ones(400, dtype=bool))
+    with pytest.raises(ValueError, match="holdout"):
+        TextureConfig(holdout=1.0)
+
+
 def test_texture_config_checks_and_the_paper_preset() -> None:
     with pytest.raises(ValueError, match="start"):
         TextureConfig(start="noise")

@@ -132,3 +132,20 @@ def test_bake_keeps_the_two_sides_of_a_thin_wall_apart() -> None:
     img = baked.image[baked.mask]
     np.testing.assert_allclose(img[on_top], [[1.0, 0.0, 0.0]] * on_top.sum(), atol=1e-12)
     np.testing.assert_allclose(img[~on_top], [[0.0, 0.0, 1.0]] * (~on_top).sum(), atol=1e-12)
+
+
+def test_choose_bandwidth_narrow_for_sharp_clean_colours_wide_for_noise() -> None:
+    from dhsp_lite.bake import BANDWIDTHS, choose_bandwidth
+
+    rng = np.random.default_rng(4)
+    points = np.concatenate([rng.random((3000, 2)), np.zeros((3000, 1))], axis=1)
+    spacing = math.sqrt(1.0 / 3000)
+    step = np.repeat((points[:, :1] > 0.5).astype(float), 3, axis=1)  # a sharp edge, no noise
+    bw, errors = choose_bandwidth(points, step, spacing)
+    assert bw == min(BANDWIDTHS) and set(errors) == set(BANDWIDTHS)
+    noisy = np.clip(0.5 + 0.1 * rng.standard_normal((3000, 3)), 0, 1)  # a flat colour with noise
+    bw, errors = choose_bandwidth(points, noisy, spacing)
+    assert bw == max(BANDWIDTHS)
+    assert errors[max(BANDWIDTHS)] < errors[min(BANDWIDTHS)]
+    with pytest.raises(ValueError):
+        choose_bandwidth(points[:1], step[:1], spacing)
