@@ -283,6 +283,36 @@ def timing_lines(rows: dict[tuple, dict]) -> list[str]:
     return lines
 
 
+def target_lines(rows: dict[tuple, dict]) -> list[str]:
+    """The issue's targets, per (preset, geometry, condition): how many shapes meet each."""
+    lines = ["| preset | geometry | condition | shapes | err ≤ 0.8 × nearest | err vs Poisson (≤ 0.8 × at 5k, ≤ 1.0 × at 25k) "
+             "| PSNR above both peers | SSIM above both peers |", "|---|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    blocks = sorted({k[:3] for k in rows}, key=lambda b: (b[0], b[1], CONDITIONS.index(b[2])))
+    for preset, geometry, condition in blocks:
+        shapes = sorted({k[3] for k in rows if k[:3] == (preset, geometry, condition)})
+        cells = {"near": [], "poisson": [], "psnr": [], "ssim": []}
+        limit = 0.8 if condition == "pts5k" else 1.0
+        for s in shapes:
+            tex = rows.get((preset, geometry, condition, s, TEXTURE))
+            near = rows.get((preset, geometry, condition, s, NEAREST))
+            poi = rows.get((preset, geometry, condition, s, POISSON)) or rows.get((preset, "gt", condition, s, POISSON))
+            if tex is None or near is None:
+                continue
+            cells["near"].append(tex["color_mae"] <= 0.8 * near["color_mae"])
+            peers = [p for p in (near, poi) if p is not None]
+            if poi is not None:
+                cells["poisson"].append(tex["color_mae"] <= limit * poi["color_mae"])
+            cells["psnr"].append(all(tex["psnr"] > p["psnr"] for p in peers))
+            cells["ssim"].append(all(tex["ssim"] > p["ssim"] for p in peers))
+        n = len(cells["near"])
+        if not n:
+            continue
+        frac = {k: f"{sum(v)} of {len(v)}" if v else "–" for k, v in cells.items()}
+        lines.append(f"| {preset} | {geometry} | {condition} | {n} | {frac['near']} | {frac['poisson']} | {frac['psnr']} "
+                     f"| {frac['ssim']} |")  # fmt: skip
+    return lines
+
+
 def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
     """The whole results page from every row measured so far."""
     rows = _latest([r for r in all_rows if "color_mae" in r])
@@ -312,6 +342,9 @@ def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
               for (d, c, cpu, t), ld in sorted(runs.items())]  # fmt: skip
     if skipped:
         lines.append("- not scored: " + "; ".join(f"{s} ({why})" for s, why in sorted(skipped.items())))
+    lines += ["", "## Targets", "", "Shapes meeting each target (peers: nearest-point vertex colours on the same mesh and "
+              "Poisson's vertex colours on its own; `own` geometry has no Poisson row of its own mesh, its Poisson "
+              "column compares with the `gt` block's Poisson row of the same condition).", "", *target_lines(rows)]
     for preset in dict.fromkeys(k[0] for k in rows):
         tex = next((r["texture_config"] for k, r in rows.items() if k[0] == preset and k[4] == TEXTURE), None)
         lines += ["", f"## Preset `{preset}`", ""]
@@ -346,6 +379,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="ci preset, 2 shapes, pts5k, 4 views at 128²")
     parser.add_argument("--out", default="docs/TEXTURE_RESULTS.md", help="'-' prints only (and keeps no rows)")
     parser.add_argument("--rows", default=str(ROWS), help="JSON-lines file of all rows (resumed from)")
+    parser.add_argument("--report", action="store_true", help="only rebuild the markdown from the rows")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -359,11 +393,13 @@ def main(argv: list[str] | None = None) -> int:
     rows = read_records(rows_path) if keep else []
     done = {(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"], r["settings"])
             for r in rows if "settings" in r}  # fmt: skip
-    current = [r for r in rows if r.get("settings") == settings_key(r["method"], preset, r["geometry"])
-               or r.get("preset") != preset.name]  # fmt: skip
+    presets = {name: load_preset(name) for name in ("ci", "default")}
+    # only rows made with today's settings of their preset count (older ones stay in the file)
+    current = [r for r in rows if r.get("preset") in presets
+               and r.get("settings") == settings_key(r["method"], presets[r["preset"]], r["geometry"])]  # fmt: skip
     cmd = "python benchmarks/bench_texture.py " + " ".join(argv if argv is not None else sys.argv[1:])
     skipped: dict[str, str] = {}
-    cases = [(s, c, g) for g in args.geometry for c in args.conditions for s in args.shapes]
+    cases = [] if args.report else [(s, c, g) for g in args.geometry for c in args.conditions for s in args.shapes]
     for name, condition, geometry in tqdm(cases, desc="cases", disable=None):
         todo = [m for m in args.methods if not (geometry == "own" and m == POISSON)]
         todo = [m for m in todo if (preset.name, geometry, condition, name, m, args.seed,
