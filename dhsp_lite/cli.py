@@ -14,11 +14,18 @@ import sys
 import tempfile
 import time
 import warnings
-from dataclasses import replace
 from pathlib import Path
 
 from dhsp_lite import __version__
-from dhsp_lite.config import INIT_KINDS, PRESET_NAMES, auto_threads, free_cores, load_preset, with_init
+from dhsp_lite.config import (
+    INIT_KINDS,
+    PRESET_NAMES,
+    auto_threads,
+    free_cores,
+    load_preset,
+    with_changes,
+    with_init,
+)
 from dhsp_lite.io import InputError, OutputWarning, check_output_dir
 
 EXIT_BAD_INPUT = 2
@@ -28,13 +35,12 @@ EXIT_INTERRUPTED = 130
 def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> None:
     p.add_argument("--preset", choices=PRESET_NAMES, default=default_preset,
                    help="stage sizes (default: $DHSP_PRESET, else 'default')")
-    p.add_argument("--init", choices=INIT_KINDS, default="hull",
-                   help="3D prior start mesh: hull (the paper's convex hull, default) or wrap (an alpha wrap "
-                        "that keeps holes and cavities: torus-like or cup-like objects)")
-    p.add_argument("--max-move", type=float, default=None, metavar="N",
+    p.add_argument("--init", choices=INIT_KINDS, default=None,
+                   help="3D prior start mesh: wrap (an alpha wrap that keeps holes and cavities; the ci and "
+                        "default presets) or hull (the paper's convex hull; the paper preset)")
+    p.add_argument("--max-move", default=None, metavar="N|off",
                    help="2D step: ignore the seam copies of a vertex whose map reading jumps more than N mean "
-                        "edge lengths (1 helps sparse scans, see docs/HYBRID_VARIANTS.md; default: off, as "
-                        "the paper)")
+                        "edge lengths (ci and default: 1; off: no limit, as the paper)")
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")
@@ -96,10 +102,12 @@ def _settings(args: argparse.Namespace):
     if not args.quiet:
         print(f"dhsp-lite: {threads} torch thread{'s' if threads > 1 else ''} ({why}; change with --threads N)")
 
-    preset = with_init(load_preset(args.preset), args.init)
+    preset = load_preset(args.preset)
+    if args.init is not None:
+        preset = with_init(preset, args.init)
     if args.max_move is not None:
         try:  # Prior2DConfig checks the value and that the preset reads at the mesh's own vertices
-            preset = replace(preset, prior2d=replace(preset.prior2d, max_move=args.max_move))
+            preset = with_changes(preset, {"prior2d.max_move": args.max_move})
         except ValueError as exc:
             raise InputError(f"--max-move with preset {preset.name!r}: {exc}") from None
     return RunSettings(

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 import random
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 import torch
@@ -242,6 +242,13 @@ class Preset:
 
 
 def _presets() -> dict[str, Preset]:
+    # Where ci and default depart from the paper (each departure is one ablation row of
+    # docs/RESULTS.md): the 3D prior starts from an alpha wrap, which keeps holes and cavities, and
+    # its Chamfer scales the samples-to-points term down for clouds sparser than the samples; the
+    # 2D step leaves out the seam copies of a vertex that read the dense map more than one mean edge
+    # length away. The dataclass defaults are the paper's.
+    robust3d = {"init": "wrap", "chamfer_balance": 1.0}
+    robust2d = {"max_move": 1.0}
     return {
         "ci": Preset(
             name="ci",
@@ -254,6 +261,7 @@ def _presets() -> dict[str, Preset]:
                 res_blocks=3,
                 n_samples=4000,
                 watertight_resolution=3000,
+                **robust3d,
             ),
             prior2d=Prior2DConfig(
                 resolution=64,
@@ -263,6 +271,7 @@ def _presets() -> dict[str, Preset]:
                 iterations=1,
                 cleanup_steps=20,
                 subdivide=0,
+                **robust2d,
             ),
             texture=TextureConfig(
                 resolution=192, channels=16, depth=4, steps=40, lr=5e-3, start="baked", bake_neighbors=16,
@@ -272,6 +281,8 @@ def _presets() -> dict[str, Preset]:
         "default": Preset(
             name="default",
             n_points=25000,
+            prior3d=Prior3DConfig(**robust3d),
+            prior2d=Prior2DConfig(resolution=128, **robust2d),
             texture=TextureConfig(
                 steps=120, lr=5e-3, start="baked", bake_neighbors=16, bake_bandwidth=1.0, residual_support=2.0,
                 holdout=0.1,
@@ -329,8 +340,8 @@ def load_preset(name: str | None = None) -> Preset:
 def with_init(preset: Preset, init: str) -> Preset:
     """``preset`` with the 3D prior starting from ``init`` (``"hull"`` or ``"wrap"``).
 
-    The name gains ``+wrap`` for the alpha-wrap start (``"default+wrap"``), so benchmark records
-    of the two starts stay apart; ``"hull"`` returns ``preset`` unchanged.
+    The same preset when that is already its start; otherwise :func:`with_changes` with
+    ``prior3d.init`` (so the name gains ``[prior3d.init=...]`` and benchmark records stay apart).
 
     Raises:
         ValueError: on an unknown ``init``.
@@ -339,8 +350,77 @@ def with_init(preset: Preset, init: str) -> Preset:
         raise ValueError(f"unknown init {init!r}: choose from {', '.join(INIT_KINDS)}")
     if init == preset.prior3d.init:
         return preset
-    name = preset.name.split("+")[0] + ("" if init == "hull" else f"+{init}")
-    return replace(preset, name=name, prior3d=replace(preset.prior3d, init=init))
+    return with_changes(preset, {"prior3d.init": init})
+
+
+#: The stage configs a change may address (``"prior3d.init"``, ``"prior2d.max_move"``, ...).
+_STAGES = ("prior3d", "prior2d", "texture")
+
+
+def _parse_value(text: str, current):
+    """A setting's new value from text, typed like its current value (``none`` for None)."""
+    low = text.strip().lower()
+    if low in ("none", "off"):
+        return None
+    if isinstance(current, bool):
+        if low not in ("true", "false", "1", "0", "yes", "no"):
+            raise ValueError(f"expected true or false, got {text!r}")
+        return low in ("true", "1", "yes")
+    if isinstance(current, tuple):
+        kind = type(current[0]) if current else float
+        return tuple(kind(x) for x in text.split(",") if x.strip())
+    if isinstance(current, int):
+        return int(text)
+    if isinstance(current, float) or current is None:
+        try:
+            return float(text)
+        except ValueError:
+            if current is None:
+                return text
+            raise
+    return text
+
+
+def with_changes(preset: Preset, changes: dict[str, object]) -> Preset:
+    """``preset`` with single settings changed: one line per ablation, under a name that says so.
+
+    Example: ``with_changes(load_preset("default"), {"prior3d.init": "hull"})`` is the default with
+    the paper's convex-hull start, named ``default[prior3d.init=hull]``. String values are parsed
+    to the setting's type (``"none"`` / ``"off"`` for None, ``"1,2"`` for a tuple), so a command
+    line ``--set prior2d.max_move=off`` works as well.
+
+    Args:
+        preset: the preset to change.
+        changes: ``"stage.field" -> value`` with stage one of ``prior3d``, ``prior2d``, ``texture``
+            (or ``"n_points"``).
+
+    Returns:
+        The changed preset (the configs check the new values when built).
+
+    Raises:
+        ValueError: for an unknown stage or field, or a value the setting refuses.
+    """
+    if not changes:
+        return preset
+    stages = {stage: getattr(preset, stage) for stage in _STAGES}
+    top: dict[str, object] = {}
+    labels = []
+    for key, value in changes.items():
+        stage, _, name = key.partition(".")
+        if key == "n_points":
+            top["n_points"] = int(value)
+        elif stage not in stages or not name:
+            raise ValueError(f"unknown setting {key!r}: use 'prior3d.FIELD', 'prior2d.FIELD', 'texture.FIELD' or 'n_points'")
+        else:
+            cfg = stages[stage]
+            if name not in {f.name for f in fields(cfg)}:
+                raise ValueError(f"{stage} has no setting {name!r}: choose from {', '.join(f.name for f in fields(cfg))}")
+            if isinstance(value, str):
+                value = _parse_value(value, getattr(cfg, name))
+            stages[stage] = replace(cfg, **{name: value})
+        shown = ",".join(str(v) for v in value) if isinstance(value, tuple) else value
+        labels.append(f"{key}={'none' if shown is None else shown}")
+    return replace(preset, name=f"{preset.name}[{';'.join(labels)}]", **stages, **top)
 
 
 def set_seed(seed: int) -> None:

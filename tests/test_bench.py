@@ -62,8 +62,9 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
     # 1000 clean points on a sphere: tuned Poisson beats the 200-face convex hull it is compared with
     assert by_method["poisson"]["f1"] > by_method["hull"]["f1"]
     assert by_method["poisson"]["cd"] < by_method["hull"]["cd"]
-    # the preset's start is the hull here: the same mesh, the same scores
-    assert by_method["start"]["init"] == "hull" and by_method["start"]["f1"] == by_method["hull"]["f1"]
+    # the preset's own start (ci's: the alpha wrap) is scored beside the paper's hull
+    assert by_method["start"]["init"] == tiny_preset().prior3d.init == "wrap"
+    assert by_method["start"]["f1"] != by_method["hull"]["f1"]
     # textured methods carry render scores; the vertex-colour baseline shares the hybrid's mesh
     for m in ("hybrid", "hybrid_vc", "poisson"):
         assert 0.5 < by_method[m]["iou"] <= 1.0 and math.isfinite(by_method[m]["psnr"])
@@ -78,7 +79,8 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
 def test_start_method_follows_the_preset_init(tmp_path: Path) -> None:
     from dhsp_lite.bench.quality import run_case
 
-    wrap = replace(tiny_preset(), prior3d=replace(tiny_preset().prior3d, init="wrap"))
+    wrap = tiny_preset()
+    assert wrap.prior3d.init == "wrap"
     meshes: dict = {}
     recs = run_case("torus", "pts1k", wrap, methods=("start", "hull"), score=TINY_SCORE, meshes=meshes)
     by = {r["method"]: r for r in recs}
@@ -214,14 +216,15 @@ def test_report_compares_hull_and_wrap_starts(tmp_path):
     _synthetic(results)
     base = [json.loads(line) for line in results.read_text().splitlines()[:-1]]
     torus_3d = next(r for r in base if r["method"] == "3d_only" and r["condition"] == "clean")
-    wrap = {**torus_3d, "preset": "default+wrap", "f1": 99.5}
+    old = {**torus_3d, "preset": "default-v1", "f1": 30.0}  # the earlier default, hull start
+    wrap = {**torus_3d, "preset": "default-v1+wrap", "f1": 99.5}
     with results.open("a") as fh:  # after the torn line: append_record's own line ending
-        fh.write("\n" + json.dumps(wrap) + "\n")
+        fh.write("\n" + json.dumps(old) + "\n" + json.dumps(wrap) + "\n")
     text = write_report(results, tmp_path, preset="default").read_text()
     section = text.split("## Start mesh: convex hull vs alpha wrap")[1].split("##")[0]
     row = next(line for line in section.splitlines() if line.startswith(f"| {torus_3d['shape']} | clean"))
     cells = [c.strip() for c in row.split("|")[1:-1]]
-    assert cells[4] == fmt(torus_3d["f1"]) and cells[5] == "99.50"
+    assert cells[4] == "30.00" and cells[5] == "99.50"
     assert "preset**: `default`" in text  # the wrap records stay out of the main tables
 
 
@@ -256,7 +259,7 @@ def test_cli_passes_seed_and_same_machine(monkeypatch, tmp_path):
     seen = {}
 
     def fake_run_quality(preset, cases, methods, **kw):
-        seen.update(kw, cases=cases, methods=methods)
+        seen.update(kw, cases=cases, methods=methods, preset=preset)
         return 0
 
     monkeypatch.setattr(quality, "run_quality", fake_run_quality)
@@ -266,6 +269,12 @@ def test_cli_passes_seed_and_same_machine(monkeypatch, tmp_path):
     assert seen["cases"] == [("sphere", "pts1k")]
     assert bench_main(argv) == 0 and seen["same_machine"] is False and seen["texture"] is True
     assert bench_main([*argv, "--no-texture"]) == 0 and seen["texture"] is False
+    assert seen["preset"].name == "default" and seen["preset"].prior2d.max_move == 1.0
+    assert bench_main([*argv, "--set", "prior2d.max_move=off", "--init", "hull"]) == 0
+    assert seen["preset"].name == "default[prior3d.init=hull;prior2d.max_move=none]"
+    assert seen["preset"].prior2d.max_move is None and seen["preset"].prior3d.init == "hull"
+    assert bench_main([*argv, "--set", "prior2d.max_move"]) == 2
+    assert bench_main([*argv, "--set", "prior2d.wobble=3"]) == 2
 
 
 def test_table_means_and_markdown():
@@ -361,3 +370,21 @@ def test_report_targets_claim_stability_and_old_default(tmp_path: Path) -> None:
     assert "seed sd above 2: 1 of 1" in stability
     main = text.split("## Main table: clean")[1].split("\n## ")[0]
     assert "| old default: hull start, no seam limit | 65.00 |" in main
+
+
+def test_report_ablation_section(tmp_path: Path) -> None:
+    results = tmp_path / "results" / "quality.jsonl"
+    results.parent.mkdir()
+    _synthetic(results)
+    rows = [json.loads(line) for line in results.read_text().splitlines()[:-1]]
+    # the default with its start changed back to the hull: 6 points lower on shape a, 1 higher on b, clean only
+    extra = [{**r, "preset": "default[prior3d.init=hull]", "f1": r["f1"] + (-6.0 if r["shape"] == "a" else 1.0)}
+             for r in rows if r["method"] == "hybrid" and r["condition"] == "clean" and "error" not in r]
+    results.write_text("".join(json.dumps(r) + "\n" for r in rows + extra))
+    text = write_report(results, tmp_path).read_text()
+    section = text.split("## Ablations")[1].split("\n## ")[0]
+    row = next(line for line in section.splitlines() if line.startswith("| `prior3d.init=hull` | hybrid"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    # default hybrid (85 + 65) / 2 = 75; changed (79 + 66) / 2 = 72.5; default ahead on a only
+    assert cells[2:] == ["2", "clean", "75.00", "72.50", "2.50", "1/2"]
+    assert "default[prior3d.init=hull]" not in text.split("## Ablations")[0]  # not mixed into the main tables

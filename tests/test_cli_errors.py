@@ -61,11 +61,13 @@ def test_console_script_exit_code(tmp_path):
 def test_init_option_reaches_the_preset() -> None:
     from dhsp_lite.cli import _settings, build_parser
 
-    args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "ci", "--init", "wrap"])
+    args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "ci", "--init", "hull"])
     preset = _settings(args).preset
-    assert preset.prior3d.init == "wrap" and preset.name == "ci+wrap"
+    assert preset.prior3d.init == "hull" and preset.name == "ci[prior3d.init=hull]"
     args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "ci"])
-    assert _settings(args).preset.prior3d.init == "hull"
+    assert _settings(args).preset.prior3d.init == "wrap" and _settings(args).preset.name == "ci"
+    args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "paper", "--init", "wrap"])
+    assert _settings(args).preset.prior3d.init == "wrap"
     with pytest.raises(SystemExit):
         build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--init", "sphere"])
 
@@ -77,7 +79,12 @@ def test_max_move_option_reaches_the_preset() -> None:
     args = build_parser().parse_args(["demo", "--preset", "ci", "--max-move", "1.5"])
     assert _settings(args).preset.prior2d.max_move == 1.5
     args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "ci"])
-    assert _settings(args).preset.prior2d.max_move is None
+    assert _settings(args).preset.prior2d.max_move == 1.0  # the ci and default presets limit seam copies
+    args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "ci", "--max-move", "off"])
+    assert _settings(args).preset.prior2d.max_move is None  # the paper's read: no limit
+    args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--preset", "ci", "--max-move", "x"])
+    with pytest.raises(InputError, match="max-move"):
+        _settings(args)
     args = build_parser().parse_args(["reconstruct", "in.ply", "-o", "out", "--max-move", "0"])
     with pytest.raises(InputError, match="max-move"):
         _settings(args)

@@ -315,11 +315,40 @@ def test_alpha_wrap_and_init_reject_bad_input() -> None:
 
 def test_with_init_renames_the_preset() -> None:
     ci = load_preset("ci")
-    wrap = with_init(ci, "wrap")
-    assert wrap.name == "ci+wrap" and wrap.prior3d.init == "wrap"
-    assert wrap.prior3d.stage_faces == ci.prior3d.stage_faces
-    assert with_init(ci, "hull") is ci
-    assert with_init(wrap, "hull").name == "ci" and with_init(wrap, "hull").prior3d.init == "hull"
+    hull = with_init(ci, "hull")
+    assert hull.name == "ci[prior3d.init=hull]" and hull.prior3d.init == "hull"
+    assert hull.prior3d.stage_faces == ci.prior3d.stage_faces
+    assert with_init(ci, "wrap") is ci
+
+
+def test_with_changes_is_one_line_per_ablation() -> None:
+    from dhsp_lite.config import with_changes
+
+    d = load_preset("default")
+    a = with_changes(d, {"prior3d.init": "hull", "prior2d.max_move": "off"})
+    assert a.name == "default[prior3d.init=hull;prior2d.max_move=none]"
+    assert (a.prior3d.init, a.prior2d.max_move) == ("hull", None)
+    assert dataclasses.replace(a, name=d.name, prior3d=d.prior3d, prior2d=d.prior2d) == d  # nothing else moved
+    b = with_changes(d, {"prior3d.stage_steps": "100,50", "prior2d.zero_head": "true", "n_points": 5000})
+    assert b.prior3d.stage_steps == (100, 50) and b.prior2d.zero_head is True and b.n_points == 5000
+    assert with_changes(d, {}) is d
+    with pytest.raises(ValueError, match="has no setting"):
+        with_changes(d, {"prior3d.colour": "red"})
+    with pytest.raises(ValueError, match="unknown setting"):
+        with_changes(d, {"render.size": 3})
+    with pytest.raises(ValueError, match="max_move"):
+        with_changes(d, {"prior2d.max_move": "-1"})
+
+
+def test_paper_preset_keeps_the_paper_and_the_defaults_depart_from_it() -> None:
+    paper, default, ci = load_preset("paper"), load_preset("default"), load_preset("ci")
+    assert paper.prior3d.init == "hull" and paper.prior3d.chamfer_balance == 0.0
+    assert paper.prior3d.edge_loss == "squared" and paper.prior3d.lr_final == 1.0
+    assert paper.prior3d.chamfer_surface_weight == 1.0
+    assert paper.prior2d.max_move is None and paper.prior2d.subdivide == 2 and not paper.prior2d.residual
+    assert not paper.prior2d.zero_head and not paper.prior2d.bf16
+    for preset in (default, ci):
+        assert preset.prior3d.init == "wrap" and preset.prior2d.max_move == 1.0
 
 
 def test_fit_from_alpha_wrap_reconstructs_a_torus() -> None:

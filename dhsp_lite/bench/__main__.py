@@ -34,8 +34,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     q = sub.add_parser("quality", help="run the quality benchmark (appends to OUT/results/quality.jsonl)")
     q.add_argument("--preset", default="default", help="ci, default or paper")
-    q.add_argument("--init", default="hull", choices=INIT_KINDS,
-                   help="3D prior start; wrap records are kept under the preset name '<preset>+wrap'")
+    q.add_argument("--init", default=None, choices=INIT_KINDS,
+                   help="3D prior start (default: the preset's); another start is kept under the preset name "
+                        "'<preset>[prior3d.init=...]'")
+    q.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE",
+                   help="one changed setting (an ablation), e.g. prior2d.max_move=off; repeatable; records are "
+                        "kept under the preset name '<preset>[STAGE.FIELD=VALUE;...]'")
     q.add_argument("--shapes", default="all", help="comma-separated shapes, or 'all' (data_gen + shared meshes)")
     q.add_argument("--conditions", default="clean", help=f"comma-separated, or 'all': {', '.join(CONDITIONS)}")
     q.add_argument("--grid", action="append", default=[], metavar="SHAPES/CONDITIONS",
@@ -61,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     results = out / "results" / "quality.jsonl"
     if args.command == "quality":
         from dhsp_lite.bench.quality import METHODS, plan_cases, run_quality
-        from dhsp_lite.config import load_preset, with_init
+        from dhsp_lite.config import load_preset, with_changes
 
         warnings.filterwarnings("ignore")
         shapes_all, conds_all = available_shapes(), list(CONDITIONS)
@@ -73,7 +77,14 @@ def main(argv: list[str] | None = None) -> int:
                 s, c = g.split("/", 1)
                 grids.append((_names(s, shapes_all, "shape(s)"), _names(c, conds_all, "condition(s)")))
             methods = _names(args.methods, list(METHODS), "method(s)")
-            preset = with_init(load_preset(args.preset), args.init)
+            preset = load_preset(args.preset)
+            changes = {} if args.init in (None, preset.prior3d.init) else {"prior3d.init": args.init}
+            for item in args.set:
+                if "=" not in item:
+                    raise argparse.ArgumentTypeError(f"--set {item!r} must read STAGE.FIELD=VALUE")
+                key, value = item.split("=", 1)
+                changes[key.strip()] = value.strip()
+            preset = with_changes(preset, changes)
         except (argparse.ArgumentTypeError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2

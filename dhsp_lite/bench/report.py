@@ -407,6 +407,38 @@ def _claim_section(res: Results) -> list[str]:
             markdown_table(["condition", "cases", "ahead of 3D only", "ahead of 3D + kNN mean", "ahead of both"], rows)]
 
 
+def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: int) -> list[str]:
+    """Each ``<preset>[stage.field=value]`` preset (one departure undone) against the preset itself."""
+    names = sorted({r["preset"] for r in all_records if str(r.get("preset", "")).startswith(f"{preset}[")})
+    rows, per_case = [], []
+    for name in names:
+        abl = Results([r for r in all_records if r.get("preset") == name and r.get("seed", 0) == seed])
+        change = name[len(preset) + 1:-1]
+        for method in ("hybrid", "3d_only"):
+            cases = [(s, c) for (s, c, m) in abl.by_key if m == method and (s, c, method) in res.by_key]
+            if not cases:
+                continue
+            mine = [res.get(s, c, method, "f1") for s, c in cases]
+            theirs = [abl.get(s, c, method, "f1") for s, c in cases]
+            ahead = sum(a > b for a, b in zip(mine, theirs, strict=True))
+            conds = ", ".join(dict.fromkeys(c for _, c in cases))
+            rows.append([f"`{change}`", _label(method), len(cases), conds, nanmean(mine), nanmean(theirs),
+                         nanmean(mine) - nanmean(theirs), f"{ahead}/{len(cases)}"])
+            if method == "hybrid":
+                per_case += [[f"`{change}`", s, c, a, b] for (s, c), a, b in zip(cases, mine, theirs, strict=True)]
+    if not rows:
+        return []
+    return ["## Ablations: each departure from the paper undone", "",
+            f"Each row is the `{preset}` preset with one setting changed back (`python -m dhsp_lite.bench quality "
+            "--set STAGE.FIELD=VALUE`, records under the preset name `"
+            f"{preset}[STAGE.FIELD=VALUE]`), against `{preset}` itself on the same cases and seed: mean F@1 % of "
+            f"both and on how many cases `{preset}` is ahead.", "",
+            markdown_table(["change", "method", "cases", "conditions", f"F@1 {preset}", "F@1 changed", "Δ",
+                            f"{preset} ahead"], rows, 2),
+            "F@1 % of the hybrid per case:", "",
+            markdown_table(["change", "shape", "condition", preset, "changed"], per_case, 3)]
+
+
 def write_report(results: Path, out: Path, preset: str | None = None, seed: int | None = None) -> Path:
     """Write ``out/RESULTS.md`` and the PNG plots under ``out/results/``.
 
@@ -528,6 +560,7 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
         for c in conds_used:
             if c != "clean":
                 lines += [f"F@1 % per shape, {c}:", "", _per_shape(res, shapes, c, methods, "f1")]
+    lines += _ablation_section(all_records, res, preset, seed)
     lines += _variant_section(res, conds_present)
     seeds = _seed_table(every_seed)
     if seeds:
@@ -536,14 +569,19 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
                   "sample and every network's start. A difference between two methods smaller than this spread "
                   "is not evidence.",
                   "", seeds]
-    wrap_records = [r for r in all_records if r.get("preset") == f"{preset}+wrap" and r.get("seed", 0) == seed]
-    init_text = _init_table(res, Results(wrap_records)) if wrap_records else None
-    if init_text:
-        lines += ["## Start mesh: convex hull vs alpha wrap", "",
-                  f"`--init wrap` (preset `{preset}+wrap`, `dhsp_lite.remesh.alpha_wrap_mesh`) starts the 3D prior "
-                  "from an alpha wrap of the points, which keeps holes and cavities, instead of the paper's "
-                  "convex hull; everything else equal (same seed, steps and faces). `hull F@1` is the hull "
-                  "itself.", "", init_text]
+    # the first measurement of the alpha-wrap start: the earlier default (hull) against the same with
+    # --init wrap, records of '<preset>-v1' and '<preset>-v1+wrap'
+    old = f"{preset}-v1"
+    wrap_records = [r for r in all_records if r.get("preset") == f"{old}+wrap" and r.get("seed", 0) == seed]
+    if wrap_records:
+        base = Results([r for r in all_records if r.get("preset") == old and r.get("seed", 0) == seed]
+                       + [r for r in res.records if r["method"] == "hull"])
+        init_text = _init_table(base, Results(wrap_records))
+        if init_text:
+            lines += ["## Start mesh: convex hull vs alpha wrap (first measured on the earlier default)", "",
+                      f"The earlier default (`{old}`: the paper's convex-hull start, no seam limit) against the same "
+                      f"with `--init wrap` (`{old}+wrap`): everything else equal (same seed, steps and faces). "
+                      "`hull F@1` is the hull itself. These runs made the wrap the default start.", "", init_text]
     if res.errors:
         lines += ["## Failures", ""] + [f"- {r['shape']}/{r['condition']}/{r['method']}: {r['error']}" for r in res.errors]
     return write_keeping_notes(out / "RESULTS.md", "\n".join(lines))

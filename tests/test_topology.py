@@ -1,0 +1,37 @@
+"""The default start keeps an object's holes: a genus-1 shape, dense and sparse, at the ``ci`` preset."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import trimesh
+
+from data_gen import make_shape, sample_colored_points
+from dhsp_lite.config import load_preset
+from dhsp_lite.metrics import geometry_metrics
+from dhsp_lite.pipeline import RunSettings, reconstruct_points
+
+
+def _genus(mesh: trimesh.Trimesh) -> float:
+    """Genus of a closed, connected surface from its Euler number (V - E + F = 2 - 2g)."""
+    return (2 - mesh.euler_number) / 2
+
+
+@pytest.mark.parametrize("n_points", [5000, 1000])
+def test_torus_keeps_its_hole_at_ci(n_points: int) -> None:
+    preset = load_preset("ci")
+    gt = make_shape("torus")
+    pc = sample_colored_points(gt, n_points, seed=0)
+    settings = RunSettings(preset=preset, device="cpu", seed=0, texture=False)
+    mesh, state = reconstruct_points(pc, settings, progress=False)
+    assert len(mesh.split(only_watertight=False)) == 1
+    assert _genus(mesh) == 1, f"Euler number {mesh.euler_number}"
+    assert mesh.is_watertight
+    # the paper's convex-hull start cannot make the hole: the same run from the hull has genus 0
+    hull = dataclasses.replace(preset, prior3d=dataclasses.replace(preset.prior3d, init="hull"))
+    hull_mesh, _ = reconstruct_points(pc, dataclasses.replace(settings, preset=hull), progress=False)
+    assert _genus(hull_mesh) == 0
+    f1 = geometry_metrics(mesh, gt, n_samples=20_000, emd_samples=0)["f1"]
+    f1_hull = geometry_metrics(hull_mesh, gt, n_samples=20_000, emd_samples=0)["f1"]
+    assert f1 > f1_hull + 10, (f1, f1_hull)
