@@ -244,10 +244,12 @@ class Preset:
 def _presets() -> dict[str, Preset]:
     # Where ci and default depart from the paper (each departure is one ablation row of
     # docs/RESULTS.md): the 3D prior starts from an alpha wrap, which keeps holes and cavities, and
-    # its Chamfer scales the samples-to-points term down for clouds sparser than the samples; the
-    # 2D step leaves out the seam copies of a vertex that read the dense map more than one mean edge
-    # length away. The dataclass defaults are the paper's.
-    robust3d = {"init": "wrap", "chamfer_balance": 1.0}
+    # (default) its Chamfer scales the samples-to-points term down for clouds sparser than the
+    # samples; the 2D step leaves out the seam copies of a vertex that read the dense map more than
+    # one mean edge length away. The dataclass defaults are the paper's.
+    # chamfer_balance only at default: at ci's 500 faces a 1k-point cloud has more points than the
+    # mesh has vertices, nothing to dent, and the balanced fit measured worse (blob, star).
+    robust3d = {"init": "wrap"}
     robust2d = {"max_move": 1.0}
     return {
         "ci": Preset(
@@ -281,7 +283,7 @@ def _presets() -> dict[str, Preset]:
         "default": Preset(
             name="default",
             n_points=25000,
-            prior3d=Prior3DConfig(**robust3d),
+            prior3d=Prior3DConfig(chamfer_balance=1.0, **robust3d),
             prior2d=Prior2DConfig(resolution=128, **robust2d),
             texture=TextureConfig(
                 steps=120, lr=5e-3, start="baked", bake_neighbors=16, bake_bandwidth=1.0, residual_support=2.0,
