@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(default_threads)
         sec += [
             "",
-            "FACTS.md reference (earlier, 32 ch): 128² / 256² / 512² = 0.069 / 0.16 / 1.15 s/step.",
+            "Reference measured before the project (32 ch): 128² / 256² / 512² = 0.069 / 0.16 / 1.15 s/step.",
             "When other processes load the 2 cores, 2 torch threads spin-wait and can be several times slower"
             " than 1 thread: compare rows only at similar load, and prefer `torch.set_num_threads(1)` on a"
             " shared machine.",

@@ -7,7 +7,7 @@ that state, exactly as the pipeline's ``hybrid1..K`` stages (same stage seeds).
 A variant is ``3d`` (the 2D step off: the 3D-only ablation), ``base`` (the
 preset as it is) or ``+``-joined ``Prior2DConfig`` overrides such as
 ``max_move=1`` or ``resolution=128+steps=400``. After every 2D step and every
-3D cleanup the mesh is scored (F@1 %, Chamfer; ``EVALUATION.md`` scoring with
+3D cleanup the mesh is scored (F@1 %, Chamfer; ``docs/EVALUATION.md`` scoring with
 100k samples), so the table shows where a variant gains or loses.
 
 Usage::

@@ -115,7 +115,7 @@ def main() -> None:
         "",
         *[f"- {n}" for n in notes],
         *[f"- {f}" for f in fractions],
-        "- Budget (issue 7): `default` ≤ 600 s, `ci` ≤ 60 s for a 25k-point input on this 2-core machine.",
+        "- Budget: `default` ≤ 600 s, `ci` ≤ 60 s for a 25k-point input on this 2-core machine.",
         "",
     ])
     print(text)

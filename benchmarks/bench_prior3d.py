@@ -30,7 +30,7 @@ import sys
 import time
 from pathlib import Path
 
-FACTS_REFERENCE = {500: 0.068, 2000: 0.13, 4000: 0.26, 6000: 0.40, 20000: 1.36}
+EARLIER_REFERENCE = {500: 0.068, 2000: 0.13, 4000: 0.26, 6000: 0.40, 20000: 1.36}
 DOC = Path(__file__).resolve().parents[1] / "docs" / "BENCH_PRIOR3D.md"
 
 
@@ -191,7 +191,7 @@ def _replace_section(marker: str, body: str) -> None:
 def main() -> None:
     """Parse arguments, run every size in a subprocess, print and write the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--faces", type=int, nargs="+", default=list(FACTS_REFERENCE))
+    parser.add_argument("--faces", type=int, nargs="+", default=list(EARLIER_REFERENCE))
     parser.add_argument("--threads", type=int, nargs="+", default=[2])
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--warmup", type=int, default=3)
@@ -257,7 +257,7 @@ def main() -> None:
             f"- load average before {load_before[0]:.2f}, after {load_after[0]:.2f} (other jobs on the CPU "
             "inflate the wall time)\n"
             f"- input: {args.points} points sampled on `trimesh.creation.torus(0.35, 0.15)` (box 1 x 1 x 0.3, "
-            f"the scoring frame); scores by {q['scorer']} (EVALUATION.md protocol: 100k samples each side).\n"
+            f"the scoring frame); scores by {q['scorer']} (docs/EVALUATION.md protocol: 100k samples each side).\n"
             "- the fit stays genus 0 (hull topology): the hole is spanned by a membrane, which costs precision.\n\n"
             "| preset | faces / steps per stage | hull F@1% | fit F@1% | fit P / R @1% | hull F@0.5% "
             "| fit F@0.5% | hull CD | fit CD | fit NC | wall s (hull + fit + remesh) |\n"
@@ -295,7 +295,7 @@ def main() -> None:
             out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
             res = json.loads(out.strip().splitlines()[-1])
             torch_version = res["torch"]
-            ref = FACTS_REFERENCE.get(n_faces)
+            ref = EARLIER_REFERENCE.get(n_faces)
             rows.append(
                 f"| {n_faces} | {res['faces']} | {res['edges']} | {res['parts']} | {res['step_s']:.3f} | "
                 f"{res['cpu_s']:.3f} | {res['chamfer_s']:.3f} | {res['peak_mb']:.0f} | {ref if ref is not None else '-'} |"
@@ -304,7 +304,7 @@ def main() -> None:
         header = (
             f"### {threads} torch thread(s)\n\n"
             "| target faces | faces | edges | parts | s / step (median) | CPU s / step | of which Chamfer s "
-            "| peak RSS added (MB) | FACTS s / step |\n|---|---|---|---|---|---|---|---|---|"
+            "| peak RSS added (MB) | earlier reference s / step |\n|---|---|---|---|---|---|---|---|---|"
         )
         tables.append(header + "\n" + "\n".join(rows))
     load_after = os.getloadavg()
@@ -324,7 +324,7 @@ def main() -> None:
         "- memory: `ru_maxrss` after the steps minus before the model was built (peak resident set "
         "added by the model, its activations and gradients, and the KD-trees; includes torch's CPU "
         "allocator, which tracemalloc does not see).\n"
-        "- FACTS column: the reference from /work/shared/FACTS.md (a throw-away prototype, other machine "
+        "- reference column: measured before the project started (a throw-away prototype, other machine "
         "state).\n- target: 25k points on an ellipsoid (semi-axes 0.55 / 0.45 / 0.5) around the sphere mesh (radius 0.5), i.e. close to the surface as mid-fit; far-apart clouds make the KD-tree queries several times slower.\n\n"
         + "\n\n".join(tables)
         + "\n"

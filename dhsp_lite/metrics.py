@@ -1,4 +1,4 @@
-"""Geometry and image metrics, as defined in ``EVALUATION.md``.
+"""Geometry and image metrics, as defined in ``docs/EVALUATION.md``.
 
 Geometry: both meshes are moved into the ground truth's unit frame (box centre at the origin,
 longest box side 1), sampled uniformly by area with fixed seeds, and compared with nearest
@@ -186,7 +186,7 @@ def geometry_metrics(
     emd_samples: int = 2000,
     seed: int = 0,
 ) -> dict[str, float]:
-    """Score a reconstruction against the ground truth (``EVALUATION.md``, *Geometry*).
+    """Score a reconstruction against the ground truth (``docs/EVALUATION.md``, *Geometry*).
 
     Both meshes are moved into the GT's scoring frame (:func:`gt_normalization`) first. The
     reconstruction is sampled with ``seed`` and the GT with ``seed + 1``, so a mesh scored against

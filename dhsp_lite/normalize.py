@@ -3,7 +3,7 @@
 The networks' learning rates assume objects of size about 1, so the pipeline
 fits in a normalised frame (bounding-box centre at the origin, longest side 1)
 and returns results in the input's coordinates. This is also the frame that
-``EVALUATION.md`` scores in, with the ground truth's box instead of the input's.
+``docs/EVALUATION.md`` scores in, with the ground truth's box instead of the input's.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Peer reconstructions to report beside dhsp-lite (``EVALUATION.md``, *Peers*), via pymeshlab.
+"""Peer reconstructions to report beside dhsp-lite (``docs/EVALUATION.md``, *Peers*), via pymeshlab.
 
 - :func:`screened_poisson`: normals from k nearest neighbours (MeshLab's
   ``compute_normal_for_point_clouds``, oriented consistently by propagation over a neighbour

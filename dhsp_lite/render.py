@@ -1,4 +1,4 @@
-"""Unlit albedo renders by CPU ray casting, and the texture metrics of ``EVALUATION.md``.
+"""Unlit albedo renders by CPU ray casting, and the texture metrics of ``docs/EVALUATION.md``.
 
 One ray per pixel centre from a pinhole camera; the first hit's triangle and barycentric
 coordinates give the colour: a bilinear texture lookup at the interpolated uv (project UV
@@ -277,7 +277,7 @@ def texture_metrics(
     niqe_size: int | None = None,
     progress: bool = False,
 ) -> dict[str, float]:
-    """Score a reconstruction's colours against the GT (``EVALUATION.md``, *Texture*).
+    """Score a reconstruction's colours against the GT (``docs/EVALUATION.md``, *Texture*).
 
     Both meshes are moved into the GT's scoring frame, rendered from the same
     :func:`sphere_cameras` (``n_views``, 40° field of view, distance from :func:`camera_distance`:

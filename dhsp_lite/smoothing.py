@@ -1,4 +1,4 @@
-"""Smoothing baselines that every comparison should include (``FACTS.md``: they are hard to beat).
+"""Smoothing baselines that every comparison should include (measured before the project started: they are hard to beat).
 
 All take a trimesh mesh, return a new one with the same faces and visuals and moved vertices,
 and leave the input unchanged.

@@ -91,7 +91,7 @@ def run_sweep(
         n_points: cap on the input size (None: the smallest ``n_points`` of the Preset configs,
             else the condition's own).
         score: scoring sizes (None: :func:`dhsp_lite.bench.quality.score_config_for` the first
-            Preset config, else the full EVALUATION.md sizes).
+            Preset config, else the full docs/EVALUATION.md sizes).
         progress: a progress bar over the runs.
 
     Returns:

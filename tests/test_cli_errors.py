@@ -93,7 +93,7 @@ def test_max_move_option_reaches_the_preset() -> None:
         _settings(args)
 
 
-# ----------------------------------------------------------------------------- issue 18: past the matrix
+# ----------------------------------------------------------------------------- past the first matrix: corrupt files, bad paths
 
 
 def _one_error_line(capsys) -> str:

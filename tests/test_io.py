@@ -171,7 +171,7 @@ def test_real_textured_meshes_and_scan_load():
     assert len(milk) > 10000 and milk.colors is not None
 
 
-# ----------------------------------------------------------------------------- corrupt files (issue 18)
+# ----------------------------------------------------------------------------- corrupt files
 
 
 def _binary_ply(path: Path, n: int = 200) -> bytes:

@@ -92,7 +92,7 @@ def test_identical_meshes_score_the_sampling_floor():
 
 def test_identical_square_cd_is_the_documented_floor():
     m = geometry_metrics(_square(), _square(), n_samples=N, emd_samples=0)
-    assert m["cd"] == pytest.approx(math.sqrt(1 / N), rel=0.03)  # 0.0032: EVALUATION.md's "about 0.003"
+    assert m["cd"] == pytest.approx(math.sqrt(1 / N), rel=0.03)  # 0.0032: docs/EVALUATION.md's "about 0.003"
     assert m["f1"] > 99.99 and m["nc"] == pytest.approx(1.0)
 
 

@@ -27,7 +27,7 @@ from dhsp_lite.remesh import (
 )
 from dhsp_lite.sampling import sample_surface_points
 
-try:  # the project's metric (EVALUATION.md); a local copy if it is not there
+try:  # the project's metric (docs/EVALUATION.md); a local copy if it is not there
     from dhsp_lite.metrics import fscore
 except ImportError:  # pragma: no cover
 

@@ -1,4 +1,4 @@
-"""Benchmarks of dhsp-lite against its peers (``EVALUATION.md``), and their report.
+"""Benchmarks of dhsp-lite against its peers (``docs/EVALUATION.md``), and their report.
 
 ``python -m dhsp_lite.bench quality`` runs every method on (shape, condition) cases and appends
 one JSON line per result to ``docs/results/quality.jsonl``; ``python -m dhsp_lite.bench report``

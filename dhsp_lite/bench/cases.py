@@ -3,7 +3,7 @@
 Shapes are the procedural :data:`data_gen.SHAPES` and the real meshes of the shared data folder
 (:func:`dhsp_lite.shared_data.data_dir`: ``$DHSP_DATA``, else ``../shared/data`` beside the
 repository; missing ones are skipped). Conditions follow
-``EVALUATION.md`` (*Inputs*): clean 25k points, Gaussian position noise of 0.5 / 1 / 2 % of the
+``docs/EVALUATION.md`` (*Inputs*): clean 25k points, Gaussian position noise of 0.5 / 1 / 2 % of the
 longest side (and the paper's heavier 5 / 10 %), 10 % colour noise, and 300 / 1k / 5k / 10k points.
 """
 

@@ -1,7 +1,7 @@
 """The quality benchmark: every method on every (shape, condition) case, one JSON line per result.
 
 A *case* is one (shape, condition) pair. :func:`run_case` samples the input once, runs every
-method on it and scores each result against the ground truth (``EVALUATION.md``): geometry for
+method on it and scores each result against the ground truth (``docs/EVALUATION.md``): geometry for
 all, texture for the textured ones when the GT has a texture. The 3D prior (stage 0 of the
 pipeline) is run once and both the 3D-only ablation and the hybrid branch from a copy of its
 state, with the same stage seeds as :func:`dhsp_lite.pipeline.run_stages`, so they differ only in
@@ -94,10 +94,10 @@ class ScoreConfig:
     """How results are scored.
 
     Attributes:
-        n_samples: surface samples per mesh for CD / F-score / NC (EVALUATION.md: 100,000).
-        emd_samples: samples for the exact EMD (EVALUATION.md: 2,000).
-        render_size: render side for PSNR / SSIM / IoU (EVALUATION.md: 256).
-        n_views: render views (EVALUATION.md: 16).
+        n_samples: surface samples per mesh for CD / F-score / NC (docs/EVALUATION.md: 100,000).
+        emd_samples: samples for the exact EMD (docs/EVALUATION.md: 2,000).
+        render_size: render side for PSNR / SSIM / IoU (docs/EVALUATION.md: 256).
+        n_views: render views (docs/EVALUATION.md: 16).
         niqe_size: render side for NIQE (None: the ``render_size`` renders; NaN below 192).
     """
 
@@ -109,7 +109,7 @@ class ScoreConfig:
 
 
 def score_config_for(preset: Preset) -> ScoreConfig:
-    """EVALUATION.md's scoring for ``default`` / ``paper``; a light version for ``ci`` (no NIQE)."""
+    """docs/EVALUATION.md's scoring for ``default`` / ``paper``; a light version for ``ci`` (no NIQE)."""
     if preset.name == "ci":
         return ScoreConfig(n_samples=20_000, emd_samples=500, render_size=96, n_views=4, niqe_size=None)
     return ScoreConfig()
