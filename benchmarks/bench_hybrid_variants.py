@@ -41,7 +41,7 @@ from dhsp_lite.bench.tables import fmt, markdown_table, write_keeping_notes
 from dhsp_lite.config import Preset, load_preset, set_seed
 from dhsp_lite.hybrid import hybrid_iteration
 from dhsp_lite.metrics import geometry_metrics
-from dhsp_lite.pipeline import RunSettings, State, prepare_input, result_mesh, run_stages
+from dhsp_lite.pipeline import RunSettings, State, prepare_input, result_mesh, run_stages, stage_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "docs" / "results" / "hybrid_variants.jsonl"
@@ -106,10 +106,9 @@ def run_variant(state: State, norm, gt, preset: Preset, prior2d: bool, seed: int
     iters = []
     t0 = time.perf_counter()
     for k in range(1, preset.prior2d.iterations + 1):
-        stage_seed = seed * 1000 + k
-        set_seed(stage_seed)
+        set_seed(stage_seed(seed, k))
         out = hybrid_iteration(st.vertices, st.faces, st.points, preset, prior2d=prior2d,
-                               device="cpu", seed=stage_seed, progress=False)
+                               device="cpu", seed=stage_seed(seed, k), progress=False)
         row: dict = {}
         if out.after_2d is not None:
             row["f1_2d"], row["cd_2d"] = score(*out.after_2d)

@@ -101,6 +101,64 @@ class State:
 Stage = tuple[str, Callable[[State, int], dict]]
 
 
+def stage_seed(seed: int, index: int) -> int:
+    """The seed of stage ``index`` of a run seeded ``seed`` (stage 0 is the 3D prior, 1..K the iterations).
+
+    The one seed rule of the project: :func:`run_stages`, :func:`run_hybrid`, the benchmarks and
+    the notebooks all seed a stage with it, so their numbers agree.
+    """
+    return seed * 1000 + index
+
+
+def run_hybrid(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    points: np.ndarray,
+    preset: Preset,
+    seed: int = 0,
+    prior2d: bool = True,
+    device: str = "auto",
+    progress: bool = True,
+    callback: Callable[[int, object], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    """The 3D <-> 2D iterations of the pipeline on a start mesh (stages 1..K), seeded as the CLI seeds them.
+
+    ``preset.prior2d.iterations`` calls of :func:`dhsp_lite.hybrid.hybrid_iteration`, iteration ``k``
+    seeded with :func:`stage_seed` ``(seed, k)`` (and :func:`dhsp_lite.config.set_seed` of it), exactly
+    as :func:`run_stages` does after the 3D prior: from the same stage-0 mesh and seed this returns
+    the mesh ``dhsp-lite reconstruct`` would.
+
+    Args:
+        vertices: (V, 3) start mesh, normalised frame (e.g. the 3D prior's result).
+        faces: (F, 3) faces of a closed manifold mesh.
+        points: (N, 3) input points, normalised frame.
+        preset: the run's preset.
+        seed: the run's seed.
+        prior2d: run the 2D step (False: the 3D-only ablation, same cleanup budget).
+        device: torch device.
+        progress: progress bars.
+        callback: called as ``callback(k, output)`` after iteration ``k`` (1-based) with its
+            :class:`~dhsp_lite.hybrid.HybridOutput` (``output.after_2d`` is the mesh after the 2D step).
+
+    Returns:
+        The final (vertices (V', 3), faces (F', 3)) and one record per iteration.
+    """
+    from dhsp_lite.hybrid import hybrid_iteration
+
+    dev = pick_device(device)
+    v, f = np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)
+    records = []
+    for k in range(1, preset.prior2d.iterations + 1):
+        s = stage_seed(seed, k)
+        set_seed(s)
+        out = hybrid_iteration(v, f, points, preset, prior2d=prior2d, device=dev, seed=s, progress=progress)
+        v, f = out.vertices, out.faces
+        records.append({"iteration": k, **out.record})
+        if callback is not None:
+            callback(k, out)
+    return v, f, records
+
+
 def prepare_input(pc: PointCloud, n_points: int, seed: int) -> tuple[np.ndarray, np.ndarray | None, Normalization]:
     """Subsample to at most ``n_points`` and normalise into the unit box.
 
@@ -244,10 +302,10 @@ def run_stages(
     for index in range(first, stop):
         name, run = stages[index]
         overall.set_postfix_str(name)
-        stage_seed = settings.seed * 1000 + index
-        set_seed(stage_seed)
+        seed = stage_seed(settings.seed, index)
+        set_seed(seed)
         t0 = time.perf_counter()
-        record = run(state, stage_seed)
+        record = run(state, seed)
         state.log.append({"stage": name, "seconds": time.perf_counter() - t0, **record})
         if ckpt_dir is not None:
             state.save(ckpt_dir / f"{index:02d}_{name}.npz")

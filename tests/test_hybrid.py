@@ -90,3 +90,30 @@ def test_refine_2d_refuses_max_move_with_subdivision() -> None:
         refine_2d(np.asarray(mesh.vertices), np.asarray(mesh.faces), mesh.sample(100, seed=0), cfg, progress=False)
     with pytest.raises(ValueError, match="max_move"):
         dataclasses.replace(load_preset("ci").prior2d, max_move=0.0)
+
+
+def test_run_hybrid_gives_the_pipelines_mesh() -> None:
+    from data_gen import make_shape, sample_colored_points
+    from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_hybrid, run_stages, stage_seed
+
+    ci = load_preset("ci")
+    tiny = dataclasses.replace(
+        ci, n_points=1500,
+        prior3d=dataclasses.replace(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,), n_samples=1500),
+        prior2d=dataclasses.replace(ci.prior2d, steps=5, iterations=2, cleanup_steps=3),
+    )
+    pc = sample_colored_points(make_shape("blob"), 1500, seed=0)
+    settings = RunSettings(preset=tiny, device="cpu", seed=4, texture=False)
+    points, _, _ = prepare_input(pc, tiny.n_points, 4)
+    full = run_stages(State(points=points, colors=None), settings, progress=False)
+    start = run_stages(State(points=points, colors=None), settings, until=1, progress=False)
+    seen = []
+    v, f, records = run_hybrid(start.vertices, start.faces, points, tiny, seed=4, device="cpu", progress=False,
+                               callback=lambda k, out: seen.append((k, out.after_2d is not None)))
+    np.testing.assert_array_equal(f, full.faces)
+    np.testing.assert_array_equal(v, full.vertices)  # the CLI's seeds: the very same mesh
+    assert [r["iteration"] for r in records] == [1, 2] and seen == [(1, True), (2, True)]
+    assert stage_seed(4, 2) == 4002
+    v3, _, _ = run_hybrid(start.vertices, start.faces, points, tiny, seed=4, prior2d=False, device="cpu",
+                          progress=False)
+    assert not np.array_equal(v3, v)  # the 3D-only ablation differs only by the 2D step
