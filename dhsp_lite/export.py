@@ -6,7 +6,6 @@ duplicated along the atlas seams so that each one carries exactly one uv.
 
 from __future__ import annotations
 
-import io as _io
 import os
 from pathlib import Path
 
@@ -110,10 +109,3 @@ def export_mesh(mesh: trimesh.Trimesh, out_dir: str | os.PathLike, name: str = "
     write_bytes_atomic(out_dir / f"{name}.glb", glb)
     written["glb"] = out_dir / f"{name}.glb"
     return written
-
-
-def texture_png_bytes(texture: np.ndarray) -> bytes:
-    """Encode a texture (H, W, 3) as PNG bytes (deterministic)."""
-    buf = _io.BytesIO()
-    to_uint8_image(texture).save(buf, format="PNG")
-    return buf.getvalue()

@@ -189,61 +189,28 @@ class MeshConv(nn.Module):
         return self.linear(feats)
 
 
-class EdgeGroupNorm(nn.Module):
-    """GroupNorm over the edges of one mesh for (E, C) features.
-
-    Statistics are taken over all edges and the channels of a group, as
-    ``nn.GroupNorm`` does for a (1, C, E) tensor.
-
-    Args:
-        channels: width C.
-        groups: number of groups (must divide C).
-    """
-
-    def __init__(self, channels: int, groups: int) -> None:
-        super().__init__()
-        if channels % groups:
-            raise ValueError(f"{groups} groups do not divide {channels} channels")
-        self.norm = nn.GroupNorm(groups, channels)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Normalise (E, C) features; returns (E, C)."""
-        return self.norm(x.t().unsqueeze(0)).squeeze(0).t()
-
-
-def _make_norm(kind: str, channels: int) -> nn.Module:
-    if kind == "none":
-        return nn.Identity()
-    if kind == "group":
-        return EdgeGroupNorm(channels, min(16, channels) if channels % min(16, channels) == 0 else 1)
-    raise ValueError(f"unknown norm {kind!r}: use 'none' or 'group'")
-
-
 class MeshResBlock(nn.Module):
-    """Three MeshConvs with ReLU (and optional normalisation) between, plus a skip.
+    """Three MeshConvs with ReLU between, plus a skip.
 
-    ``y = relu(h0 + conv2(n(relu(conv1(n(relu(h0)))))))`` with ``h0 = conv0(x)``,
+    ``y = relu(h0 + conv2(relu(conv1(relu(h0)))))`` with ``h0 = conv0(x)``,
     as MeshCNN's ``MResConv`` with two skips.
 
     Args:
         in_channels: input width.
         out_channels: output width.
-        norm: ``"none"`` or ``"group"``.
     """
 
-    def __init__(self, in_channels: int, out_channels: int, norm: str = "none") -> None:
+    def __init__(self, in_channels: int, out_channels: int) -> None:
         super().__init__()
         self.conv0 = MeshConv(in_channels, out_channels)
         self.conv1 = MeshConv(out_channels, out_channels)
         self.conv2 = MeshConv(out_channels, out_channels)
-        self.norm1 = _make_norm(norm, out_channels)
-        self.norm2 = _make_norm(norm, out_channels)
 
     def forward(self, x: torch.Tensor, gemm: torch.Tensor) -> torch.Tensor:
         """Apply the block to (E, C_in) features; returns (E, C_out)."""
         h0 = self.conv0(x, gemm)
-        h = self.conv1(self.norm1(torch.relu(h0)), gemm)
-        h = self.conv2(self.norm2(torch.relu(h)), gemm)
+        h = self.conv1(torch.relu(h0), gemm)
+        h = self.conv2(torch.relu(h), gemm)
         return torch.relu(h + h0)
 
 
@@ -258,18 +225,17 @@ class PriorNet(nn.Module):
     Args:
         channels: width C.
         res_blocks: number of residual blocks.
-        norm: ``"none"`` or ``"group"`` normalisation inside the blocks.
         last_scale: scale of the last layer's initial weights.
     """
 
     def __init__(
-        self, channels: int = 64, res_blocks: int = 6, norm: str = "none", last_scale: float = 1e-3
+        self, channels: int = 64, res_blocks: int = 6, last_scale: float = 1e-3
     ) -> None:
         super().__init__()
         if res_blocks < 0:
             raise ValueError(f"res_blocks must be >= 0, got {res_blocks}")
         self.first = MeshConv(6, channels)
-        self.blocks = nn.ModuleList([MeshResBlock(channels, channels, norm) for _ in range(res_blocks)])
+        self.blocks = nn.ModuleList([MeshResBlock(channels, channels) for _ in range(res_blocks)])
         self.last = MeshConv(channels, 6)
         with torch.no_grad():
             self.last.linear.weight.mul_(last_scale)

@@ -96,6 +96,29 @@ def nearest(query: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.nd
     return dist, idx
 
 
+def _matches(recon_pts: np.ndarray, gt_pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Nearest neighbours both ways: (d_rg (N,), i_rg (N,), d_gr (M,), i_gr (M,))."""
+    d_rg, i_rg = nearest(recon_pts, gt_pts)
+    d_gr, i_gr = nearest(gt_pts, recon_pts)
+    return d_rg, i_rg, d_gr, i_gr
+
+
+def _chamfer(d_rg: np.ndarray, d_gr: np.ndarray) -> float:
+    return float(d_rg.mean() + d_gr.mean())
+
+
+def _precision_recall(d_rg: np.ndarray, d_gr: np.ndarray, tau: float) -> tuple[float, float]:
+    return float(np.mean(d_rg < tau)), float(np.mean(d_gr < tau))
+
+
+def _normal_consistency(
+    recon_normals: np.ndarray, gt_normals: np.ndarray, i_rg: np.ndarray, i_gr: np.ndarray
+) -> float:
+    c_rg = np.abs(np.sum(recon_normals * gt_normals[i_rg], axis=1)).mean()
+    c_gr = np.abs(np.sum(gt_normals * recon_normals[i_gr], axis=1)).mean()
+    return float((c_rg + c_gr) / 2.0)
+
+
 def chamfer_distance(recon_pts: np.ndarray, gt_pts: np.ndarray) -> float:
     """Mean NN distance recon→GT plus mean NN distance GT→recon (Euclidean, not squared).
 
@@ -103,7 +126,8 @@ def chamfer_distance(recon_pts: np.ndarray, gt_pts: np.ndarray) -> float:
         recon_pts: array of shape (N, 3).
         gt_pts: array of shape (M, 3).
     """
-    return float(nearest(recon_pts, gt_pts)[0].mean() + nearest(gt_pts, recon_pts)[0].mean())
+    d_rg, _, d_gr, _ = _matches(recon_pts, gt_pts)
+    return _chamfer(d_rg, d_gr)
 
 
 def _f_from_pr(precision: float, recall: float) -> float:
@@ -123,9 +147,8 @@ def precision_recall(recon_pts: np.ndarray, gt_pts: np.ndarray, tau: float) -> t
     Returns:
         (precision, recall), each in [0, 1].
     """
-    d_rg = nearest(recon_pts, gt_pts)[0]
-    d_gr = nearest(gt_pts, recon_pts)[0]
-    return float(np.mean(d_rg < tau)), float(np.mean(d_gr < tau))
+    d_rg, _, d_gr, _ = _matches(recon_pts, gt_pts)
+    return _precision_recall(d_rg, d_gr, tau)
 
 
 def fscore(recon_pts: np.ndarray, gt_pts: np.ndarray, tau: float = F_TAU) -> float:
@@ -150,11 +173,8 @@ def normal_consistency(
         recon_pts, recon_normals: arrays of shape (N, 3).
         gt_pts, gt_normals: arrays of shape (M, 3).
     """
-    i_rg = nearest(recon_pts, gt_pts)[1]
-    i_gr = nearest(gt_pts, recon_pts)[1]
-    c_rg = np.abs(np.sum(recon_normals * gt_normals[i_rg], axis=1)).mean()
-    c_gr = np.abs(np.sum(gt_normals * recon_normals[i_gr], axis=1)).mean()
-    return float((c_rg + c_gr) / 2.0)
+    _, i_rg, _, i_gr = _matches(recon_pts, gt_pts)
+    return _normal_consistency(recon_normals, gt_normals, i_rg, i_gr)
 
 
 def earth_movers_distance(a: np.ndarray, b: np.ndarray) -> float:
@@ -214,17 +234,14 @@ def geometry_metrics(
     norm = gt_normalization(gt)
     r_pts, r_nrm = sample_with_normals(norm.apply_mesh(recon), n_samples, seed)
     g_pts, g_nrm = sample_with_normals(norm.apply_mesh(gt), n_samples, seed + 1)
-    d_rg, i_rg = nearest(r_pts, g_pts)
-    d_gr, i_gr = nearest(g_pts, r_pts)
-    out: dict[str, float] = {"cd": float(d_rg.mean() + d_gr.mean())}
+    d_rg, i_rg, d_gr, i_gr = _matches(r_pts, g_pts)  # one KD-tree query each way for every metric
+    out: dict[str, float] = {"cd": _chamfer(d_rg, d_gr)}
     for key, tau in (("1", F_TAU), ("05", F_TAU_FINE)):
-        p, r = float(np.mean(d_rg < tau)), float(np.mean(d_gr < tau))
+        p, r = _precision_recall(d_rg, d_gr, tau)
         out[f"f{key}"] = _f_from_pr(p, r)
         if key == "1":
             out["precision1"], out["recall1"] = 100.0 * p, 100.0 * r
-    c_rg = np.abs(np.sum(r_nrm * g_nrm[i_rg], axis=1)).mean()
-    c_gr = np.abs(np.sum(g_nrm * r_nrm[i_gr], axis=1)).mean()
-    out["nc"] = float((c_rg + c_gr) / 2.0)
+    out["nc"] = _normal_consistency(r_nrm, g_nrm, i_rg, i_gr)
     out["emd"] = (
         earth_movers_distance(r_pts[:emd_samples], g_pts[:emd_samples]) if emd_samples > 0 else float("nan")
     )

@@ -15,6 +15,8 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.collections import LineCollection, PolyCollection
 
+from dhsp_lite.meshcheck import check_mesh
+
 from .meshnet import MeshTopology
 
 __all__ = ["view_basis", "view_angles", "draw_mesh", "draw_edge_neighbourhood", "plot_history"]
@@ -60,19 +62,6 @@ def view_angles(direction: np.ndarray) -> tuple[float, float]:
     return float(np.degrees(np.arcsin(np.clip(d[2], -1.0, 1.0)))), float(np.degrees(np.arctan2(d[1], d[0])))
 
 
-def _check_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise ValueError(f"vertices must be (V, 3), got shape {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise ValueError(f"faces must be a non-empty (F, 3) array, got shape {faces.shape}")
-    faces = faces.astype(np.int64)
-    if faces.min() < 0 or faces.max() >= len(vertices):
-        raise ValueError(f"faces index vertices outside [0, {len(vertices)})")
-    return vertices, faces
-
-
 def draw_mesh(
     ax,
     vertices: np.ndarray,
@@ -116,7 +105,7 @@ def draw_mesh(
     Raises:
         ValueError: on bad shapes or indices.
     """
-    vertices, faces = _check_mesh(vertices, faces)
+    vertices, faces = check_mesh(vertices, faces)
     right, up, toward = view_basis(elev, azim)
     tri = vertices[faces]  # (F, 3, 3)
     normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -183,7 +172,7 @@ def draw_edge_neighbourhood(
     Raises:
         ValueError: for an edge index out of range or a boundary edge.
     """
-    vertices, faces = _check_mesh(vertices, faces)
+    vertices, faces = check_mesh(vertices, faces)
     if not 0 <= edge < topology.n_edges:
         raise ValueError(f"edge {edge} is out of range [0, {topology.n_edges})")
     f1, f2 = (int(f) for f in topology.edge_faces[edge])

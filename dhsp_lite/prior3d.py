@@ -131,7 +131,6 @@ class MeshPriorModel(nn.Module):
         seed: seed of the network weights, the fixed input and the split.
         device: torch device.
         optimize_vertices: optimise offsets directly (no network).
-        norm: ``"none"`` or ``"group"`` normalisation in the residual blocks.
     """
 
     def __init__(
@@ -142,7 +141,6 @@ class MeshPriorModel(nn.Module):
         seed: int = 0,
         device: torch.device | str = "cpu",
         optimize_vertices: bool = False,
-        norm: str = "none",
     ) -> None:
         super().__init__()
         device = torch.device(device)
@@ -182,7 +180,7 @@ class MeshPriorModel(nn.Module):
                         "degrees": vertex_degrees(edges_t, len(vids)),
                     }
                 )
-                self.nets.append(PriorNet(cfg.channels, cfg.res_blocks, norm=norm).to(device))
+                self.nets.append(PriorNet(cfg.channels, cfg.res_blocks).to(device))
         if len(parts) > 1:
             cover = torch.zeros(n_vertices, device=device)
             for p in self._parts:
@@ -260,7 +258,6 @@ def fit_stage(
     optimize_vertices: bool = False,
     edge_weight: float | None = None,
     snapshot_every: int = 0,
-    norm: str = "none",
 ) -> Prior3DResult:
     """Fit one mesh (fixed connectivity) to the points for ``steps`` Adam steps.
 
@@ -283,7 +280,6 @@ def fit_stage(
         optimize_vertices: ablation: Adam on vertex offsets instead of the network.
         edge_weight: overrides ``cfg.edge_weight`` (e.g. 0 for the no-edge-loss run).
         snapshot_every: keep a copy of the vertices every this many steps (0: none).
-        norm: ``"none"`` or ``"group"`` normalisation in the residual blocks.
 
     Returns:
         :class:`Prior3DResult` of this stage (same faces as the input).
@@ -306,7 +302,7 @@ def fit_stage(
         raise ValueError(f"target_tree holds {target_tree.n} points but {len(points)} points were given")
 
     model = MeshPriorModel(
-        vertices, faces, cfg, seed=seed, device=dev, optimize_vertices=optimize_vertices, norm=norm
+        vertices, faces, cfg, seed=seed, device=dev, optimize_vertices=optimize_vertices
     )
     target = torch.as_tensor(points, dtype=torch.float32, device=dev)
     faces_t = torch.as_tensor(faces, device=dev)
@@ -371,7 +367,6 @@ def fit_prior3d(
     snapshot_every: int = 0,
     edge_weight: float | None = None,
     optimize_vertices: bool = False,
-    norm: str = "none",
 ) -> Prior3DResult:
     """Coarse-to-fine 3D self-prior fit of a mesh to a point cloud.
 
@@ -392,7 +387,6 @@ def fit_prior3d(
         snapshot_every: keep vertex copies every this many steps (0: none).
         edge_weight: overrides ``cfg.edge_weight``.
         optimize_vertices: ablation: optimise vertex offsets directly.
-        norm: ``"none"`` or ``"group"`` normalisation in the residual blocks.
 
     Returns:
         :class:`Prior3DResult` with the final mesh, the history of all stages,
@@ -434,7 +428,6 @@ def fit_prior3d(
             optimize_vertices=optimize_vertices,
             edge_weight=edge_weight,
             snapshot_every=snapshot_every,
-            norm=norm,
         )
         vertices, faces = result.vertices, result.faces
         history.extend(result.history)

@@ -1,9 +1,9 @@
-"""Meshes for the 3D self-prior: hull or alpha-wrap init, watertight remesh, decimation, subdivision.
+"""Meshes for the 3D self-prior: hull or alpha-wrap init, watertight remesh, decimation.
 
 Every function returns a closed 2-manifold triangle mesh (each edge on exactly
 two faces, checked with :func:`dhsp_lite.meshnet.build_edge_topology`) or
 raises ``RuntimeError`` after its repair attempts fail. Libraries: trimesh
-(convex hull, subdivision), pymeshlab (isotropic remeshing, quadric edge-collapse
+(convex hull), pymeshlab (isotropic remeshing, quadric edge-collapse
 decimation, repairs, CGAL's alpha wrapping) and point-cloud-utils (``make_mesh_watertight``, the
 Manifold algorithm of Huang et al. 2018).
 """
@@ -15,6 +15,8 @@ import point_cloud_utils as pcu
 import pymeshlab
 import trimesh
 from scipy.spatial import cKDTree
+
+from dhsp_lite.meshcheck import check_mesh
 
 from .config import INIT_KINDS
 from .meshnet import build_edge_topology
@@ -30,7 +32,6 @@ __all__ = [
     "isotropic_remesh",
     "decimate",
     "watertight_remesh",
-    "subdivide",
 ]
 
 
@@ -42,18 +43,6 @@ def check_points(points: np.ndarray) -> np.ndarray:
     if not np.isfinite(points).all():
         raise ValueError("points contain NaN or infinite values")
     return points
-
-
-def _check_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or vertices.shape[0] < 4:
-        raise ValueError(f"vertices must be (V, 3) with V >= 4, got shape {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3 or faces.shape[0] < 4:
-        raise ValueError(f"faces must be (F, 3) with F >= 4, got shape {faces.shape}")
-    if not np.isfinite(vertices).all():
-        raise ValueError("vertices contain NaN or infinite values")
-    return vertices, faces.astype(np.int64)
 
 
 def is_closed_manifold(vertices: np.ndarray, faces: np.ndarray) -> bool:
@@ -143,7 +132,7 @@ def isotropic_remesh(
         ValueError: on bad input.
         RuntimeError: if the result is not a closed manifold after a repair.
     """
-    vertices, faces = _check_mesh(vertices, faces)
+    vertices, faces = check_mesh(vertices, faces, min_size=4)
     if n_faces < 20:
         raise ValueError(f"n_faces must be >= 20, got {n_faces}")
     area = float(trimesh.Trimesh(vertices, faces, process=False).area)
@@ -181,7 +170,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.
         ValueError: on bad input.
         RuntimeError: if no attempt gives a closed manifold.
     """
-    vertices, faces = _check_mesh(vertices, faces)
+    vertices, faces = check_mesh(vertices, faces, min_size=4)
     if n_faces < 20:
         raise ValueError(f"n_faces must be >= 20, got {n_faces}")
     if faces.shape[0] <= n_faces and is_closed_manifold(vertices, faces):
@@ -410,7 +399,7 @@ def watertight_remesh(
         ValueError: on bad input.
         RuntimeError: if no closed manifold results.
     """
-    vertices, faces = _check_mesh(vertices, faces)
+    vertices, faces = check_mesh(vertices, faces, min_size=4)
     if resolution < 100:
         raise ValueError(f"resolution must be >= 100, got {resolution}")
     vw, fw = pcu.make_mesh_watertight(
@@ -439,37 +428,3 @@ def _project_onto(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -
     v64 = np.ascontiguousarray(vertices, dtype=np.float64)
     _, fi, bc = pcu.closest_points_on_mesh(np.ascontiguousarray(points, dtype=np.float64), v64, f32)
     return np.asarray(pcu.interpolate_barycentric_coords(f32, fi, bc, v64), dtype=np.float64)
-
-
-def subdivide(
-    vertices: np.ndarray, faces: np.ndarray, levels: int = 1, method: str = "loop"
-) -> tuple[np.ndarray, np.ndarray]:
-    """Subdivide every triangle into four, ``levels`` times.
-
-    Args:
-        vertices: (V, 3) positions.
-        faces: (F, 3) vertex indices.
-        levels: number of subdivisions (>= 0).
-        method: ``"loop"`` (smooth, trimesh ``subdivide_loop``) or ``"midpoint"``
-            (keeps the surface, trimesh ``subdivide``).
-
-    Returns:
-        (vertices float64, faces int64) with ``4**levels`` times the faces.
-
-    Raises:
-        ValueError: on bad input or an unknown method.
-    """
-    vertices, faces = _check_mesh(vertices, faces)
-    if levels < 0:
-        raise ValueError(f"levels must be >= 0, got {levels}")
-    if method == "loop":
-        if levels == 0:
-            return vertices, faces
-        v, f = trimesh.remesh.subdivide_loop(vertices, faces, iterations=levels)
-    elif method == "midpoint":
-        v, f = vertices, faces
-        for _ in range(levels):
-            v, f = trimesh.remesh.subdivide(v, f)
-    else:
-        raise ValueError(f"unknown subdivision method {method!r}: use 'loop' or 'midpoint'")
-    return np.asarray(v, dtype=np.float64), np.asarray(f, dtype=np.int64)

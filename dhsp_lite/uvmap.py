@@ -32,6 +32,8 @@ import torch.nn.functional as F
 import xatlas
 from scipy import ndimage
 
+from dhsp_lite.meshcheck import check_mesh
+
 __all__ = [
     "Atlas",
     "SparseMap",
@@ -97,18 +99,6 @@ class SparseMap:
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def _check_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise ValueError(f"vertices must have shape (V, 3), got {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise ValueError(f"faces must have shape (F, 3) with F > 0, got {faces.shape}")
-    if faces.min() < 0 or faces.max() >= len(vertices):
-        raise ValueError("faces index vertices that do not exist")
-    return vertices, faces
 
 
 def _chart_labels(faces: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -190,7 +180,7 @@ def make_atlas(
     Raises:
         ValueError: on malformed input or a resolution too small for the padding.
     """
-    vertices, faces = _check_mesh(vertices, faces)
+    vertices, faces = check_mesh(vertices, faces)
     if resolution < 8 or padding < 0 or resolution - 2 * padding < 4:
         raise ValueError(
             f"resolution {resolution} is too small for padding {padding} (need res - 2*pad >= 4)"
@@ -427,7 +417,7 @@ def project_points(
             vertices[faces[face_index, k]]``.
         closest: (N, 3) float64 closest surface points.
     """
-    vertices, faces = _check_mesh(vertices, faces)
+    vertices, faces = check_mesh(vertices, faces)
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {points.shape}")
@@ -643,7 +633,7 @@ def subdivide_with_atlas(
         faces: (4**levels F, 3) subdivided faces.
         atlas: the matching subdivided atlas.
     """
-    vertices, faces = _check_mesh(vertices, faces)
+    vertices, faces = check_mesh(vertices, faces)
     if levels < 0:
         raise ValueError(f"levels must be >= 0, got {levels}")
     if not np.array_equal(atlas.vmapping[atlas.faces], faces):

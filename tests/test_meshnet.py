@@ -114,7 +114,7 @@ def test_priornet_face_order_invariant_and_starts_near_zero() -> None:
     assert out.shape == (topo.n_edges, 6)
     assert out.abs().max() < 1e-2
     torch.testing.assert_close(net(x, gemm[:, [2, 3, 0, 1]]), out, atol=1e-6, rtol=0)
-    block = MeshResBlock(6, 8, norm="group")
+    block = MeshResBlock(6, 8)
     assert block(x, gemm).shape == (topo.n_edges, 8)
     out.pow(2).sum().backward()
     assert net.first.linear.weight.grad is not None and net.first.linear.weight.grad.abs().sum() > 0

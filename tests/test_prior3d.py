@@ -22,7 +22,6 @@ from dhsp_lite.remesh import (
     drop_nested_shells,
     initial_mesh,
     is_closed_manifold,
-    subdivide,
     watertight_remesh,
 )
 from dhsp_lite.sampling import sample_surface_points
@@ -209,8 +208,6 @@ def test_convex_hull_and_remeshing_give_closed_manifolds() -> None:
     assert d.max() < 1e-6
     v3, f3 = decimate(v, f, 200)
     assert len(f3) == 200 and is_closed_manifold(v3, f3)
-    v4, f4 = subdivide(v3, f3, 2, method="midpoint")
-    assert len(f4) == 16 * 200 and is_closed_manifold(v4, f4)
     with pytest.raises(ValueError, match="coplanar|degenerate"):
         convex_hull_mesh(np.c_[np.random.default_rng(0).random((50, 2)), np.zeros(50)], 100)
 
