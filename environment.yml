@@ -29,4 +29,5 @@ dependencies:
       - pytest>=7.0
       - nbval>=0.10
       - ruff>=0.4
+      - dask[distributed]>=2024.1
       - -e .[all]

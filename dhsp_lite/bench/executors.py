@@ -16,8 +16,8 @@ the workers can run):
   (``pip install -e ".[dask]"``); it is imported only when asked for.
 
 Every worker runs one torch thread: the pool's processes from their start (:func:`one_thread`),
-the Dask tasks from their own start (:func:`call_in_one_thread`), so that a cluster whose workers
-were started by hand follows the same rule. With Dask the workers need not share the client's
+the Dask workers from their start (a worker plugin, :mod:`dhsp_lite.bench.dask_worker`) and each
+Dask task again from its own start (:func:`call_in_one_thread`). With Dask the workers need not share the client's
 files: a task returns its results and the client writes them (``shares_files`` tells which).
 
 Example::
@@ -239,6 +239,9 @@ class DaskExecutor(Executor):
         else:
             self.client = distributed.Client(address)
             self.address = address
+        from dhsp_lite.bench.dask_worker import WorkerSetup
+
+        self.client.register_plugin(WorkerSetup())  # one torch thread, pymeshlab imported in the main thread
         self.workers = max(1, sum(self.client.nthreads().values()))
         self.dashboard_link = _dashboard_link(self.client)
 
