@@ -212,7 +212,7 @@ def test_bilinear_lookup_hand_values() -> None:
 
 def test_default_lookup_matches_renderer() -> None:
     """The input colours and the evaluation renders must read textures the same way."""
-    render = pytest.importorskip("dhsp_lite.render")
+    from dhsp_lite import render  # our own module: a broken import must fail, not skip
     rng = np.random.default_rng(0)
     img = rng.random((5, 7, 3))
     uv = rng.uniform(-1.5, 2.5, size=(500, 2))

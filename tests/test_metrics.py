@@ -203,8 +203,8 @@ def test_ssim_properties():
     assert ssim(img, half, mask=mask) == pytest.approx(1.0)
 
 
-def test_ssim_matches_skimage_if_installed():
-    skm = pytest.importorskip("skimage.metrics")
+def test_ssim_matches_skimage():
+    import skimage.metrics as skm  # in the test extra: this reference check must run, not skip
     rng = np.random.default_rng(1)
     a = gaussian_filter(rng.random((64, 64)), 1.5)
     b = np.clip(a + rng.normal(0, 0.05, a.shape), 0, 1)
