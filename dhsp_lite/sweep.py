@@ -14,6 +14,11 @@ A configuration is a :class:`~dhsp_lite.config.Preset` (the full pipeline with i
 ``(cloud, seed) -> mesh`` for anything else (a texture by vertex colours, a peer).
 Inputs are sampled as in the benchmark (:mod:`dhsp_lite.bench.cases`) and scored with the
 benchmark's :class:`~dhsp_lite.bench.quality.ScoreConfig`.
+
+By default the runs go one after the other in this process. ``scheduler="local"`` runs them on a
+Dask ``LocalCluster`` of ``workers`` processes started for the call, ``scheduler="tcp://HOST:8786"``
+on an existing Dask cluster (the ``dask`` extra; :mod:`dhsp_lite.bench.executors`): each
+(configuration, shape) run is one task with one torch thread, and the table is the same.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import trimesh
 from tqdm.auto import tqdm
 
 from dhsp_lite.bench.cases import get_condition, load_gt, make_input
+from dhsp_lite.bench.executors import Executor, open_executor
 from dhsp_lite.bench.quality import ScoreConfig, score_config_for
 from dhsp_lite.bench.tables import Table
 from dhsp_lite.config import Preset
@@ -69,6 +75,31 @@ def _reconstruct(config: Config, pc: PointCloud, seed: int, need_texture: bool) 
     raise ValueError(f"a sweep configuration must be a Preset, RunSettings or a callable, got {type(config).__name__}")
 
 
+def _run_one(
+    label: str, config: Config, shape: str, condition: str, n_points: int | None, seed: int,
+    metrics: Sequence[str], score: ScoreConfig,
+) -> dict:
+    """One (configuration, shape) run, scored: the table row (with its mesh). One task of the sweep."""
+    gt = load_gt(shape)
+    pc = make_input(gt, get_condition(condition), max_points=n_points, seed=seed)
+    want_geo = any(m in GEOMETRY_KEYS for m in metrics)
+    want_tex = any(m in TEXTURE_KEYS for m in metrics)
+    t0 = time.perf_counter()
+    mesh = _reconstruct(config, pc, seed, need_texture=want_tex)
+    seconds = time.perf_counter() - t0
+    scores: dict[str, float] = {}
+    if want_geo:
+        scores.update(geometry_metrics(mesh, gt, n_samples=score.n_samples, emd_samples=score.emd_samples,
+                                       seed=seed))
+    if want_tex:
+        from dhsp_lite.render import texture_metrics
+
+        scores.update(texture_metrics(mesh, gt, size=score.render_size, n_views=score.n_views,
+                                      niqe_size=score.niqe_size))
+    return {"config": label, "shape": shape, "condition": condition,
+            **{m: float(scores.get(m, float("nan"))) for m in metrics}, "seconds": seconds, "mesh": mesh}
+
+
 def run_sweep(
     configs: dict[str, Config],
     shapes: Sequence[str],
@@ -78,6 +109,8 @@ def run_sweep(
     n_points: int | None = None,
     score: ScoreConfig | None = None,
     progress: bool = True,
+    scheduler: str | Executor | None = None,
+    workers: int = 2,
 ) -> Table:
     """Run every configuration on every shape under one input condition and score it.
 
@@ -93,6 +126,13 @@ def run_sweep(
         score: scoring sizes (None: :func:`dhsp_lite.bench.quality.score_config_for` the first
             Preset config, else the full docs/EVALUATION.md sizes).
         progress: a progress bar over the runs.
+        scheduler: where the runs go: None, one after the other in this process; ``"local"``, a Dask
+            ``LocalCluster`` of ``workers`` processes started (and closed) for this call;
+            ``"tcp://HOST:8786"``, an existing Dask cluster; or an open
+            :class:`~dhsp_lite.bench.executors.Executor` (left open, e.g. one cluster for several
+            sweeps). With Dask, each run is a task with one torch thread; a callable configuration
+            travels by value (cloudpickle), so one defined in a notebook works.
+        workers: worker processes of ``scheduler="local"``.
 
     Returns:
         A :class:`~dhsp_lite.bench.tables.Table`, one row per (config, shape) with the metrics
@@ -100,42 +140,30 @@ def run_sweep(
 
     Raises:
         ValueError: no configurations or shapes, or an unknown metric, shape or condition.
+        ImportError: a Dask scheduler was asked for and Dask is not installed.
     """
     if not configs or not shapes:
         raise ValueError("run_sweep needs at least one configuration and one shape")
     bad = [m for m in metrics if m not in GEOMETRY_KEYS + TEXTURE_KEYS]
     if bad:
         raise ValueError(f"unknown metric(s) {bad}: choose from {', '.join(GEOMETRY_KEYS + TEXTURE_KEYS)}")
-    cond = get_condition(condition)
+    get_condition(condition)
+    for shape in shapes:
+        load_gt(shape)  # an unknown shape fails here, before any run starts
     presets = [c.preset if isinstance(c, RunSettings) else c for c in configs.values()]
     presets = [p for p in presets if isinstance(p, Preset)]
     if n_points is None and presets:
         n_points = min(p.n_points for p in presets)
     if score is None:
         score = score_config_for(presets[0]) if presets else ScoreConfig()
-    want_geo = any(m in GEOMETRY_KEYS for m in metrics)
-    want_tex = any(m in TEXTURE_KEYS for m in metrics)
-    rows = []
-    bar = tqdm(total=len(configs) * len(shapes), desc=f"sweep ({condition})", disable=not progress)
-    for shape in shapes:
-        gt = load_gt(shape)
-        pc = make_input(gt, cond, max_points=n_points, seed=seed)
-        for label, config in configs.items():
-            t0 = time.perf_counter()
-            mesh = _reconstruct(config, pc, seed, need_texture=want_tex)
-            seconds = time.perf_counter() - t0
-            scores: dict[str, float] = {}
-            if want_geo:
-                scores.update(geometry_metrics(mesh, gt, n_samples=score.n_samples, emd_samples=score.emd_samples,
-                                               seed=seed))
-            if want_tex:
-                from dhsp_lite.render import texture_metrics
-
-                scores.update(texture_metrics(mesh, gt, size=score.render_size, n_views=score.n_views,
-                                              niqe_size=score.niqe_size))
-            rows.append({"config": label, "shape": shape, "condition": condition,
-                         **{m: float(scores.get(m, float("nan"))) for m in metrics}, "seconds": seconds,
-                         "mesh": mesh})
+    runs = [(label, shape) for shape in shapes for label in configs]  # the table's row order
+    rows: list[dict] = [{}] * len(runs)
+    bar = tqdm(total=len(runs), desc=f"sweep ({condition})", disable=not progress)
+    with open_executor(scheduler, jobs=workers if scheduler is not None else 1, threads=None) as ex:
+        items = [(label, configs[label], shape, condition, n_points, seed, tuple(metrics), score)
+                 for label, shape in runs]
+        for i, fut in ex.map_unordered(_run_one, items, [f"sweep-{shape}" for _, shape in runs]):
+            rows[i] = fut.result()
             bar.update(1)
     bar.close()
     return Table(rows, index="config", columns=[*metrics, "seconds"])

@@ -4,6 +4,8 @@ Examples::
 
     python -m dhsp_lite.bench quality --preset default --jobs 2
     python -m dhsp_lite.bench quality --preset default --grid all/clean --grid blob,table,kc_spot/noise1,noise2
+    python -m dhsp_lite.bench quality --preset default --scheduler local --jobs 2     # a Dask LocalCluster
+    python -m dhsp_lite.bench quality --preset default --scheduler tcp://HOST:8786    # an existing Dask cluster
     python -m dhsp_lite.bench report
 """
 
@@ -45,7 +47,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--grid", action="append", default=[], metavar="SHAPES/CONDITIONS",
                    help="a shapes/conditions grid; repeat to queue several (overrides --shapes/--conditions)")
     q.add_argument("--methods", default="all", help="comma-separated methods, or 'all'")
-    q.add_argument("--jobs", type=int, default=1, help="worker processes, one case each")
+    q.add_argument("--jobs", type=int, default=1,
+                   help="worker processes, one case each (of the local pool, or of --scheduler local)")
+    q.add_argument("--scheduler", default=None, metavar="local|tcp://HOST:8786",
+                   help="run the cases on Dask (extra 'dask'): 'local' starts a LocalCluster of --jobs workers, "
+                        "an address sends every case to that cluster's workers; default: this machine's process "
+                        "pool (or this process with --jobs 1)")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--same-machine", action="store_true",
                    help="rerun the methods whose records were made on another CPU model (or name none)")
@@ -88,9 +95,19 @@ def main(argv: list[str] | None = None) -> int:
         except (argparse.ArgumentTypeError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
+        if args.scheduler is not None:
+            from dhsp_lite.bench.executors import import_distributed
+
+            try:
+                if not args.scheduler.strip():
+                    raise ValueError("--scheduler needs 'local' or an address such as tcp://HOST:8786")
+                import_distributed()
+            except (ImportError, ValueError) as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                return 2
         n = run_quality(preset, plan_cases(grids), methods, jobs=args.jobs, results=results, seed=args.seed,
                         log=lambda m: print(m, flush=True), same_machine=args.same_machine,
-                        texture=not args.no_texture)
+                        texture=not args.no_texture, scheduler=args.scheduler)
         print(f"{n} new records in {results}")
         return 0
     from dhsp_lite.bench.report import write_report

@@ -26,7 +26,10 @@ Methods (keys of the results):
   ``3d_only`` in a section of its own.
 
 Results are appended (under a file lock) to a JSON-lines file as soon as each method is scored;
-a rerun skips the (shape, condition, method) triples already there. A method that fails is
+a rerun skips the (shape, condition, method) triples already there. Where the cases run is an
+executor (:mod:`dhsp_lite.bench.executors`): this process, a local process pool (whose workers
+append as they score) or a Dask cluster (each case is one task that returns its records, and the
+client alone appends them, so a worker that dies loses its case and nothing else). A method that fails is
 recorded with an ``error`` field (and one that does not apply, e.g. a texture of an untextured
 GT, with ``skipped``): delete those lines to try them again.
 """
@@ -43,16 +46,15 @@ import platform
 import sys
 import time
 import traceback
-from collections.abc import Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
 import torch
 import trimesh
 
 from dhsp_lite.bench.cases import get_condition, load_gt, make_input
+from dhsp_lite.bench.executors import Executor, open_executor
 from dhsp_lite.config import Preset, set_seed
 from dhsp_lite.io import PointCloud
 from dhsp_lite.metrics import geometry_metrics
@@ -249,6 +251,7 @@ def run_case(
     meshes: dict | None = None,
     poisson_settings: Sequence[tuple[int, float]] | None = None,
     texture: bool = True,
+    on_record: Callable[[dict], None] | None = None,
 ) -> list[dict]:
     """Run and score the methods of one case.
 
@@ -266,6 +269,7 @@ def run_case(
         poisson_settings: (k, trim) pairs Poisson is tuned over (None: all of ``POISSON_SETTINGS``).
         meshes: if a dict, it receives ``method -> mesh`` (GT coordinates) and ``"input" -> cloud``.
         texture: run the hybrid's texture stage (and score its texture); False: geometry only.
+        on_record: called with each record as soon as it is scored (after it is appended).
 
     Returns:
         The new records: shape, condition, method, metrics, ``seconds`` (the method's wall time,
@@ -305,6 +309,8 @@ def run_case(
         records.append(rec)
         if results is not None:
             append_record(results, rec)
+        if on_record is not None:
+            on_record(rec)
 
     def run_safely(method: str, fn) -> None:
         try:
@@ -480,14 +486,29 @@ def _worker_init() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def _job(args: tuple) -> tuple[str, str, int, float, str | None]:
+def _case_task(args: tuple) -> tuple[str, str, list[dict], float, str | None]:
+    """One case as one task: (shape, condition, its records, seconds, error or None).
+
+    ``args`` is the tuple :func:`run_quality` builds. When its results path is set (a worker on this
+    machine) every record is also appended there as soon as it is scored; otherwise (Dask) the
+    client appends the returned records. Records scored before a failure of the whole case are
+    returned too.
+    """
     shape, condition, preset, methods, seed, results, score, skip, extra, texture = args
     t0 = time.perf_counter()
+    records: list[dict] = []
     try:
-        recs = run_case(shape, condition, preset, methods, seed, results, score, skip, False, extra, texture=texture)
-        return shape, condition, len(recs), time.perf_counter() - t0, None
-    except Exception as exc:  # noqa: BLE001 - reported by the parent, the grid goes on
-        return shape, condition, 0, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"
+        run_case(shape, condition, preset, methods, seed, results, score, skip, False, extra, texture=texture,
+                 on_record=records.append)
+        return shape, condition, records, time.perf_counter() - t0, None
+    except Exception as exc:  # noqa: BLE001 - reported by the client, the grid goes on
+        return shape, condition, records, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"
+
+
+def _job(args: tuple) -> tuple[str, str, int, float, str | None]:
+    """:func:`_case_task` returning the number of records (the process pool's task before executors)."""
+    shape, condition, records, secs, err = _case_task(args)
+    return shape, condition, len(records), secs, err
 
 
 def run_quality(
@@ -501,15 +522,18 @@ def run_quality(
     log=print,
     same_machine: bool = False,
     texture: bool = True,
+    scheduler: str | Executor | None = None,
+    task: Callable[[tuple], tuple] | None = None,
 ) -> int:
-    """Run every case not yet (fully) in ``results``, one process per case when ``jobs`` > 1.
+    """Run every case not yet (fully) in ``results``, one task per case.
 
     Args:
         preset: stage sizes.
         cases: (shape, condition) pairs, most important first.
         methods: methods to run.
-        jobs: worker processes (each with one torch thread); 1 runs in this process, also with one
-            torch thread (restored afterwards).
+        jobs: worker processes (each with one torch thread): of a process pool on this machine, or
+            of the Dask ``LocalCluster`` with ``scheduler="local"``; 1 without a scheduler runs in
+            this process, also with one torch thread (restored afterwards).
         results: the JSON-lines file (appended to; resumed from).
         seed: seed.
         score: scoring sizes (None: :func:`score_config_for` the preset).
@@ -517,37 +541,49 @@ def run_quality(
         same_machine: count as done only the records made on this CPU model (:func:`cpu_model`), so
             that cases first run elsewhere are run again here; the report keeps the newest record.
         texture: run and score the hybrid's texture stage (False: geometry only).
+        scheduler: where the cases run (:func:`dhsp_lite.bench.executors.make_executor`): None, this
+            machine; ``"local"``, a Dask ``LocalCluster`` of ``jobs`` workers started for this call;
+            ``"tcp://HOST:8786"``, an existing Dask cluster; or an open
+            :class:`~dhsp_lite.bench.executors.Executor` (left open). With Dask each case returns its
+            records and they are appended here, in this process only.
+        task: the function run per case with the argument tuple (None: :func:`_case_task`; tests
+            wrap it, e.g. to hold one case back).
 
     Returns:
         Number of new records written.
+
+    Raises:
+        ImportError: a Dask scheduler was asked for and Dask is not installed (the message names
+            the extra).
     """
     methods = list(methods)
     results = Path(results)
     skip = done_keys(results, preset.name, seed, cpu_model() if same_machine else None)
     todo = [(s, c) for s, c in cases if any((s, c, m) not in skip for m in methods)]
-    log(f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run with {jobs} job(s)")
+    log(f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run with {jobs} job(s)"
+        if scheduler is None else f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run")
+    if not todo:
+        return 0
     extra = {"command": " ".join(["python -m dhsp_lite.bench", *sys.argv[1:]])}
-    args = [(s, c, preset, methods, seed, results, score, skip, extra, texture) for s, c in todo]
     total = 0
     t_start = time.perf_counter()
-    if jobs <= 1:
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)  # one torch thread per case, as in the worker processes
-        try:
-            for a in args:
-                shape, cond, n, secs, err = _job(a)
-                total += n
-                log(f"[{time.perf_counter() - t_start:7.0f} s] {shape}/{cond}: {n} records in {secs:.0f} s"
-                    + (f"  ERROR {err}" if err else ""))
-        finally:
-            torch.set_num_threads(threads)
-        return total
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn"), initializer=_worker_init) as pool:
-        futures = [pool.submit(_job, a) for a in args]
-        for fut in as_completed(futures):
-            shape, cond, n, secs, err = fut.result()
-            total += n
-            log(f"[{time.perf_counter() - t_start:7.0f} s] {shape}/{cond}: {n} records in {secs:.0f} s"
+    with open_executor(scheduler, jobs, threads=1) as ex:
+        if scheduler is not None:
+            log(f"running {ex.describe()}")
+        # a worker of this machine appends as it scores; elsewhere the records come back to be appended here
+        target = results if ex.shares_files else None
+        items = [((s, c, preset, methods, seed, target, score, {k for k in skip if k[:2] == (s, c)}, extra,
+                   texture),) for s, c in todo]
+        for i, fut in ex.map_unordered(task or _case_task, items, [f"case-{s}-{c}" for s, c in todo]):
+            try:
+                shape, cond, records, secs, err = fut.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. its worker died: the case runs again on resume
+                log(f"[{time.perf_counter() - t_start:7.0f} s] {'/'.join(todo[i])}: lost, {type(exc).__name__}: {exc}")
+                continue
+            if target is None:
+                for rec in records:
+                    append_record(results, rec)
+            total += len(records)
+            log(f"[{time.perf_counter() - t_start:7.0f} s] {shape}/{cond}: {len(records)} records in {secs:.0f} s"
                 + (f"  ERROR {err}" if err else ""))
     return total
-
