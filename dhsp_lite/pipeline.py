@@ -18,6 +18,7 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -180,57 +181,52 @@ def prepare_input(pc: PointCloud, n_points: int, seed: int) -> tuple[np.ndarray,
     return norm.apply(pc.points), pc.colors, norm
 
 
-def build_stages(settings: RunSettings, progress: bool = True) -> list[Stage]:
-    """The stage list of a run: ``prior3d``, ``hybrid1..K``, ``texture``.
-
-    Each stage is a function ``(state, seed) -> record`` that updates ``state``
-    in place and returns what goes into the report.
-    """
-    from dhsp_lite.hybrid import hybrid_iteration
+def stage_prior3d(state: State, seed: int, settings: RunSettings, progress: bool = True) -> dict:
+    """Stage 0: the 3D self-prior fitted to ``state.points`` (sets ``state.vertices`` / ``faces``)."""
     from dhsp_lite.prior3d import fit_prior3d
+
+    result = fit_prior3d(state.points, settings.preset.prior3d, device=pick_device(settings.device), seed=seed,
+                         progress=progress)
+    state.vertices, state.faces = result.vertices, result.faces
+    return {"losses": [h["loss"] for h in result.history], "faces": int(len(result.faces))}
+
+
+def stage_hybrid(state: State, seed: int, settings: RunSettings, k: int, progress: bool = True) -> dict:
+    """Stage k (1..K): one 3D <-> 2D iteration (2D step unless ``settings.prior2d`` is off, then the cleanup)."""
+    from dhsp_lite.hybrid import hybrid_iteration
+
+    out = hybrid_iteration(state.vertices, state.faces, state.points, settings.preset, prior2d=settings.prior2d,
+                           device=pick_device(settings.device), seed=seed, progress=progress)
+    state.vertices, state.faces = out.vertices, out.faces
+    return {"iteration": k, **out.record}
+
+
+def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool = True) -> dict:
+    """The last stage: an atlas of the final mesh and the texture fitted to the points' colours."""
     from dhsp_lite.texture import fit_texture
     from dhsp_lite.uvmap import make_atlas
 
-    preset = settings.preset
-    device = pick_device(settings.device)
+    cfg = settings.preset.texture
+    atlas = make_atlas(state.vertices, state.faces, cfg.resolution, cfg.padding)
+    image, info = fit_texture(state.vertices, state.faces, atlas, state.points, state.colors, cfg, seed=seed,
+                              device=pick_device(settings.device), progress=progress)
+    state.atlas_vmapping, state.atlas_faces, state.atlas_uv = atlas.vmapping, atlas.faces, atlas.uv
+    state.texture = image
+    return {"losses": info["history"], "resolution": cfg.resolution}
 
-    def prior3d(state: State, seed: int) -> dict:
-        result = fit_prior3d(state.points, preset.prior3d, device=device, seed=seed, progress=progress)
-        state.vertices, state.faces = result.vertices, result.faces
-        return {"losses": [h["loss"] for h in result.history], "faces": int(len(result.faces))}
 
-    def make_hybrid(k: int) -> Callable[[State, int], dict]:
-        def hybrid(state: State, seed: int) -> dict:
-            out = hybrid_iteration(
-                state.vertices,
-                state.faces,
-                state.points,
-                preset,
-                prior2d=settings.prior2d,
-                device=device,
-                seed=seed,
-                progress=progress,
-            )
-            state.vertices, state.faces = out.vertices, out.faces
-            return {"iteration": k, **out.record}
+def build_stages(settings: RunSettings, progress: bool = True) -> list[Stage]:
+    """The stage list of a run: ``prior3d``, ``hybrid1..K``, ``texture``.
 
-        return hybrid
-
-    def texture(state: State, seed: int) -> dict:
-        cfg = preset.texture
-        atlas = make_atlas(state.vertices, state.faces, cfg.resolution, cfg.padding)
-        image, info = fit_texture(
-            state.vertices, state.faces, atlas, state.points, state.colors, cfg,
-            seed=seed, device=device, progress=progress,
-        )
-        state.atlas_vmapping, state.atlas_faces, state.atlas_uv = atlas.vmapping, atlas.faces, atlas.uv
-        state.texture = image
-        return {"losses": info["history"], "resolution": cfg.resolution}
-
-    stages: list[Stage] = [("prior3d", prior3d)]
-    stages += [(f"hybrid{k + 1}", make_hybrid(k + 1)) for k in range(preset.prior2d.iterations)]
+    Each stage is a function ``(state, seed) -> record`` (:func:`stage_prior3d`,
+    :func:`stage_hybrid`, :func:`stage_texture` bound to the settings) that updates ``state`` in
+    place and returns what goes into the report.
+    """
+    stages: list[Stage] = [("prior3d", partial(stage_prior3d, settings=settings, progress=progress))]
+    stages += [(f"hybrid{k}", partial(stage_hybrid, settings=settings, k=k, progress=progress))
+               for k in range(1, settings.preset.prior2d.iterations + 1)]
     if settings.texture:
-        stages.append(("texture", texture))
+        stages.append(("texture", partial(stage_texture, settings=settings, progress=progress)))
     return stages
 
 
