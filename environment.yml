@@ -29,5 +29,6 @@ dependencies:
       - pytest>=7.0
       - nbval>=0.10
       - ruff>=0.4
+      - scikit-image>=0.22
       - dask[distributed]>=2024.1
       - -e .[all]
