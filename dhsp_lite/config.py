@@ -425,6 +425,38 @@ def with_changes(preset: Preset, changes: dict[str, object]) -> Preset:
     return replace(preset, name=f"{preset.name}[{';'.join(labels)}]", **stages, **top)
 
 
+#: The settings where ``ci`` / ``default`` depart from the paper's method (not its budget: steps,
+#: sizes and point counts are scaled for the CPU and are not listed). Each is one ablation row.
+DEPARTURES: tuple[str, ...] = (
+    "prior3d.init",
+    "prior3d.chamfer_balance",
+    "prior2d.max_move",
+    "texture.start",
+)
+
+
+def paper_choices(preset: Preset) -> dict[str, object]:
+    """The paper's value of every :data:`DEPARTURES` setting on which ``preset`` departs from it.
+
+    ``with_changes(preset, {key: value})`` for one item is that departure's ablation (the preset
+    with the paper's choice put back); for ``paper`` itself the dict is empty.
+
+    Args:
+        preset: any preset.
+
+    Returns:
+        ``"stage.field" -> the paper's value``, in :data:`DEPARTURES` order.
+    """
+    paper = load_preset("paper")
+    choices: dict[str, object] = {}
+    for key in DEPARTURES:
+        stage, _, name = key.partition(".")
+        ours, theirs = getattr(getattr(preset, stage), name), getattr(getattr(paper, stage), name)
+        if ours != theirs:
+            choices[key] = theirs
+    return choices
+
+
 def set_seed(seed: int) -> None:
     """Seed Python, NumPy and PyTorch (CPU and CUDA) and make CPU kernels deterministic.
 

@@ -337,6 +337,21 @@ def test_with_changes_is_one_line_per_ablation() -> None:
         with_changes(d, {"prior2d.max_move": "-1"})
 
 
+def test_paper_choices_undo_one_departure_each() -> None:
+    from dhsp_lite.config import DEPARTURES, paper_choices, with_changes
+
+    paper, default = load_preset("paper"), load_preset("default")
+    assert paper_choices(paper) == {}
+    choices = paper_choices(default)
+    assert choices == {"prior3d.init": "hull", "prior3d.chamfer_balance": 0.0, "prior2d.max_move": None,
+                       "texture.start": "plain"}
+    assert list(choices) == [k for k in DEPARTURES if k in choices]
+    for key, value in choices.items():  # each ablation is valid and moves exactly its own setting back
+        undone = with_changes(default, {key: value})
+        assert paper_choices(undone) == {k: v for k, v in choices.items() if k != key}
+    assert "prior3d.chamfer_balance" not in paper_choices(load_preset("ci"))  # ci keeps the symmetric Chamfer
+
+
 def test_paper_preset_keeps_the_paper_and_the_defaults_depart_from_it() -> None:
     paper, default, ci = load_preset("paper"), load_preset("default"), load_preset("ci")
     assert paper.prior3d.init == "hull" and paper.prior3d.chamfer_balance == 0.0
