@@ -217,6 +217,7 @@ def render_albedo(
     size: int = 256,
     background: float = 0.0,
     progress: bool = False,
+    lit: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Render unlit albedo images of a mesh, in the frame it is given in.
 
@@ -227,6 +228,8 @@ def render_albedo(
         size: image side in pixels.
         background: gray level of pixels that see no surface.
         progress: show a progress bar over the views.
+        lit: multiply the albedo by a headlight's two-sided shading ``0.35 + 0.65 |n . d|`` (face
+            normal ``n``, ray ``d``), for pictures; the metrics use the unlit albedo.
 
     Returns:
         images: float32 array (V, size, size, 3) in [0, 1].
@@ -254,7 +257,11 @@ def render_albedo(
         bary = trimesh.triangles.points_to_barycentric(triangles[tri], loc)
         bary = np.clip(np.nan_to_num(bary), 0.0, 1.0)
         bary /= np.maximum(bary.sum(axis=1, keepdims=True), 1e-12)
-        images[v, ray] = np.clip(shade(tri, bary), 0.0, 1.0)
+        color = shade(tri, bary)
+        if lit:
+            normals = np.asarray(mesh.face_normals, dtype=np.float64)[tri]
+            color = color * (0.35 + 0.65 * np.abs(np.einsum("nd,nd->n", normals, dirs[ray])))[:, None]
+        images[v, ray] = np.clip(color, 0.0, 1.0)
         masks[v, ray] = True
     return images.reshape(len(cameras), size, size, 3), masks.reshape(len(cameras), size, size)
 

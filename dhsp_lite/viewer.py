@@ -9,7 +9,9 @@ Three functions return a widget to display as the last expression of a cell:
 - :func:`view_side_by_side`: two of those with one shared camera and orbit
   control, so both turn together.
 
-Building widgets needs no running kernel (they are just not displayed), so
+In a notebook each view also leaves a static PNG of its start view in the cell's output
+(:func:`static_picture`, the project's renderer), so executed copies converted to HTML show the
+meshes where the interactive views stay blank. Building widgets needs no running kernel (they are just not displayed), so
 the functions can be tested in plain Python. pythreejs quirks handled here:
 arrays handed to ``BufferAttribute`` are plain float32 / uint32 NumPy arrays
 (not trimesh's ``TrackedArray``), and the camera is oriented by its
@@ -68,10 +70,8 @@ def _look_at_quaternion(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> 
     return tuple(float(q) for q in Rotation.from_matrix(np.stack([x, y, z], axis=1)).as_quat())
 
 
-def make_camera(
-    bounds: np.ndarray, width: int, height: int, up: tuple[float, float, float] = (0.0, 0.0, 1.0)
-) -> tuple[p3.PerspectiveCamera, p3.OrbitControls]:
-    """A perspective camera framing ``bounds`` (2, 3) from the front-right-above, and its orbit control."""
+def _start_view(bounds: np.ndarray, up: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Eye, target, unit up and radius of the view every viewer starts from (front-right-above)."""
     bounds = np.asarray(bounds, dtype=np.float64)
     centre = bounds.mean(axis=0)
     radius = max(float(np.linalg.norm(bounds[1] - bounds[0])) / 2.0, 1e-6)
@@ -80,7 +80,14 @@ def make_camera(
     side = np.array([1.0, -1.0, 0.0]) if abs(up_v[2]) > 0.5 else np.array([1.0, 0.0, 1.0])
     direction = side / np.linalg.norm(side) + 0.6 * up_v
     direction = direction / np.linalg.norm(direction)
-    eye = centre + direction * radius * 2.6
+    return centre + direction * radius * 2.6, centre, up_v, radius
+
+
+def make_camera(
+    bounds: np.ndarray, width: int, height: int, up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+) -> tuple[p3.PerspectiveCamera, p3.OrbitControls]:
+    """A perspective camera framing ``bounds`` (2, 3) from the front-right-above, and its orbit control."""
+    eye, centre, up_v, radius = _start_view(bounds, up)
     camera = p3.PerspectiveCamera(
         position=tuple(float(c) for c in eye),
         up=tuple(float(c) for c in up_v),
@@ -253,6 +260,89 @@ def _renderer(children: list, camera: p3.Camera, controls: p3.OrbitControls, bou
     return p3.Renderer(scene=scene, camera=camera, controls=[controls], width=int(width), height=int(height))
 
 
+def static_picture(
+    items: list,
+    titles: tuple[str, ...] | None = None,
+    size: int = 320,
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0),
+) -> bytes:
+    """A PNG of what the interactive views show at start: each item from the viewers' start camera.
+
+    Meshes are ray-cast by the project's renderer (:func:`dhsp_lite.render.render_albedo`, with
+    their texture or colours and a headlight); point clouds are splatted from the same direction
+    (:func:`data_gen.plot.splat`). For executed notebooks and viewers without JavaScript, where a
+    pythreejs view is a blank output.
+
+    Args:
+        items: meshes, point clouds or (N, 3) arrays, drawn side by side.
+        titles: one caption per item (None: none).
+        size: pixels of each picture's side.
+        up: the scene's up axis.
+
+    Returns:
+        The PNG file's bytes.
+
+    Raises:
+        ValueError: no items, or titles of another length.
+    """
+    import io as _io
+
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from data_gen.plot import splat
+    from dhsp_lite.plotting import view_angles
+    from dhsp_lite.render import Camera, render_albedo
+
+    if not items:
+        raise ValueError("static_picture needs at least one item")
+    titles = tuple(titles) if titles is not None else ("",) * len(items)
+    if len(titles) != len(items):
+        raise ValueError(f"{len(items)} items but {len(titles)} titles")
+    bounds = [_scene_bounds(item) for item in items]
+    bounds = np.stack([np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)])
+    eye, centre, up_v, _ = _start_view(bounds, up)
+    fig, axes = plt.subplots(1, len(items), figsize=(len(items) * size / 100.0, size / 100.0 + 0.3), dpi=100,
+                             squeeze=False)
+    for ax, item, title in zip(axes[0], items, titles, strict=True):
+        if isinstance(item, trimesh.Trimesh) and len(item.faces) > 0:
+            image, _ = render_albedo(item, [Camera(eye, centre, up_v, 40.0)], size=size, background=0.96, lit=True)
+            ax.imshow(image[0], interpolation="nearest")
+        else:
+            cloud = item if isinstance(item, PointCloud) else PointCloud(np.asarray(item, dtype=np.float64))
+            elev, azim = view_angles(eye - centre)
+            ax.set_facecolor((0.96, 0.96, 0.96))
+            splat(ax, cloud, elev=elev, azim=azim)
+        ax.set_title(title, fontsize=9)
+        ax.axis("off")
+    fig.tight_layout(pad=0.3)
+    buffer = _io.BytesIO()
+    fig.savefig(buffer, format="png")
+    plt.close(fig)
+    return buffer.getvalue()
+
+
+def _scene_bounds(item) -> np.ndarray:
+    points = item.vertices if isinstance(item, trimesh.Trimesh) else (
+        item.points if isinstance(item, PointCloud) else np.asarray(item, dtype=np.float64))
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return np.stack([points.min(axis=0), points.max(axis=0)])
+
+
+def _show_picture(items: list, titles: tuple[str, ...] | None, size: int, up: tuple[float, float, float]) -> None:
+    """Display :func:`static_picture` in the running notebook's cell output (nothing outside IPython)."""
+    try:
+        from IPython import get_ipython
+        from IPython.display import Image, display
+    except ImportError:  # pragma: no cover - IPython comes with ipywidgets
+        return
+    if get_ipython() is None:
+        return
+    display(Image(data=static_picture(items, titles, size, up), format="png"))
+
+
 def view_point_cloud(
     points: np.ndarray | PointCloud,
     colors: np.ndarray | None = None,
@@ -260,6 +350,7 @@ def view_point_cloud(
     width: int = 480,
     height: int = 360,
     up: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    picture: bool = True,
 ) -> widgets.VBox:
     """Interactive view of a colored point cloud (drag to orbit, wheel to zoom).
 
@@ -270,11 +361,18 @@ def view_point_cloud(
         width: pixels.
         height: pixels.
         up: the scene's up axis.
+        picture: in a notebook, also put a static picture (:func:`static_picture`) in the cell's
+            output, which stays visible where the interactive view cannot be drawn.
 
     Returns:
         A ``VBox`` holding a point-size slider and the ``Renderer``.
     """
     pts = point_cloud_object(points, colors, point_size)
+    if picture:
+        xyz = points.points if isinstance(points, PointCloud) else np.asarray(points, dtype=np.float64)
+        rgb = colors if colors is not None else getattr(points, "colors", None)
+        _show_picture([PointCloud(xyz, None if rgb is None else np.asarray(rgb, dtype=np.float64))], None,
+                      min(width, height), up)
     array = np.asarray(pts.geometry.attributes["position"].array, dtype=np.float64)
     bounds = np.stack([array.min(0), array.max(0)])
     camera, controls = make_camera(bounds, width, height, up)
@@ -293,6 +391,7 @@ def view_mesh(
     height: int = 360,
     wireframe: bool = False,
     up: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    picture: bool = True,
 ) -> widgets.VBox:
     """Interactive view of a mesh: its texture, vertex colors or plain shading.
 
@@ -302,11 +401,14 @@ def view_mesh(
         height: pixels.
         wireframe: start in wireframe mode.
         up: the scene's up axis.
+        picture: in a notebook, also put a static picture (:func:`static_picture`) in the cell's output.
 
     Returns:
         A ``VBox`` with check boxes (texture / vertex colors / wireframe /
         surface / vertices, as they apply) above the ``Renderer``.
     """
+    if picture:
+        _show_picture([mesh], None, min(width, height), up)
     children, toggles, bounds = _scene_item(mesh, None, wireframe)
     camera, controls = make_camera(bounds, width, height, up)
     return widgets.VBox([widgets.HBox(toggles), _renderer(children, camera, controls, bounds, width, height)])
@@ -321,6 +423,7 @@ def view_side_by_side(
     point_size: float | None = None,
     wireframe: bool = False,
     up: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    picture: bool = True,
 ) -> widgets.HBox:
     """Two views that share one camera and one orbit control: they turn and zoom together.
 
@@ -333,10 +436,14 @@ def view_side_by_side(
         point_size: for point clouds (None: from the extent and N).
         wireframe: meshes start in wireframe mode.
         up: the scene's up axis.
+        picture: in a notebook, also put a static picture of both (:func:`static_picture`) in the
+            cell's output.
 
     Returns:
         An ``HBox`` of two ``VBox`` (caption, toggles, ``Renderer``).
     """
+    if picture:
+        _show_picture([left, right], titles, min(width, height), up)
     items = [_scene_item(item, point_size, wireframe) for item in (left, right)]
     bounds = np.stack(
         [np.min([b[0] for _, _, b in items], axis=0), np.max([b[1] for _, _, b in items], axis=0)]

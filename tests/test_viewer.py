@@ -89,3 +89,43 @@ def test_camera_looks_at_the_centre() -> None:
     to_centre = bounds.mean(0) - np.asarray(camera.position)
     np.testing.assert_allclose(forward, to_centre / np.linalg.norm(to_centre), atol=1e-9)
     np.testing.assert_allclose(controls.target, bounds.mean(0))
+
+
+def test_static_picture_shows_the_mesh_in_its_colours_and_the_points() -> None:
+    import io
+
+    from PIL import Image
+
+    from dhsp_lite.viewer import static_picture
+
+    mesh = make_shape("blob")
+    pc = sample_colored_points(mesh, 2000, seed=0)
+    png = static_picture([mesh, pc], ("mesh", "points"), size=200)
+    image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64) / 255.0
+    assert image.shape[1] == 400 and image.shape[0] >= 200
+    left, right = image[:, :200], image[:, 200:]
+    for half in (left, right):  # each half draws something that is not the background
+        assert (np.abs(half - half[2, 2]).sum(axis=2) > 0.2).mean() > 0.05
+    hue = left.max(axis=2) - left.min(axis=2)
+    assert (hue > 0.3).mean() > 0.01  # the texture's coloured dots, not a grey silhouette
+    with pytest.raises(ValueError, match="titles"):
+        static_picture([mesh], ("a", "b"))
+    with pytest.raises(ValueError, match="at least one"):
+        static_picture([])
+
+
+def test_views_leave_a_picture_in_a_notebook_and_none_outside(monkeypatch) -> None:
+    import IPython
+    import IPython.display
+
+    shown = []
+    mesh = make_shape("sphere")
+    view_mesh(mesh)
+    assert shown == []  # plain Python: no kernel, nothing displayed
+    monkeypatch.setattr(IPython, "get_ipython", lambda: object())
+    monkeypatch.setattr(IPython.display, "display", lambda obj: shown.append(obj))
+    view_mesh(mesh)
+    view_side_by_side(mesh, mesh.vertices)
+    view_point_cloud(mesh.vertices, picture=False)
+    assert len(shown) == 2 and all(isinstance(s, IPython.display.Image) for s in shown)
+    assert all(s.data[:8] == b"\x89PNG\r\n\x1a\n" for s in shown)
