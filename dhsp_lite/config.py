@@ -189,6 +189,9 @@ class TextureConfig:
         holdout: share of the points left out of the correction's loss (``"baked"``); the
             correction is kept at the check with the smallest error at those points (every 10
             steps, step 0 included), so it stops where it stops generalising (0: the last step).
+        patience: with a hold-out, stop the correction's fit once this many steps have passed
+            without a better check (None: always run ``steps``). The kept image is the best check
+            either way, so stopping only loses a better check that would have come later.
     """
 
     resolution: int = 256
@@ -204,8 +207,11 @@ class TextureConfig:
     bake_bandwidth: float | None = 0.5
     residual_support: float | None = None
     holdout: float = 0.0
+    patience: int | None = None
 
     def __post_init__(self) -> None:
+        if self.patience is not None and self.patience < 1:
+            raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
         if self.start not in TEXTURE_STARTS:
             raise ValueError(f"unknown texture start {self.start!r}: choose from {', '.join(TEXTURE_STARTS)}")
         if not self.residual_scale > 0:

@@ -218,6 +218,8 @@ def fit_residual_dip(
                 validation[step] = held_error(img)
                 if validation[step] < validation[best_step]:
                     best_step, best_image = step, img
+                elif cfg.patience is not None and step - best_step >= cfg.patience:
+                    break  # no better check for `patience` steps: the correction has stopped generalising
             elif held_uv is None and step == cfg.steps:
                 best_step, best_image = step, img
     return ResidualDIPResult(

@@ -179,3 +179,22 @@ def test_ci_texture_beats_the_nearest_point_colours_on_a_data_gen_shape() -> Non
     base_err = color_error(vertex_colored_mesh(v, f, nearest_point_colors(v, cloud.points, cloud.colors)), gt)["mae"]
     # The target: at most 0.8x the baseline's error on the same mesh.
     assert tex_err <= 0.8 * base_err, (tex_err, base_err)
+
+
+def test_patience_stops_the_correction_and_keeps_its_best_check() -> None:
+    torch.manual_seed(0)
+    base = torch.full((3, 64, 64), 0.5)
+    uv = torch.rand(400, 2)
+    values = (0.5 + 0.2 * torch.randn(400, 3)).clamp(0, 1)  # nothing to learn: the best check stays early
+    held = np.zeros(400, dtype=bool)
+    held[:80] = True
+    full_cfg = TextureConfig(resolution=64, channels=16, depth=4, steps=80, start="baked", holdout=0.2)
+    full = fit_residual_dip(uv, values, base, full_cfg, progress=False, held=held)
+    stopped = fit_residual_dip(uv, values, base, replace(full_cfg, patience=20), progress=False, held=held)
+    assert full.best_step <= 30, "the test needs a case whose best check comes early"
+    last = max(stopped.validation)
+    assert last == full.best_step + 20 and len(stopped.history) == last < len(full.history)
+    assert stopped.best_step == full.best_step  # the same steps up to the stop: the same best image
+    torch.testing.assert_close(stopped.image, full.image)
+    with pytest.raises(ValueError, match="patience"):
+        TextureConfig(patience=0)
