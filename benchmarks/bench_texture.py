@@ -55,17 +55,19 @@ import torch
 import trimesh
 from tqdm.auto import tqdm
 
-from data_gen import SHAPES, make_shape
+from data_gen import SHAPES
 from dhsp_lite.bake import texel_density
 from dhsp_lite.bench.cases import DATA_MESHES, get_condition, make_input
+from dhsp_lite.bench.cases import load_gt as cases_load_gt
 from dhsp_lite.bench.quality import append_record, machine_info, read_records
 from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.export import textured_mesh
-from dhsp_lite.io import PointCloud, read_mesh
+from dhsp_lite.io import PointCloud
 from dhsp_lite.peers import screened_poisson
 from dhsp_lite.remesh import decimate
 from dhsp_lite.render import color_error, texture_metrics
+from dhsp_lite.shared_data import data_dir
 from dhsp_lite.texture import fit_texture
 from dhsp_lite.uvmap import make_atlas
 from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
@@ -82,19 +84,11 @@ TEXTURES = (TEXTURE, PLAIN, BAKE)
 POISSON_SETTINGS = {"depth": 8, "k_normals": 10}
 
 
-def data_dir() -> Path:
-    """The shared data folder: ``$DHSP_DATA``, else ``../shared/data`` next to the repository."""
-    return Path(os.environ.get("DHSP_DATA", str(ROOT.parent / "shared" / "data")))
-
-
 def load_gt(name: str) -> trimesh.Trimesh | None:
     """A data_gen shape or a shared mesh (None when its file is missing)."""
-    if name in SHAPES:
-        return make_shape(name)
-    if name not in DATA_MESHES:
-        raise ValueError(f"unknown shape {name!r}: choose from {', '.join(list(SHAPES) + list(DATA_MESHES))}")
-    path = data_dir() / DATA_MESHES[name]
-    return read_mesh(path) if path.exists() else None
+    if name in DATA_MESHES and not (data_dir() / DATA_MESHES[name]).exists():
+        return None
+    return cases_load_gt(name)
 
 
 def paint_mesh(gt: trimesh.Trimesh, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
