@@ -283,7 +283,7 @@ def _presets() -> dict[str, Preset]:
             ),
             texture=TextureConfig(
                 resolution=192, channels=16, depth=4, steps=40, lr=5e-3, start="baked", bake_neighbors=16,
-                bake_bandwidth=None, residual_support=2.0, holdout=0.1,
+                bake_bandwidth=None, residual_support=2.0, holdout=0.1, patience=20,
             ),
         ),
         "default": Preset(
@@ -292,8 +292,8 @@ def _presets() -> dict[str, Preset]:
             prior3d=Prior3DConfig(chamfer_balance=1.0, **robust3d),
             prior2d=Prior2DConfig(resolution=128, **robust2d),
             texture=TextureConfig(
-                steps=120, lr=5e-3, start="baked", bake_neighbors=16, bake_bandwidth=1.0, residual_support=2.0,
-                holdout=0.1,
+                steps=120, lr=5e-3, start="baked", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
+                holdout=0.1, patience=40,
             ),
         ),
         "paper": Preset(
