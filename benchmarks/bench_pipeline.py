@@ -1,12 +1,15 @@
-"""Speed budget of the whole pipeline: per-stage wall time and peak memory at the ci and default presets.
+"""Speed budget of the whole pipeline: per-stage wall time, peak memory and quality, per preset and thread count.
 
 Runs ``dhsp-lite reconstruct`` in a fresh process on a data_gen example (25,000 points by
-default) and reads the per-stage times from its report; peak memory is the child's
-``ru_maxrss``. Also runs a 1M-point input at the ci preset to show that memory stays
-bounded when a scan has far more points than the preset uses. Prints a markdown table
-and writes it to ``docs/BENCH_PIPELINE.md``.
+default) and reads the per-stage times and the scores from its report; peak memory is the
+child's ``ru_maxrss``. ``--before DIR`` also runs the same cases with the code of another
+checkout (``PYTHONPATH=DIR``, e.g. a ``git worktree`` of an earlier commit), interleaved with
+this checkout's, so that before and after are measured side by side in one run. Also runs a
+1M-point input at the ci preset to show that memory stays bounded when a scan has far more points
+than the preset uses. Prints a markdown table and writes it to ``docs/BENCH_PIPELINE.md`` (the
+hand notes below the marker are kept).
 
-    python benchmarks/bench_pipeline.py [--presets ci default] [--points 25000] [--big 1000000]
+    python benchmarks/bench_pipeline.py [--presets ci default] [--threads 1 2] [--before DIR] [--points 25000] [--big 1000000]
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import numpy as np
 import torch
 
 from data_gen import make_shape, sample_colored_points, write_example
+from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.config import load_preset
 from dhsp_lite.io import write_point_cloud
 
@@ -36,11 +40,17 @@ _CHILD = (
 )
 
 
-def run_case(input_path: Path, out: Path, preset: str, extra: list[str]) -> tuple[dict, float]:
-    """Run the CLI in a child process; return its report and its peak RSS in MiB."""
+def run_case(input_path: Path, out: Path, preset: str, extra: list[str], code: Path | None = None) -> tuple[dict, float]:
+    """Run the CLI in a child process; return its report and its peak RSS in MiB.
+
+    ``code``: a checkout whose ``dhsp_lite`` the child imports instead of this one (None: this one).
+    """
     cmd = [sys.executable, "-c", _CHILD, "reconstruct", str(input_path), "-o", str(out),
            "--preset", preset, "--quiet", *extra]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    env = dict(os.environ)
+    if code is not None:  # `python -c` puts the working folder first on sys.path: run it in the checkout
+        env["PYTHONPATH"] = os.pathsep.join([str(code), *filter(None, [env.get("PYTHONPATH")])])
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=code or ROOT)
     if proc.returncode != 0:
         raise RuntimeError(proc.stderr[-2000:])
     peak_kib = int(proc.stderr.strip().splitlines()[-1].split()[-1])
@@ -61,50 +71,89 @@ def paper_fraction(name: str) -> dict:
     return {"3d": ours[0] / paper[0], "2d": ours[1] / paper[1]}
 
 
+def _revision(code: Path) -> str:
+    """The short commit of a checkout (and '+' when its work tree has changes), or '?'."""
+    try:
+        rev = subprocess.run(["git", "-C", str(code), "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(code), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "?"
+    return rev + ("+" if dirty else "")
+
+
+def _cpu_model() -> str:
+    from dhsp_lite.bench.quality import machine_info
+
+    return str(machine_info().get("cpu_model") or platform.processor() or platform.machine())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["ci", "default"])
+    parser.add_argument("--threads", nargs="+", type=int, default=[1], help="torch threads of each run")
+    parser.add_argument("--before", default=None, help="a checkout of earlier code, run beside this one")
     parser.add_argument("--points", type=int, default=25000)
     parser.add_argument("--shape", default="blob")
     parser.add_argument("--big", type=int, default=1_000_000, help="points of the large-input case (0: skip)")
     parser.add_argument("--out", default=str(ROOT / "docs" / "BENCH_PIPELINE.md"))
     args = parser.parse_args()
+    if any(t < 1 for t in args.threads):
+        parser.error("--threads must be >= 1")
+    codes = [("after", ROOT)]
+    if args.before:
+        before = Path(args.before).resolve()
+        if not (before / "dhsp_lite" / "__init__.py").exists():
+            parser.error(f"--before {before}: no dhsp_lite package there")
+        codes.insert(0, ("before", before))
+    labels = {name: f"{name} ({_revision(code)})" for name, code in codes}
 
     rows, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         inp, gt = write_example(tmp / "ex", shape=args.shape, n_points=args.points, seed=0)
         for preset in args.presets:
-            report, peak = run_case(inp, tmp / preset, preset, ["--gt", str(gt)])
-            st = {s["stage"]: s["seconds"] for s in report["stages"]}
-            hybrid = sum(v for k, v in st.items() if k.startswith("hybrid"))
-            m = report["metrics"]
-            rows.append((preset, args.points, st.get("prior3d", 0.0), hybrid, st.get("texture", 0.0),
-                         report["seconds_total"], peak, m["f1"], report.get("texture_metrics", {}).get("psnr")))
+            for threads in args.threads:
+                for name, code in codes:  # before and after next to each other
+                    load = os.getloadavg()[0]
+                    report, peak = run_case(inp, tmp / f"{preset}-{threads}-{name}", preset,
+                                            ["--gt", str(gt), "--threads", str(threads)], code if name == "before" else None)
+                    st = {s["stage"]: s["seconds"] for s in report["stages"]}
+                    hybrid = sum(v for k, v in st.items() if k.startswith("hybrid"))
+                    m, tm = report["metrics"], report.get("texture_metrics", {})
+                    rows.append((labels[name], preset, threads, args.points, st.get("prior3d", 0.0), hybrid,
+                                 st.get("texture", 0.0), report["seconds_total"], peak, m["f1"], tm.get("psnr"),
+                                 tm.get("color_error"), max(load, os.getloadavg()[0])))
+                    print(" | ".join(str(x) for x in rows[-1]), flush=True)
         if args.big:
             pc = sample_colored_points(make_shape(args.shape), args.big, seed=1)
             big = tmp / "big.ply"
             write_point_cloud(big, pc)
-            report, peak = run_case(big, tmp / "big", "ci", [])
+            load = os.getloadavg()[0]
+            report, peak = run_case(big, tmp / "big", "ci", ["--threads", str(args.threads[0])])
             st = {s["stage"]: s["seconds"] for s in report["stages"]}
             hybrid = sum(v for k, v in st.items() if k.startswith("hybrid"))
-            rows.append(("ci", args.big, st.get("prior3d", 0.0), hybrid, st.get("texture", 0.0),
-                         report["seconds_total"], peak, float("nan"), None))
+            rows.append((labels["after"], "ci", args.threads[0], args.big, st.get("prior3d", 0.0), hybrid,
+                         st.get("texture", 0.0), report["seconds_total"], peak, float("nan"), None, None,
+                         max(load, os.getloadavg()[0])))
             notes.append(f"The {args.big:,}-point input is read, checked and subsampled to the preset's "
                          f"{load_preset('ci').n_points:,} points; its peak memory is the row's peak.")
 
-    header = ("| preset | input points | 3D prior s | 3D↔2D iterations s | texture s | total s | peak MiB "
-              "| F@1 % | texture PSNR dB |\n|---|---|---|---|---|---|---|---|---|")
+    header = ("| code | preset | threads | input points | 3D prior s | 3D↔2D iterations s | texture s | total s "
+              "| peak MiB | F@1 % | texture PSNR dB | colour error | load |\n"
+              "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     lines = [header]
     for r in rows:
-        psnr = "–" if r[8] is None else f"{r[8]:.2f}"
-        f1 = "–" if np.isnan(r[7]) else f"{r[7]:.1f}"
-        lines.append(f"| {r[0]} | {r[1]:,} | {r[2]:.1f} | {r[3]:.1f} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.0f} "
-                     f"| {f1} | {psnr} |")
+        psnr = "–" if r[10] is None else f"{r[10]:.2f}"
+        err = "–" if r[11] is None else f"{r[11]:.4f}"
+        f1 = "–" if np.isnan(r[9]) else f"{r[9]:.1f}"
+        lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:,} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.1f} | {r[7]:.1f} "
+                     f"| {r[8]:.0f} | {f1} | {psnr} | {err} | {r[12]:.1f} |")
     fractions = [f"`{p}`: {100 * f['3d']:.2g} % of the paper's 3D-prior arithmetic, {100 * f['2d']:.2g} % of its "
                  f"2D-prior arithmetic" for p, f in ((p, paper_fraction(p)) for p in args.presets)]
-    machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__} "
-               f"({torch.get_num_threads()} threads), load average {os.getloadavg()[0]:.2f} at the end")
+    machine = (f"{_cpu_model()}, {os.cpu_count()} cores, torch {torch.__version__}; the load column is the "
+               "highest 1-minute load average seen around the run (other jobs: the times are upper bounds)")
     text = "\n".join([
         "# Pipeline speed budget",
         "",
@@ -119,8 +168,7 @@ def main() -> None:
         "",
     ])
     print(text)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(text)
+    write_keeping_notes(args.out, text)
 
 
 if __name__ == "__main__":
