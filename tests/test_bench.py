@@ -15,7 +15,7 @@ from dhsp_lite.bench.report import write_report
 from dhsp_lite.bench.tables import NOTES_MARKER, Table, fmt, markdown_table, write_keeping_notes
 from dhsp_lite.config import load_preset
 
-METHODS = ("hull", "start", "poisson", "3d_only", "p2m_s", "hybrid", "hybrid_vc", "hybrid_mm1")
+METHODS = ("hull", "start", "poisson", "3d_only", "p2m_s", "3d_knn", "hybrid", "hybrid_knn", "hybrid_vc", "hybrid_mm1")
 TINY_SCORE = ScoreConfig(n_samples=50_000, emd_samples=100, render_size=32, n_views=2, niqe_size=None)
 
 
@@ -54,6 +54,10 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
         assert (r["shape"], r["condition"], r["preset"], r["n_points"]) == ("sphere", "pts1k", "tiny", 1000)
         assert 0.0 <= r["f1"] <= 100.0 and 0.0 <= r["f05"] <= r["f1"] + 1e-9
         assert r["cd"] > 0 and 0.0 <= r["nc"] <= 1.0 and r["seconds"] >= 0
+    # hybrid_knn is the hybrid's own mesh with 3d_knn's final pass: same faces, other scores
+    assert by_method["hybrid_knn"]["faces"] == by_method["hybrid"]["faces"]
+    assert by_method["hybrid_knn"]["cd"] != by_method["hybrid"]["cd"]
+    assert by_method["hybrid_knn"]["seconds"] >= by_method["hybrid"]["seconds"]
     # every Poisson setting is kept, and the tuned entry is the best of them by F@1
     settings = [r for r in records if r["method"].startswith("poisson_k")]
     assert len(settings) >= 5

@@ -62,8 +62,8 @@ from dhsp_lite.pipeline import json_default, library_versions
 
 #: Every method, in table order.
 METHODS: tuple[str, ...] = (
-    "hull", "start", "poisson", "apss", "rimls", "3d_only", "p2m_s", "3d_taubin", "3d_knn", "hybrid", "hybrid_vc",
-    "hybrid_mm1",
+    "hull", "start", "poisson", "apss", "rimls", "3d_only", "p2m_s", "3d_taubin", "3d_knn", "hybrid", "hybrid_knn",
+    "hybrid_vc", "hybrid_mm1",
 )
 #: Variants of the hybrid, reported apart from the main tables.
 VARIANT_METHODS: tuple[str, ...] = ("hybrid_mm1",)
@@ -85,6 +85,7 @@ METHOD_LABELS: dict[str, str] = {
     "3d_taubin": "3D only + Taubin",
     "3d_knn": "3D only + kNN mean",
     "hybrid": "hybrid (dhsp-lite)",
+    "hybrid_knn": "hybrid + kNN mean",
     "hybrid_vc": "hybrid mesh + vertex-colour net",
     "hybrid_mm1": "hybrid, max_move=1",
 }
@@ -386,7 +387,7 @@ def run_case(
 
     # --- the pipeline: 3D prior once, then 3D-only and hybrid branches
     want_3d = any(m in methods for m in ("3d_only", "p2m_s", "3d_taubin", "3d_knn"))
-    want_h = any(m in methods for m in ("hybrid", "hybrid_vc"))
+    want_h = any(m in methods for m in ("hybrid", "hybrid_knn", "hybrid_vc"))
     want_mm = "hybrid_mm1" in methods
     if not (want_3d or want_h or want_mm):
         return records
@@ -430,6 +431,16 @@ def run_case(
                      prior3d_seconds=t_prior, texture_seconds=t_tex,
                      seconds_2d=float(sum(s.get("seconds_2d", 0.0) for s in state.log)))
             run_safely("hybrid", hybrid)
+        if "hybrid_knn" in methods:  # the same final pass as 3d_knn, on the hybrid's mesh
+            def hybrid_knn():
+                from dhsp_lite.smoothing import knn_mean
+
+                t0 = time.perf_counter()
+                mesh = knn_mean(result_mesh(state, norm), pc.points, min(30, len(pc)))
+                keep["hybrid_knn"] = mesh
+                emit("hybrid_knn", th + time.perf_counter() - t0, _scores(mesh, gt, score, True, False, seed),
+                     faces=len(state.faces), prior3d_seconds=t_prior)
+            run_safely("hybrid_knn", hybrid_knn)
         if "hybrid_vc" in methods and not (state.colors is not None and gt_textured):
             emit("hybrid_vc", float("nan"), {}, skipped="no colours in the input or no texture in the GT")
         elif "hybrid_vc" in methods:

@@ -332,7 +332,8 @@ def _target_text(kind: str, value: float) -> str:
 
 def _targets_section(res: Results, every_seed: list[dict]) -> list[str]:
     """Mean F@1 % per condition against :data:`TARGETS`, with the peers and the seed spread."""
-    columns = [m for m in ("hybrid", "3d_only", "3d_knn", OLD_DEFAULT, "poisson", "apss") if any(k[2] == m for k in res.by_key)]
+    columns = [m for m in ("hybrid", "3d_only", "3d_knn", "hybrid_knn", OLD_DEFAULT, "poisson", "apss")
+               if any(k[2] == m for k in res.by_key)]
     sds = _seed_sds(every_seed)
     rows = []
     for cond, (kind, value) in TARGETS.items():
@@ -401,10 +402,18 @@ def _claim_section(res: Results) -> list[str]:
         total = [total[0] + a, total[1] + b, total[2] + ab]
     rows.append(["**all**", len(both), *total])
     share = 100.0 * total[2] / len(both)
-    return ["## The paper's claim: the 2D prior adds to the 3D prior", "",
-            f"Cases (shape, condition, seed 0) where the hybrid's F@1 % is above its own 3D-only ablation, above "
-            f"3D-only + kNN mean, and above both: **{total[2]} of {len(both)} ({share:.0f} %)**.", "",
-            markdown_table(["condition", "cases", "ahead of 3D only", "ahead of 3D + kNN mean", "ahead of both"], rows)]
+    lines = ["## The paper's claim: the 2D prior adds to the 3D prior", "",
+             f"Cases (shape, condition, seed 0) where the hybrid's F@1 % is above its own 3D-only ablation, above "
+             f"3D-only + kNN mean, and above both: **{total[2]} of {len(both)} ({share:.0f} %)**.", "",
+             markdown_table(["condition", "cases", "ahead of 3D only", "ahead of 3D + kNN mean", "ahead of both"], rows)]
+    paired = [(s, c) for s, c in both if (s, c, "hybrid_knn") in res.by_key]
+    if paired:  # the same final pass on both meshes: does the 2D prior still add?
+        ahead = sum(res.get(s, c, "hybrid_knn", "f1") > res.get(s, c, "3d_knn", "f1") for s, c in paired)
+        gain = [res.get(s, c, "hybrid_knn", "f1") - res.get(s, c, "3d_knn", "f1") for s, c in paired]
+        lines += ["", f"With the same final kNN-mean pass on both meshes (`hybrid_knn` vs `3d_knn`), the hybrid is "
+                      f"ahead on **{ahead} of {len(paired)}** cases (mean F@1 difference {statistics.fmean(gain):+.2f}, "
+                      f"from {min(gain):+.2f} to {max(gain):+.2f})."]
+    return lines
 
 
 def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: int) -> list[str]:
