@@ -32,7 +32,6 @@ import platform
 import sys
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -40,26 +39,12 @@ import torch
 from dhsp_lite.bench.executors import Executor, make_executor
 from dhsp_lite.bench.quality import ScoreConfig, cpu_model, read_records, run_quality
 from dhsp_lite.bench.tables import write_keeping_notes
-from dhsp_lite.config import load_preset
+from dhsp_lite.sweep import tiny_preset
 
 METHODS = ("hull", "start", "3d_only", "p2m_s", "hybrid", "hybrid_vc")
 SCORE = ScoreConfig(n_samples=20_000, emd_samples=100, render_size=32, n_views=2, niqe_size=None)
 SHAPES = ("sphere", "torus", "star", "blob", "plane", "table", "mug", "kc_spot")
 VOLATILE = {"date", "seconds", "tuning_seconds", "prior3d_seconds", "texture_seconds", "seconds_2d"}
-
-
-def tiny_preset():
-    """The ``ci`` preset cut to a couple of seconds per case (as in tests/test_executors.py)."""
-    ci = load_preset("ci")
-    return replace(
-        ci,
-        name="tiny",
-        n_points=1000,
-        prior3d=replace(ci.prior3d, init_faces=200, stage_faces=(200,), stage_steps=(4,), channels=8,
-                        res_blocks=1, n_samples=1000),
-        prior2d=replace(ci.prior2d, resolution=32, channels=8, depth=2, steps=3, iterations=1, cleanup_steps=2),
-        texture=replace(ci.texture, resolution=32, channels=8, depth=2, steps=3),
-    )
 
 
 def _warm(seconds: float) -> int:

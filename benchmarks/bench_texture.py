@@ -137,6 +137,25 @@ def method_config(method: str, preset: Preset):
     return preset.texture
 
 
+#: TextureConfig fields a colouring does not read (left out of its resume key, so that changing them
+#: does not rerun it): the plain DIP reads no bake, hold-out or correction setting; the bake only
+#: (0 steps) no fitting setting.
+UNREAD: dict[str, tuple[str, ...]] = {
+    PLAIN: ("bake_neighbors", "bake_bandwidth", "residual_scale", "residual_support", "holdout", "patience"),
+    BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support"),
+}
+
+
+def comparable(settings: str, method: str) -> str:
+    """A stored resume key without what ``method`` does not read (rows of older keys stay comparable)."""
+    key = json.loads(settings)
+    for name in UNREAD.get(method, ()):
+        key.get("texture", {}).pop(name, None)
+    if isinstance(key.get("preset"), dict):  # `own` geometry: the mesh does not depend on the texture stage
+        key["preset"].pop("texture", None)
+    return json.dumps(key, sort_keys=True, default=str)
+
+
 def settings_key(method: str, preset: Preset, geometry: str) -> str:
     """What a result depends on besides (shape, condition, seed), as a JSON string (the resume key)."""
     tex = dataclasses.asdict(method_config(method, preset))
@@ -385,19 +404,24 @@ def main(argv: list[str] | None = None) -> int:
     keep = args.out != "-"
     rows_path = Path(args.rows)
     rows = read_records(rows_path) if keep else []
-    done = {(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"], r["settings"])
-            for r in rows if "settings" in r}  # fmt: skip
+    done = {(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"],
+             comparable(r["settings"], r["method"])) for r in rows if "settings" in r}  # fmt: skip
     presets = {name: load_preset(name) for name in ("ci", "default")}
-    # only rows made with today's settings of their preset count (older ones stay in the file)
-    current = [r for r in rows if r.get("preset") in presets
-               and r.get("settings") == settings_key(r["method"], presets[r["preset"]], r["geometry"])]  # fmt: skip
+    # only rows made with today's settings of their preset count (older ones stay in the file); of
+    # several, the newest
+    current_by_key = {}
+    for r in rows:
+        if r.get("preset") in presets and "settings" in r and comparable(r["settings"], r["method"]) == comparable(
+                settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"]):
+            current_by_key[(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"])] = r
+    current = list(current_by_key.values())
     cmd = "python benchmarks/bench_texture.py " + " ".join(argv if argv is not None else sys.argv[1:])
     skipped: dict[str, str] = {}
     cases = [] if args.report else [(s, c, g) for g in args.geometry for c in args.conditions for s in args.shapes]
     for name, condition, geometry in tqdm(cases, desc="cases", disable=None):
         todo = [m for m in args.methods if not (geometry == "own" and m == POISSON)]
         todo = [m for m in todo if (preset.name, geometry, condition, name, m, args.seed,
-                                    settings_key(m, preset, geometry)) not in done]  # fmt: skip
+                                    comparable(settings_key(m, preset, geometry), m)) not in done]  # fmt: skip
         if not todo:
             continue
         gt = load_gt(name)

@@ -34,7 +34,7 @@ from dhsp_lite.bench.cases import get_condition, load_gt, make_input
 from dhsp_lite.bench.executors import Executor, open_executor
 from dhsp_lite.bench.quality import ScoreConfig, score_config_for
 from dhsp_lite.bench.tables import Table
-from dhsp_lite.config import Preset
+from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.io import PointCloud
 from dhsp_lite.metrics import geometry_metrics
 from dhsp_lite.pipeline import RunSettings, reconstruct_points
@@ -61,6 +61,24 @@ def quick_preset(preset: Preset) -> Preset:
         prior3d=r(preset.prior3d, stage_faces=(preset.prior3d.init_faces,), stage_steps=(25,), n_samples=2000),
         prior2d=r(preset.prior2d, steps=10, iterations=1, cleanup_steps=10),
         texture=r(preset.texture, steps=15),
+    )
+
+
+def tiny_preset() -> Preset:
+    """The ``ci`` preset cut to about a second per case, named ``tiny``: for tests and smoke runs of
+    the benchmark harness, whose numbers mean nothing (1,000 points, one 200-face stage of 4 steps,
+    a 32² map of 3 DIP steps, a 3-step 32² texture).
+    """
+    ci = load_preset("ci")
+    r = dataclasses.replace
+    return r(
+        ci,
+        name="tiny",
+        n_points=1000,
+        prior3d=r(ci.prior3d, init_faces=200, stage_faces=(200,), stage_steps=(4,), channels=8, res_blocks=1,
+                  n_samples=1000),
+        prior2d=r(ci.prior2d, resolution=32, channels=8, depth=2, steps=3, iterations=1, cleanup_steps=2),
+        texture=r(ci.texture, resolution=32, channels=8, depth=2, steps=3),
     )
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -13,23 +12,10 @@ from dhsp_lite.bench.__main__ import main as bench_main
 from dhsp_lite.bench.quality import ScoreConfig, done_keys, read_records, run_quality
 from dhsp_lite.bench.report import write_report
 from dhsp_lite.bench.tables import NOTES_MARKER, Table, fmt, markdown_table, write_keeping_notes
-from dhsp_lite.config import load_preset
+from dhsp_lite.sweep import tiny_preset
 
 METHODS = ("hull", "start", "poisson", "3d_only", "p2m_s", "3d_knn", "hybrid", "hybrid_knn", "hybrid_vc", "hybrid_mm1")
 TINY_SCORE = ScoreConfig(n_samples=50_000, emd_samples=100, render_size=32, n_views=2, niqe_size=None)
-
-
-def tiny_preset():
-    ci = load_preset("ci")
-    return replace(
-        ci,
-        name="tiny",
-        n_points=1000,
-        prior3d=replace(ci.prior3d, init_faces=200, stage_faces=(200,), stage_steps=(4,), channels=8,
-                        res_blocks=1, n_samples=1000),
-        prior2d=replace(ci.prior2d, resolution=32, channels=8, depth=2, steps=3, iterations=1, cleanup_steps=2),
-        texture=replace(ci.texture, resolution=32, channels=8, depth=2, steps=3),
-    )
 
 
 @pytest.fixture(scope="module")

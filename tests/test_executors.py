@@ -15,7 +15,6 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -31,7 +30,7 @@ from dhsp_lite.bench.executors import (
     make_executor,
 )
 from dhsp_lite.bench.quality import ScoreConfig, cpu_model, done_keys, read_records, run_quality
-from dhsp_lite.config import load_preset
+from dhsp_lite.sweep import tiny_preset
 
 #: The pipeline methods (torch arithmetic, where threads could change the digits) and the start meshes.
 METHODS = ("hull", "start", "3d_only", "p2m_s", "hybrid", "hybrid_vc")
@@ -39,20 +38,6 @@ SCORE = ScoreConfig(n_samples=20_000, emd_samples=100, render_size=32, n_views=2
 CASES = [("sphere", "pts1k"), ("torus", "pts1k")]
 #: Fields that legitimately differ between two runs of the same case: when and how long.
 VOLATILE = {"date", "seconds", "tuning_seconds", "prior3d_seconds", "texture_seconds", "seconds_2d"}
-
-
-def tiny_preset():
-    """The ``ci`` preset cut to a couple of seconds per case (as in test_bench)."""
-    ci = load_preset("ci")
-    return replace(
-        ci,
-        name="tiny",
-        n_points=1000,
-        prior3d=replace(ci.prior3d, init_faces=200, stage_faces=(200,), stage_steps=(4,), channels=8,
-                        res_blocks=1, n_samples=1000),
-        prior2d=replace(ci.prior2d, resolution=32, channels=8, depth=2, steps=3, iterations=1, cleanup_steps=2),
-        texture=replace(ci.texture, resolution=32, channels=8, depth=2, steps=3),
-    )
 
 
 def _by_key(path: Path) -> dict[tuple[str, str, str], dict]:
