@@ -5,7 +5,8 @@ draws what a user would look at:
 
 - how far the mesh strays from the points: the distance of every mesh vertex to its nearest input
   point, as a fraction of the scan's longest side (a spike is a vertex far from every point);
-- the mesh's size, genus and components, and each stage's wall time;
+- the mesh's size, Euler number and connected components (of the mesh welded by position: the OBJ
+  repeats seam vertices per chart), and each stage's wall time;
 - renders of the textured result (unlit colour, and grey shading for the shape) from a few views,
   into ``docs/results/scan_<name>_<preset>.png``, beside the input points.
 
@@ -139,17 +140,23 @@ def main(argv: list[str] | None = None) -> int:
     draw(mesh, pc.points, pc.colors, png,
          f"{args.scan}, preset {preset.name}: {len(mesh.faces)} faces; vertex to nearest point: "
          f"median {100 * np.median(stray):.2f} %, max {100 * stray.max():.2f} % of the size")
+    # the OBJ repeats a vertex on every chart it borders (its uv differs): weld by position first, or
+    # every atlas chart would count as a component
+    welded = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    welded.merge_vertices(merge_tex=True, merge_norm=True)
+    sizes = sorted((len(part.faces) for part in welded.split(only_watertight=False)), reverse=True)
     record = {
         "scan": args.scan, "preset": preset.name, "seed": args.seed, "n_points": len(pc),
-        "faces": int(len(mesh.faces)), "euler_number": int(mesh.euler_number),
-        "components": len(mesh.split(only_watertight=False)),
+        "faces": int(len(mesh.faces)), "euler_number": int(welded.euler_number),
+        "components": len(sizes), "faces_outside_largest": int(sum(sizes[1:])),
         "stray_median": float(np.median(stray)), "stray_p99": float(np.quantile(stray, 0.99)),
         "stray_max": float(stray.max()), "vertices_beyond_5pct": int((stray > 0.05).sum()),
         "seconds": wall, "stages": {s["stage"]: s["seconds"] for s in report["stages"]}, "png": str(png.relative_to(ROOT)),
         "date": datetime.datetime.now().isoformat(timespec="seconds"), **machine_info(),
     }
     append_record(out / "scan.jsonl", record)
-    print(json.dumps({k: record[k] for k in ("preset", "faces", "euler_number", "components", "stray_median",
+    print(json.dumps({k: record[k] for k in ("preset", "faces", "euler_number", "components", "faces_outside_largest",
+                                             "stray_median",
                                              "stray_p99", "stray_max", "vertices_beyond_5pct", "seconds", "png")}))
     return 0
 
