@@ -90,11 +90,12 @@ def execute(path: Path, out_dir: Path, preset: str, timeout: int, max_width: int
 
     cpu = machine_info().get("cpu_model") or platform.processor() or platform.machine()
     stamp = {"preset": preset, "date": _dt.datetime.now().isoformat(timespec="seconds"), "cpu": cpu,
-             "cores": os.cpu_count(), "seconds": round(seconds, 1), "load_average": round(os.getloadavg()[0], 2)}
+             "cores": os.cpu_count(), "threads": os.environ.get("OMP_NUM_THREADS", "torch's default"),
+             "seconds": round(seconds, 1), "load_average": round(os.getloadavg()[0], 2)}
     nb.metadata["dhsp_executed"] = stamp
     note = nbformat.v4.new_markdown_cell(
-        f"*Executed copy: preset `{preset}`, {stamp['date'][:10]}, {cpu} ({stamp['cores']} cores), "
-        f"{seconds:.0f} s, load average {stamp['load_average']} at the end. The clean notebook is "
+        f"*Executed copy: preset `{preset}`, {stamp['date'][:10]}, {cpu} ({stamp['cores']} cores, torch threads: "
+        f"{stamp['threads']}), {seconds:.0f} s, load average {stamp['load_average']} at the end. The clean notebook is "
         f"`notebooks/{path.name}`; `python notebooks/execute.py` rebuilds this copy.*"
     )
     note["id"] = "executed-copy-note"
@@ -120,12 +121,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-mb", type=float, default=5.0, help="warn when a copy is larger")
     parser.add_argument("--html", action="store_true", help="also write an HTML file beside each copy")
     parser.add_argument("--widgets", action="store_true", help="keep the interactive views' state (large files)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads of the kernels (OMP_NUM_THREADS; default: torch's, every core). "
+                             "1 on a machine that is busy with other work: two spinning threads on a shared "
+                             "2-core machine made notebook 02 take 692 s at ci instead of ~40 s")
     args = parser.parse_args(argv)
     notebooks = sorted(HERE.glob("[0-9][0-9]_*.ipynb"))
     if args.which:
         notebooks = [p for p in notebooks if any(p.name.startswith(w) or p.stem == w for w in args.which)]
         if not notebooks:
             parser.error(f"no notebook matches {args.which}")
+    if args.threads is not None:
+        if args.threads < 1:
+            parser.error("--threads must be >= 1")
+        os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(args.threads)  # the kernels inherit it
     failed = 0
     for path in notebooks:
         print(f"{path.name} at {args.preset} ...", flush=True)
