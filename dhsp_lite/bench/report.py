@@ -344,7 +344,11 @@ def _targets_section(res: Results, every_seed: list[dict]) -> list[str]:
         bar = value if kind == "min" else means.get("poisson", float("nan")) + value
         hyb = means.get("hybrid", float("nan"))
         spread = [sds[(s, cond)][1] for s in shapes if (s, cond) in sds]
-        rows.append([cond, len(shapes), _target_text(kind, value), *[means[m] for m in columns],
+        # a column measured on only some of the shapes says so (its mean is over those)
+        have = {m: sum((s, cond, m) in res.by_key for s in shapes) for m in columns}
+        cells = [means[m] if have[m] == len(shapes) else "–" if not have[m] else
+                 f"{means[m]:.1f} ({have[m]} of {len(shapes)})" for m in columns]
+        rows.append([cond, len(shapes), _target_text(kind, value), *cells,
                      "–" if not math.isfinite(hyb) else "yes" if hyb >= bar else f"no ({hyb - bar:+.1f})",
                      f"{max(spread):.2f} ({len(spread)} cases)" if spread else "–"])
     if not rows:
