@@ -58,6 +58,10 @@ class Prior3DConfig:
         watertight_resolution: octree resolution of the watertight remesh.
         wrap_spacing: with ``init="wrap"``, the wrap's ball is at least this many mean
             nearest-neighbour spacings of the points (and at least 2 % of the diagonal).
+        start_smooth: Taubin smoothing iterations applied to the start mesh (0: none, as the
+            paper). The network predicts offsets from the start, and its prior favours smooth
+            offsets, so bumps a wrap copies from noisy points tend to stay: smoothing the start
+            removes them before the fit.
     """
 
     init: str = "hull"
@@ -76,9 +80,13 @@ class Prior3DConfig:
     max_part_faces: int = 6000
     watertight_resolution: int = 8000
     wrap_spacing: float = 4.0
+    start_smooth: int = 0
 
     def __post_init__(self) -> None:
         from dhsp_lite.losses import EDGE_LOSSES
+
+        if self.start_smooth < 0:
+            raise ValueError(f"start_smooth must be >= 0, got {self.start_smooth}")
 
         if self.init not in INIT_KINDS:
             raise ValueError(f"unknown init {self.init!r}: choose from {', '.join(INIT_KINDS)}")

@@ -403,7 +403,8 @@ def fit_prior3d(
             "must be non-empty and of the same length"
         )
     if init is None:
-        vertices, faces = initial_mesh(points, cfg.init_faces, cfg.init, wrap_spacing=cfg.wrap_spacing)
+        vertices, faces = initial_mesh(points, cfg.init_faces, cfg.init, wrap_spacing=cfg.wrap_spacing,
+                                       smooth=cfg.start_smooth)
     else:
         vertices, faces = np.asarray(init[0], dtype=np.float64), np.asarray(init[1], dtype=np.int64)
     tree = cKDTree(points)

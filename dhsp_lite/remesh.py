@@ -335,7 +335,7 @@ def drop_nested_shells(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndar
 
 
 def initial_mesh(
-    points: np.ndarray, n_faces: int, kind: str = "hull", wrap_spacing: float = 4.0
+    points: np.ndarray, n_faces: int, kind: str = "hull", wrap_spacing: float = 4.0, smooth: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
     """The 3D prior's start mesh: ``"hull"`` (the paper's convex hull) or ``"wrap"`` (alpha wrap).
 
@@ -344,6 +344,7 @@ def initial_mesh(
         n_faces: wanted face count.
         kind: one of :data:`INIT_KINDS`.
         wrap_spacing: the wrap's ``spacing_factor`` (:func:`alpha_wrap_mesh`).
+        smooth: Taubin iterations (λ 0.5, μ −0.53: no shrinking) applied to the mesh (0: none).
 
     Returns:
         (vertices (V, 3) float64, faces (F, 3) int64), closed and manifold.
@@ -351,11 +352,19 @@ def initial_mesh(
     Raises:
         ValueError: on an unknown ``kind`` or bad points.
     """
+    if smooth < 0:
+        raise ValueError(f"smooth must be >= 0, got {smooth}")
     if kind == "hull":
-        return convex_hull_mesh(points, n_faces)
-    if kind == "wrap":
-        return alpha_wrap_mesh(points, n_faces, spacing_factor=wrap_spacing)
-    raise ValueError(f"unknown init {kind!r}: choose from {', '.join(INIT_KINDS)}")
+        vertices, faces = convex_hull_mesh(points, n_faces)
+    elif kind == "wrap":
+        vertices, faces = alpha_wrap_mesh(points, n_faces, spacing_factor=wrap_spacing)
+    else:
+        raise ValueError(f"unknown init {kind!r}: choose from {', '.join(INIT_KINDS)}")
+    if smooth:
+        mesh = trimesh.Trimesh(vertices, faces, process=False)
+        trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=int(smooth))
+        vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    return vertices, faces
 
 
 def watertight_remesh(

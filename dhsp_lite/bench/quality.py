@@ -365,7 +365,8 @@ def run_case(
             t0 = time.perf_counter()
             norm = Normalization.fit(pc.points)
             cfg = preset.prior3d
-            v, f = initial_mesh(norm.apply(pc.points), cfg.init_faces, cfg.init, wrap_spacing=cfg.wrap_spacing)
+            v, f = initial_mesh(norm.apply(pc.points), cfg.init_faces, cfg.init, wrap_spacing=cfg.wrap_spacing,
+                                smooth=cfg.start_smooth)
             mesh = trimesh.Trimesh(norm.invert(v), f, process=False)
             keep["start"] = mesh
             emit("start", time.perf_counter() - t0, _scores(mesh, gt, score, True, False, seed), faces=len(f),
