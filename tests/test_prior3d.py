@@ -296,6 +296,24 @@ def test_alpha_wrap_keeps_the_hole_the_hull_fills() -> None:
     assert f_wrap > f_hull + 8.0, (f_wrap, f_hull)
 
 
+def test_start_smooth_removes_the_bumps_a_wrap_copies_from_noise() -> None:
+    from dhsp_lite.config import Prior3DConfig
+
+    rng = np.random.default_rng(0)
+    pts = _torus_points(5000, 0) + rng.normal(0.0, 0.01, (5000, 3))  # about 2 % of the torus's size
+    raw_v, raw_f = initial_mesh(pts, 1000, "wrap")
+    v, f = initial_mesh(pts, 1000, "wrap", smooth=10)
+    np.testing.assert_array_equal(f, raw_f)  # the same faces, only the vertices move
+    raw, smooth = trimesh.Trimesh(raw_v, raw_f, process=False), trimesh.Trimesh(v, f, process=False)
+    assert smooth.face_adjacency_angles.mean() < 0.6 * raw.face_adjacency_angles.mean()  # measured 0.19 vs 0.37 rad
+    assert smooth.euler_number == raw.euler_number == 0  # the hole stays
+    assert abs(smooth.volume / raw.volume - 1.0) < 0.05  # Taubin: no shrinking
+    with pytest.raises(ValueError, match="smooth"):
+        initial_mesh(pts, 1000, "wrap", smooth=-1)
+    with pytest.raises(ValueError, match="start_smooth"):
+        Prior3DConfig(start_smooth=-1)
+
+
 def test_alpha_wrap_and_init_reject_bad_input() -> None:
     pts = _torus_points(500, 0)
     with pytest.raises(ValueError, match="NaN"):
