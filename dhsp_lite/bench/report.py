@@ -100,15 +100,27 @@ def _label(method: str) -> str:
 
 
 def _main_table(res: Results, condition: str) -> tuple[str, list[str], list[str]]:
+    """The condition's mean table over the shapes that have every method of the table.
+
+    A method measured on fewer than half of the shapes the hybrid has (e.g. one added to the
+    benchmark lately) is named under the table instead of shrinking it to the shapes it has.
+    """
     methods = res.methods([condition], GEOMETRY_METHODS)
-    shapes = res.common_shapes([condition], methods)
+    anchor = [s for s in res.shapes(condition) if (s, condition, "hybrid") in res.by_key] or res.shapes(condition)
+    coverage = {m: sum((s, condition, m) in res.by_key for s in anchor) for m in methods}
+    partial = [m for m in methods if 2 * coverage[m] < len(anchor)]
+    full = [m for m in methods if m not in partial]
+    shapes = res.common_shapes([condition], full)
     if not shapes:  # nothing complete yet: the methods that every shape has
         shapes = res.shapes(condition)
-        methods = [m for m in methods if all((s, condition, m) in res.by_key for s in shapes)]
+        full = [m for m in full if all((s, condition, m) in res.by_key for s in shapes)]
     rows = [[_label(m), *[res.mean(shapes, condition, m, k) for k, _ in GEOMETRY_COLUMNS],
-             res.mean(shapes, condition, m, "seconds")] for m in methods]
+             res.mean(shapes, condition, m, "seconds")] for m in full]
     text = markdown_table(["method", *[t for _, t in GEOMETRY_COLUMNS], "wall s"], rows)
-    return text, shapes, methods
+    if partial:
+        text += "\nNot on every one of these shapes yet (left out of the means): " + ", ".join(
+            f"{_label(m)} ({coverage[m]} of {len(anchor)} shapes)" for m in partial) + "."
+    return text, shapes, full
 
 
 def _describe(condition: str) -> str:
