@@ -152,12 +152,15 @@ def main() -> None:
                      f"| {r[8]:.0f} | {f1} | {psnr} | {err} | {r[12]:.1f} |")
     fractions = [f"`{p}`: {100 * f['3d']:.2g} % of the paper's 3D-prior arithmetic, {100 * f['2d']:.2g} % of its "
                  f"2D-prior arithmetic" for p, f in ((p, paper_fraction(p)) for p in args.presets)]
+    # the command as run, with the earlier checkout named by its commit instead of this machine's path
+    shown_args = [f"CHECKOUT_OF_{labels['before'][8:-1]}" if args.before and a == args.before else a
+                  for a in sys.argv[1:]]
     machine = (f"{_cpu_model()}, {os.cpu_count()} cores, torch {torch.__version__}; the load column is the "
                "highest 1-minute load average seen around the run (other jobs: the times are upper bounds)")
     text = "\n".join([
         "# Pipeline speed budget",
         "",
-        f"`python benchmarks/bench_pipeline.py {' '.join(sys.argv[1:])}` on {datetime.date.today()}, "
+        f"`python benchmarks/bench_pipeline.py {' '.join(shown_args)}` on {datetime.date.today()}, "
         f"shape `{args.shape}`; {machine}.",
         "",
         *lines,
