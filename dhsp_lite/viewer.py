@@ -287,10 +287,7 @@ def static_picture(
     """
     import io as _io
 
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     from data_gen.plot import splat
     from dhsp_lite.plotting import view_angles
@@ -301,11 +298,10 @@ def static_picture(
     titles = tuple(titles) if titles is not None else ("",) * len(items)
     if len(titles) != len(items):
         raise ValueError(f"{len(items)} items but {len(titles)} titles")
-    bounds = [_scene_bounds(item) for item in items]
-    bounds = np.stack([np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)])
-    eye, centre, up_v, _ = _start_view(bounds, up)
-    fig, axes = plt.subplots(1, len(items), figsize=(len(items) * size / 100.0, size / 100.0 + 0.3), dpi=100,
-                             squeeze=False)
+    eye, centre, up_v, _ = _start_view(_union_bounds([_scene_bounds(item) for item in items]), up)
+    # a bare Figure, not pyplot: drawing here must not switch the notebook's backend or keep a figure
+    fig = Figure(figsize=(len(items) * size / 100.0, size / 100.0 + 0.3), dpi=100)
+    axes = fig.subplots(1, len(items), squeeze=False)
     for ax, item, title in zip(axes[0], items, titles, strict=True):
         if isinstance(item, trimesh.Trimesh) and len(item.faces) > 0:
             image, _ = render_albedo(item, [Camera(eye, centre, up_v, 40.0)], size=size, background=0.96, lit=True)
@@ -320,7 +316,6 @@ def static_picture(
     fig.tight_layout(pad=0.3)
     buffer = _io.BytesIO()
     fig.savefig(buffer, format="png")
-    plt.close(fig)
     return buffer.getvalue()
 
 
@@ -329,6 +324,11 @@ def _scene_bounds(item) -> np.ndarray:
         item.points if isinstance(item, PointCloud) else np.asarray(item, dtype=np.float64))
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     return np.stack([points.min(axis=0), points.max(axis=0)])
+
+
+def _union_bounds(bounds: list[np.ndarray]) -> np.ndarray:
+    """The (2, 3) box around several (2, 3) boxes."""
+    return np.stack([np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)])
 
 
 def _show_picture(items: list, titles: tuple[str, ...] | None, size: int, up: tuple[float, float, float]) -> None:
@@ -445,9 +445,7 @@ def view_side_by_side(
     if picture:
         _show_picture([left, right], titles, min(width, height), up)
     items = [_scene_item(item, point_size, wireframe) for item in (left, right)]
-    bounds = np.stack(
-        [np.min([b[0] for _, _, b in items], axis=0), np.max([b[1] for _, _, b in items], axis=0)]
-    )
+    bounds = _union_bounds([b for _, _, b in items])
     camera, controls = make_camera(bounds, width, height, up)
     columns = []
     for (children, toggles, _), title in zip(items, titles, strict=True):

@@ -110,6 +110,17 @@ def test_static_picture_shows_the_mesh_in_its_colours_and_the_points() -> None:
     assert (hue > 0.3).mean() > 0.01  # the texture's coloured dots, not a grey silhouette
     with pytest.raises(ValueError, match="titles"):
         static_picture([mesh], ("a", "b"))
+    # it leaves the caller's plotting alone: a notebook's backend and its open figures
+    import matplotlib.pyplot as plt
+
+    previous = plt.get_backend()
+    plt.switch_backend("svg")
+    try:
+        open_figures = plt.get_fignums()
+        static_picture([mesh], size=64)
+        assert plt.get_backend() == "svg" and plt.get_fignums() == open_figures
+    finally:
+        plt.switch_backend(previous)
     with pytest.raises(ValueError, match="at least one"):
         static_picture([])
 
