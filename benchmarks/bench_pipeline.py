@@ -18,7 +18,6 @@ import argparse
 import datetime
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -28,6 +27,7 @@ import numpy as np
 import torch
 
 from data_gen import make_shape, sample_colored_points, write_example
+from dhsp_lite.bench.quality import cpu_model
 from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.config import load_preset
 from dhsp_lite.io import write_point_cloud
@@ -83,12 +83,6 @@ def _revision(code: Path) -> str:
     return rev + ("+" if dirty else "")
 
 
-def _cpu_model() -> str:
-    from dhsp_lite.bench.quality import machine_info
-
-    return str(machine_info().get("cpu_model") or platform.processor() or platform.machine())
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["ci", "default"])
@@ -107,7 +101,8 @@ def main() -> None:
         if not (before / "dhsp_lite" / "__init__.py").exists():
             parser.error(f"--before {before}: no dhsp_lite package there")
         codes.insert(0, ("before", before))
-    labels = {name: f"{name} ({_revision(code)})" for name, code in codes}
+    revisions = {name: _revision(code) for name, code in codes}
+    labels = {name: f"{name} ({rev})" for name, rev in revisions.items()}
 
     rows, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
@@ -153,9 +148,9 @@ def main() -> None:
     fractions = [f"`{p}`: {100 * f['3d']:.2g} % of the paper's 3D-prior arithmetic, {100 * f['2d']:.2g} % of its "
                  f"2D-prior arithmetic" for p, f in ((p, paper_fraction(p)) for p in args.presets)]
     # the command as run, with the earlier checkout named by its commit instead of this machine's path
-    shown_args = [f"CHECKOUT_OF_{labels['before'][8:-1]}" if args.before and a == args.before else a
+    shown_args = [f"CHECKOUT_OF_{revisions['before']}" if args.before and a == args.before else a
                   for a in sys.argv[1:]]
-    machine = (f"{_cpu_model()}, {os.cpu_count()} cores, torch {torch.__version__}; the load column is the "
+    machine = (f"{cpu_model()}, {os.cpu_count()} cores, torch {torch.__version__}; the load column is the "
                "highest 1-minute load average seen around the run (other jobs: the times are upper bounds)")
     text = "\n".join([
         "# Pipeline speed budget",

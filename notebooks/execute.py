@@ -25,7 +25,6 @@ import base64
 import datetime as _dt
 import io
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -86,9 +85,9 @@ def execute(path: Path, out_dir: Path, preset: str, timeout: int, max_width: int
     client.execute()
     seconds = time.perf_counter() - t0
     shrink_images(nb, max_width)
-    from dhsp_lite.bench.quality import machine_info
+    from dhsp_lite.bench.quality import cpu_model
 
-    cpu = machine_info().get("cpu_model") or platform.processor() or platform.machine()
+    cpu = cpu_model()
     stamp = {"preset": preset, "date": _dt.datetime.now().isoformat(timespec="seconds"), "cpu": cpu,
              "cores": os.cpu_count(), "threads": os.environ.get("OMP_NUM_THREADS", "torch's default"),
              "seconds": round(seconds, 1), "load_average": round(os.getloadavg()[0], 2)}

@@ -395,10 +395,17 @@ def run_case(
     from dhsp_lite.pipeline import result_mesh
 
     wanted = [name for name, want in (("3d_only", want_3d), ("hybrid", want_h), ("hybrid_mm1", want_mm)) if want]
+
+    def knn_pass(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+        """The final pass of 3d_knn and hybrid_knn: every vertex to the mean of its 30 nearest points."""
+        from dhsp_lite.smoothing import knn_mean
+
+        return knn_mean(mesh, pc.points, min(30, len(pc)))
+
     branches = _pipeline_states(pc, preset, seed, wanted, progress, texture)
     norm, t_prior = branches["norm"], branches["prior3d_seconds"]
     if want_3d:
-        from dhsp_lite.smoothing import hc_laplacian, knn_mean, taubin
+        from dhsp_lite.smoothing import hc_laplacian, taubin
 
         state = branches["3d_only"]
         mesh3d = result_mesh(state, norm)
@@ -407,7 +414,7 @@ def run_case(
             "3d_only": lambda m: m,
             "p2m_s": lambda m: hc_laplacian(m, 1),
             "3d_taubin": lambda m: taubin(m, 10),
-            "3d_knn": lambda m: knn_mean(m, pc.points, min(30, len(pc))),
+            "3d_knn": knn_pass,
         }
         for name, smooth in smoothers.items():
             if name in methods:
@@ -434,10 +441,8 @@ def run_case(
             run_safely("hybrid", hybrid)
         if "hybrid_knn" in methods:  # the same final pass as 3d_knn, on the hybrid's mesh
             def hybrid_knn():
-                from dhsp_lite.smoothing import knn_mean
-
                 t0 = time.perf_counter()
-                mesh = knn_mean(result_mesh(state, norm), pc.points, min(30, len(pc)))
+                mesh = knn_pass(result_mesh(state, norm))
                 keep["hybrid_knn"] = mesh
                 emit("hybrid_knn", th + time.perf_counter() - t0, _scores(mesh, gt, score, True, False, seed),
                      faces=len(state.faces), prior3d_seconds=t_prior)
@@ -493,11 +498,6 @@ def plan_cases(grids: list[tuple[list[str], list[str]]]) -> list[tuple[str, str]
     return out
 
 
-def _worker_init() -> None:
-    torch.set_num_threads(1)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-
 def _case_task(args: tuple) -> tuple[str, str, list[dict], float, str | None]:
     """One case as one task: (shape, condition, its records, seconds, error or None).
 
@@ -515,12 +515,6 @@ def _case_task(args: tuple) -> tuple[str, str, list[dict], float, str | None]:
         return shape, condition, records, time.perf_counter() - t0, None
     except Exception as exc:  # noqa: BLE001 - reported by the client, the grid goes on
         return shape, condition, records, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"
-
-
-def _job(args: tuple) -> tuple[str, str, int, float, str | None]:
-    """:func:`_case_task` returning the number of records (the process pool's task before executors)."""
-    shape, condition, records, secs, err = _case_task(args)
-    return shape, condition, len(records), secs, err
 
 
 def run_quality(

@@ -424,8 +424,8 @@ def _claim_section(res: Results) -> list[str]:
              markdown_table(["condition", "cases", "ahead of 3D only", "ahead of 3D + kNN mean", "ahead of both"], rows)]
     paired = [(s, c) for s, c in both if (s, c, "hybrid_knn") in res.by_key]
     if paired:  # the same final pass on both meshes: does the 2D prior still add?
-        ahead = sum(res.get(s, c, "hybrid_knn", "f1") > res.get(s, c, "3d_knn", "f1") for s, c in paired)
         gain = [res.get(s, c, "hybrid_knn", "f1") - res.get(s, c, "3d_knn", "f1") for s, c in paired]
+        ahead = sum(g > 0 for g in gain)
         lines += ["", f"With the same final kNN-mean pass on both meshes (`hybrid_knn` vs `3d_knn`), the hybrid is "
                       f"ahead on **{ahead} of {len(paired)}** cases (mean F@1 difference {statistics.fmean(gain):+.2f}, "
                       f"from {min(gain):+.2f} to {max(gain):+.2f})."]
