@@ -13,9 +13,9 @@ diagonal; this is the floor any DIP XYZ map inherits at that resolution.
 
 Usage::
 
-    python benchmarks/bench_dip.py                      # both parts, writes docs/BENCH_DIP.md
-    python benchmarks/bench_dip.py --quick              # tiny grid, no file written
-    python benchmarks/bench_dip.py --threads 1 --part dip --out -   # print only
+    python -m benchmarks.bench_dip                      # both parts, writes docs/BENCH_DIP.md
+    python -m benchmarks.bench_dip --quick              # tiny grid, no file written
+    python -m benchmarks.bench_dip --threads 1 --part dip --out -   # print only
 
 The other helpers share the 2-core CPU: the load average is recorded in
 the report, and numbers taken under load are slower than on an idle machine.
@@ -36,9 +36,9 @@ import torch
 import torch.nn.functional as F
 import trimesh
 
-from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.dip import SkipNet, make_input_noise
 from dhsp_lite.shared_data import shared_file
+from dhsp_lite.tables import write_keeping_notes
 from dhsp_lite.uvmap import (
     make_atlas,
     map_to_subdivided_mesh,
@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# DIP and UV-map benchmark",
         "",
-        f"- command: `python benchmarks/bench_dip.py {' '.join(argv if argv is not None else sys.argv[1:])}`",
+        f"- command: `python -m benchmarks.bench_dip {' '.join(argv if argv is not None else sys.argv[1:])}`",
         f"- date: {_dt.datetime.now().isoformat(timespec='minutes')}",
         f"- torch {torch.__version__} (default {torch.get_num_threads()} threads), CPU: {platform.processor() or platform.machine()}"
         f" ({os.cpu_count()} cores)",

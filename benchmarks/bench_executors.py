@@ -7,7 +7,7 @@ in alternating order. Each run is timed in three parts:
 - **start**: from making the executor until the workers have imported the benchmark (one 2-s
   warm-up task per worker; the pool may hand both to one worker, counted as ``workers warmed``):
   process spawn, imports, and for Dask the scheduler, the nannies and the worker plugin;
-- **grid**: :func:`dhsp_lite.bench.quality.run_quality` on the warm executor (the per-task cost:
+- **grid**: :func:`benchmarks.quality.run_quality` on the warm executor (the per-task cost:
   sending the case, and for Dask returning the records to the client, which appends them);
 - **close**: shutting the workers down.
 
@@ -17,8 +17,8 @@ is also compared (all fields but dates and timings), as in ``tests/test_executor
 
 Usage::
 
-    python benchmarks/bench_executors.py                 # writes docs/BENCH_EXECUTORS.md
-    python benchmarks/bench_executors.py --out -         # print only
+    python -m benchmarks.bench_executors                 # writes docs/BENCH_EXECUTORS.md
+    python -m benchmarks.bench_executors --out -         # print only
 
 The machine is shared with other jobs: the load average is recorded with every run.
 """
@@ -36,10 +36,11 @@ from pathlib import Path
 
 import torch
 
-from dhsp_lite.bench.executors import Executor, make_executor
-from dhsp_lite.bench.quality import ScoreConfig, cpu_model, read_records, run_quality
-from dhsp_lite.bench.tables import write_keeping_notes
+from benchmarks.quality import read_records, run_quality
+from dhsp_lite.executors import Executor, make_executor
+from dhsp_lite.methods import ScoreConfig, cpu_model
 from dhsp_lite.sweep import tiny_preset
+from dhsp_lite.tables import write_keeping_notes
 
 METHODS = ("hull", "start", "3d_only", "p2m_s", "hybrid", "hybrid_vc")
 SCORE = ScoreConfig(n_samples=20_000, emd_samples=100, render_size=32, n_views=2, niqe_size=None)
@@ -49,7 +50,7 @@ VOLATILE = {"date", "seconds", "tuning_seconds", "prior3d_seconds", "texture_sec
 
 def _warm(seconds: float) -> int:
     """A warm-up task: import the benchmark and hold the worker ``seconds`` (so each worker gets one)."""
-    import dhsp_lite.bench.quality  # noqa: F401
+    import benchmarks.quality  # noqa: F401
 
     time.sleep(seconds)
     return os.getpid()
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# Executors: local process pool vs Dask LocalCluster",
         "",
-        "- command: `" + " ".join(["python benchmarks/bench_executors.py", *(sys.argv[1:] if argv is None else argv)])
+        "- command: `" + " ".join(["python -m benchmarks.bench_executors", *(sys.argv[1:] if argv is None else argv)])
         + "`",
         f"- date: {_dt.datetime.now().isoformat(timespec='minutes')}",
         f"- torch {torch.__version__}, CPU: {cpu_model()} ({os.cpu_count()} cores), {platform.python_version()}",

@@ -1,6 +1,6 @@
 """Compare 2D-prior settings of the hybrid loop from one shared 3D-prior start.
 
-For each case (shape/condition of :mod:`dhsp_lite.bench.cases`) the 3D prior
+For each case (shape/condition of :mod:`dhsp_lite.conditions`) the 3D prior
 (stage 0 of the pipeline, the ``default`` preset unless ``--preset``) runs once;
 then every variant runs the ``iterations`` 3D <-> 2D alternations from a copy of
 that state, exactly as the pipeline's ``hybrid1..K`` stages (same stage seeds).
@@ -12,8 +12,8 @@ preset as it is) or ``+``-joined ``Prior2DConfig`` overrides such as
 
 Usage::
 
-    python benchmarks/bench_hybrid_variants.py --cases blob/pts1k,table/pts1k --variants 3d,base,max_move=1
-    python benchmarks/bench_hybrid_variants.py --report     # rewrite docs/HYBRID_VARIANTS.md only
+    python -m benchmarks.bench_hybrid_variants --cases blob/pts1k,table/pts1k --variants 3d,base,max_move=1
+    python -m benchmarks.bench_hybrid_variants --report     # rewrite docs/HYBRID_VARIANTS.md only
 
 Records go to ``docs/results/hybrid_variants.jsonl`` (a case/variant already
 there is skipped), the table to ``docs/HYBRID_VARIANTS.md`` (notes below the
@@ -35,13 +35,14 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from dhsp_lite.bench.cases import get_condition, load_gt, make_input
-from dhsp_lite.bench.quality import append_record, cpu_model, read_records
-from dhsp_lite.bench.tables import fmt, markdown_table, write_keeping_notes
+from benchmarks.quality import append_record, read_records
+from dhsp_lite.conditions import get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset, set_seed
 from dhsp_lite.hybrid import hybrid_iteration
+from dhsp_lite.methods import cpu_model
 from dhsp_lite.metrics import geometry_metrics
 from dhsp_lite.pipeline import RunSettings, State, prepare_input, result_mesh, run_stages, stage_seed
+from dhsp_lite.tables import fmt, markdown_table, write_keeping_notes
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "docs" / "results" / "hybrid_variants.jsonl"
@@ -139,7 +140,7 @@ def report(records: list[dict]) -> str:
     first = records[0] if records else {}
     return "\n".join([
         "# Hybrid loop: 2D-prior variants from one 3D start", "",
-        f"Generated {_dt.date.today().isoformat()} by `python benchmarks/bench_hybrid_variants.py --report` "
+        f"Generated {_dt.date.today().isoformat()} by `python -m benchmarks.bench_hybrid_variants --report` "
         f"from `docs/results/hybrid_variants.jsonl` ({len(records)} records; preset `{first.get('preset', '-')}`, "
         f"{first.get('machine', '-')}).", "",
         "Every variant of a case starts from the same stage-0 mesh (`F@1 start`) and runs the preset's "
@@ -170,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         variants = [(v, *parse_variant(v, preset)) for v in args.variants.split(",")]
         done = {(r["shape"], r["condition"], r["variant"], r["preset"], r["seed"]) for r in read_records(RECORDS)}
         machine = f"{cpu_model()}, {torch.get_num_threads()} torch thread(s)"
-        command = "python benchmarks/bench_hybrid_variants.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        command = "python -m benchmarks.bench_hybrid_variants " + " ".join(argv if argv is not None else sys.argv[1:])
         for shape, condition in cases:
             todo = [v for v in variants if (shape, condition, v[0], preset.name, args.seed) not in done]
             if not todo:

@@ -9,7 +9,7 @@ this checkout's, so that before and after are measured side by side in one run. 
 than the preset uses. Prints a markdown table and writes it to ``docs/BENCH_PIPELINE.md`` (the
 hand notes below the marker are kept).
 
-    python benchmarks/bench_pipeline.py [--presets ci default] [--threads 1 2] [--before DIR] [--points 25000] [--big 1000000]
+    python -m benchmarks.bench_pipeline [--presets ci default] [--threads 1 2] [--before DIR] [--points 25000] [--big 1000000]
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ import numpy as np
 import torch
 
 from data_gen import make_shape, sample_colored_points, write_example
-from dhsp_lite.bench.quality import cpu_model
-from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.config import load_preset
 from dhsp_lite.io import write_point_cloud
+from dhsp_lite.methods import cpu_model
+from dhsp_lite.tables import write_keeping_notes
 
 ROOT = Path(__file__).resolve().parents[1]
 # the child reports its own peak resident memory (KiB) as the last line of stderr
@@ -155,7 +155,7 @@ def main() -> None:
     text = "\n".join([
         "# Pipeline speed budget",
         "",
-        f"`python benchmarks/bench_pipeline.py {' '.join(shown_args)}` on {datetime.date.today()}, "
+        f"`python -m benchmarks.bench_pipeline {' '.join(shown_args)}` on {datetime.date.today()}, "
         f"shape `{args.shape}`; {machine}.",
         "",
         *lines,

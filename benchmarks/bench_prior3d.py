@@ -11,9 +11,9 @@ tracemalloc would not see them.
 
 Usage::
 
-    python benchmarks/bench_prior3d.py                 # table to stdout and docs/BENCH_PRIOR3D.md
-    python benchmarks/bench_prior3d.py --threads 1 2   # one table per thread count
-    python benchmarks/bench_prior3d.py --faces 500 2000 --no-write
+    python -m benchmarks.bench_prior3d                 # table to stdout and docs/BENCH_PRIOR3D.md
+    python -m benchmarks.bench_prior3d --threads 1 2   # one table per thread count
+    python -m benchmarks.bench_prior3d --faces 500 2000 --no-write
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "BENCH_PRIOR3D.md"
 
 
 def _cpu_name() -> str:
-    from dhsp_lite.bench.quality import cpu_model  # imported here: the timed child processes skip it
+    from dhsp_lite.methods import cpu_model  # imported here: the timed child processes skip it
 
     return cpu_model()
 
@@ -174,18 +174,10 @@ def quality(preset: str, n_points: int, threads: int, seed: int) -> dict:
     }
 
 
-def _replace_section(marker: str, body: str) -> None:
-    """Write ``body`` between ``<!-- marker -->`` lines of the doc, keeping other sections."""
-    start, end = f"<!-- {marker} -->", f"<!-- /{marker} -->"
-    old = DOC.read_text() if DOC.exists() else "# 3D-prior benchmarks\n"
-    block = f"{start}\n{body.rstrip()}\n{end}\n"
-    if start in old and end in old:
-        head, rest = old.split(start, 1)
-        new = head + block + rest.split(end, 1)[1].lstrip("\n")
-    else:
-        new = old.rstrip() + "\n\n" + block
-    DOC.parent.mkdir(parents=True, exist_ok=True)
-    DOC.write_text(new)
+def _write(path: Path, name: str, body: str) -> None:
+    from dhsp_lite.tables import write_section  # imported here: the timed child processes skip it
+
+    write_section(path, name, body, title="# 3D-prior benchmarks")
 
 
 def main() -> None:
@@ -235,7 +227,7 @@ def main() -> None:
         return
 
     load_before = os.getloadavg()
-    cmdline = "python benchmarks/bench_prior3d.py " + " ".join(a for a in sys.argv[1:])
+    cmdline = "python -m benchmarks.bench_prior3d " + " ".join(a for a in sys.argv[1:])
     if args.quality:
         rows = []
         for preset in args.quality:
@@ -265,7 +257,7 @@ def main() -> None:
         )
         print(body)
         if not args.no_write:
-            _replace_section("quality", body)
+            _write(DOC, "quality", body)
         return
     tables = []
     torch_version = "?"
@@ -332,7 +324,7 @@ def main() -> None:
     print()
     print(text)
     if not args.no_write:
-        _replace_section("steps", text)
+        _write(DOC, "steps", text)
         print(f"wrote {DOC}")
 
 

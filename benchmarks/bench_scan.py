@@ -12,8 +12,8 @@ draws what a user would look at:
 
 Usage::
 
-    python benchmarks/bench_scan.py --preset default           # writes the PNG and docs/results/scan.jsonl
-    python benchmarks/bench_scan.py --preset ci --init hull    # the paper's hull start, for comparison
+    python -m benchmarks.bench_scan --preset default           # writes the PNG and docs/results/scan.jsonl
+    python -m benchmarks.bench_scan --preset ci --init hull    # the paper's hull start, for comparison
 """
 
 from __future__ import annotations
@@ -31,9 +31,10 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from dhsp_lite.bench.quality import append_record, machine_info
+from benchmarks.quality import append_record
 from dhsp_lite.config import load_preset, with_changes
 from dhsp_lite.io import read_mesh, read_point_cloud
+from dhsp_lite.methods import machine_info
 from dhsp_lite.normalize import Normalization
 from dhsp_lite.pipeline import RunSettings, reconstruct
 from dhsp_lite.render import Camera, render_albedo

@@ -21,16 +21,16 @@ for the result and the ground truth: PSNR and SSIM on the pixels both cover, sil
 ``dhsp_lite.render.color_error`` (50k samples on the result, each compared with the ground truth's
 colour at its closest surface point: mean absolute channel error, colours in [0, 1]).
 
-Conditions (``dhsp_lite.bench.cases``): ``pts5k`` (5k clean points), ``clean`` (25k) and
+Conditions (``dhsp_lite.conditions``): ``pts5k`` (5k clean points), ``clean`` (25k) and
 ``color10`` (25k, Gaussian colour noise sigma 0.1). Shapes: the data_gen shapes and the shared
 meshes (``$DHSP_DATA``, default ``../shared/data`` next to the repository); a missing mesh or one
 without colours is skipped.
 
 Usage::
 
-    python benchmarks/bench_texture.py --threads 1                     # default preset, GT geometry
-    python benchmarks/bench_texture.py --threads 1 --preset ci --geometry gt own
-    python benchmarks/bench_texture.py --quick --out -                 # ci-sized smoke run, prints only
+    python -m benchmarks.bench_texture --threads 1                     # default preset, GT geometry
+    python -m benchmarks.bench_texture --threads 1 --preset ci --geometry gt own
+    python -m benchmarks.bench_texture --quick --out -                 # ci-sized smoke run, prints only
 
 Every result is one JSON line in ``docs/results/texture_colourings.jsonl`` (date, command, load
 average, CPU model, library versions), written as soon as it is measured; a rerun skips what is
@@ -55,19 +55,20 @@ import torch
 import trimesh
 from tqdm.auto import tqdm
 
+from benchmarks.quality import append_record, read_records
 from data_gen import SHAPES
 from dhsp_lite.bake import texel_density
-from dhsp_lite.bench.cases import DATA_MESHES, get_condition, make_input
-from dhsp_lite.bench.cases import load_gt as cases_load_gt
-from dhsp_lite.bench.quality import append_record, machine_info, read_records
-from dhsp_lite.bench.tables import write_keeping_notes
+from dhsp_lite.conditions import DATA_MESHES, get_condition, make_input
+from dhsp_lite.conditions import load_gt as cases_load_gt
 from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.export import textured_mesh
 from dhsp_lite.io import PointCloud
+from dhsp_lite.methods import machine_info
 from dhsp_lite.peers import screened_poisson
 from dhsp_lite.remesh import decimate
 from dhsp_lite.render import color_error, texture_metrics
 from dhsp_lite.shared_data import data_dir
+from dhsp_lite.tables import write_keeping_notes
 from dhsp_lite.texture import fit_texture
 from dhsp_lite.uvmap import make_atlas
 from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
@@ -415,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
                 settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"]):
             current_by_key[(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"])] = r
     current = list(current_by_key.values())
-    cmd = "python benchmarks/bench_texture.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    cmd = "python -m benchmarks.bench_texture " + " ".join(argv if argv is not None else sys.argv[1:])
     skipped: dict[str, str] = {}
     cases = [] if args.report else [(s, c, g) for g in args.geometry for c in args.conditions for s in args.shapes]
     for name, condition, geometry in tqdm(cases, desc="cases", disable=None):

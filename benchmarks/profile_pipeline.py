@@ -8,7 +8,7 @@ projection (trimesh / embree closest points), remeshing (pymeshlab) and everythi
 work shrinks, the once-per-stage work does not), so a short profile shows the fixed costs at
 full size. Prints markdown and writes ``docs/PROFILE.md`` (``--out -`` prints only).
 
-    python benchmarks/profile_pipeline.py [--preset default] [--step-scale 1.0] [--shape blob]
+    python -m benchmarks.profile_pipeline [--preset default] [--step-scale 1.0] [--shape blob]
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ from pathlib import Path
 import torch
 
 from data_gen import make_shape, sample_colored_points
-from dhsp_lite.bench.tables import write_keeping_notes
 from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.io import PointCloud
 from dhsp_lite.pipeline import RunSettings, reconstruct_points
+from dhsp_lite.tables import write_keeping_notes
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
     text = "\n".join([
         "# Pipeline profile",
         "",
-        f"`python benchmarks/profile_pipeline.py --preset {a.preset} --step-scale {a.step_scale} "
+        f"`python -m benchmarks.profile_pipeline --preset {a.preset} --step-scale {a.step_scale} "
         f"--shape {a.shape} --points {a.points} --threads {a.threads}` on {datetime.date.today()}; "
         f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
         f"load average {os.getloadavg()[0]:.2f} at the end. Times are cProfile's (its overhead included).",

@@ -12,12 +12,12 @@ Example::
 A configuration is a :class:`~dhsp_lite.config.Preset` (the full pipeline with it), a
 :class:`~dhsp_lite.pipeline.RunSettings` (e.g. ``prior2d=False``), or a callable
 ``(cloud, seed) -> mesh`` for anything else (a texture by vertex colours, a peer).
-Inputs are sampled as in the benchmark (:mod:`dhsp_lite.bench.cases`) and scored with the
-benchmark's :class:`~dhsp_lite.bench.quality.ScoreConfig`.
+Inputs are sampled as in the benchmark (:mod:`dhsp_lite.conditions`) and scored with the
+benchmark's :class:`~dhsp_lite.methods.ScoreConfig`.
 
 By default the runs go one after the other in this process. ``scheduler="local"`` runs them on a
 Dask ``LocalCluster`` of ``workers`` processes started for the call, ``scheduler="tcp://HOST:8786"``
-on an existing Dask cluster (the ``dask`` extra; :mod:`dhsp_lite.bench.executors`): each
+on an existing Dask cluster (the ``dask`` extra; :mod:`dhsp_lite.executors`): each
 (configuration, shape) run is one task with one torch thread, and the table is the same.
 """
 
@@ -30,14 +30,14 @@ from collections.abc import Callable, Sequence
 import trimesh
 from tqdm.auto import tqdm
 
-from dhsp_lite.bench.cases import get_condition, load_gt, make_input
-from dhsp_lite.bench.executors import Executor, open_executor
-from dhsp_lite.bench.quality import ScoreConfig, score_config_for
-from dhsp_lite.bench.tables import Table
+from dhsp_lite.conditions import get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset
+from dhsp_lite.executors import Executor, open_executor
 from dhsp_lite.io import PointCloud
+from dhsp_lite.methods import ScoreConfig, score_config_for
 from dhsp_lite.metrics import geometry_metrics
 from dhsp_lite.pipeline import RunSettings, reconstruct_points
+from dhsp_lite.tables import Table
 
 GEOMETRY_KEYS = ("f1", "f05", "cd", "nc", "emd", "precision1", "recall1")
 TEXTURE_KEYS = ("psnr", "ssim", "iou", "niqe")
@@ -134,26 +134,26 @@ def run_sweep(
 
     Args:
         configs: label -> configuration (see the module docstring).
-        shapes: data_gen shapes or shared meshes (:func:`dhsp_lite.bench.cases.load_gt`).
-        condition: a key of :data:`dhsp_lite.bench.cases.CONDITIONS`.
+        shapes: data_gen shapes or shared meshes (:func:`dhsp_lite.conditions.load_gt`).
+        condition: a key of :data:`dhsp_lite.conditions.CONDITIONS`.
         seed: seed of the input sampling and of the runs.
         metrics: which of ``f1 f05 cd nc emd precision1 recall1`` and ``psnr ssim iou niqe`` to
             report (texture metrics need a textured GT; they cost a render per view).
         n_points: cap on the input size (None: the smallest ``n_points`` of the Preset configs,
             else the condition's own).
-        score: scoring sizes (None: :func:`dhsp_lite.bench.quality.score_config_for` the first
+        score: scoring sizes (None: :func:`dhsp_lite.methods.score_config_for` the first
             Preset config, else the full docs/EVALUATION.md sizes).
         progress: a progress bar over the runs.
         scheduler: where the runs go: None, one after the other in this process; ``"local"``, a Dask
             ``LocalCluster`` of ``workers`` processes started (and closed) for this call;
             ``"tcp://HOST:8786"``, an existing Dask cluster; or an open
-            :class:`~dhsp_lite.bench.executors.Executor` (left open, e.g. one cluster for several
+            :class:`~dhsp_lite.executors.Executor` (left open, e.g. one cluster for several
             sweeps). With Dask, each run is a task with one torch thread; a callable configuration
             travels by value (cloudpickle), so one defined in a notebook works.
         workers: worker processes of ``scheduler="local"``.
 
     Returns:
-        A :class:`~dhsp_lite.bench.tables.Table`, one row per (config, shape) with the metrics
+        A :class:`~dhsp_lite.tables.Table`, one row per (config, shape) with the metrics
         and ``seconds``; ``to_markdown()`` gives the per-config means, ``plot(metric)`` a bar chart.
 
     Raises:

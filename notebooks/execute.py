@@ -85,7 +85,7 @@ def execute(path: Path, out_dir: Path, preset: str, timeout: int, max_width: int
     client.execute()
     seconds = time.perf_counter() - t0
     shrink_images(nb, max_width)
-    from dhsp_lite.bench.quality import cpu_model
+    from dhsp_lite.methods import cpu_model
 
     cpu = cpu_model()
     stamp = {"preset": preset, "date": _dt.datetime.now().isoformat(timespec="seconds"), "cpu": cpu,

@@ -8,11 +8,12 @@ from pathlib import Path
 
 import pytest
 
-from dhsp_lite.bench.__main__ import main as bench_main
-from dhsp_lite.bench.quality import ScoreConfig, done_keys, read_records, run_quality
-from dhsp_lite.bench.report import write_report
-from dhsp_lite.bench.tables import NOTES_MARKER, Table, fmt, markdown_table, write_keeping_notes
+from benchmarks.__main__ import main as bench_main
+from benchmarks.quality import done_keys, read_records, run_quality
+from benchmarks.report import write_report
+from dhsp_lite.methods import ScoreConfig
 from dhsp_lite.sweep import tiny_preset
+from dhsp_lite.tables import NOTES_MARKER, Table, fmt, markdown_table, write_keeping_notes, write_section
 
 METHODS = ("hull", "start", "poisson", "3d_only", "p2m_s", "3d_knn", "hybrid", "hybrid_knn", "hybrid_vc", "hybrid_mm1")
 TINY_SCORE = ScoreConfig(n_samples=50_000, emd_samples=100, render_size=32, n_views=2, niqe_size=None)
@@ -67,7 +68,7 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
 
 
 def test_start_method_follows_the_preset_init(tmp_path: Path) -> None:
-    from dhsp_lite.bench.quality import run_case
+    from dhsp_lite.methods import run_case
 
     wrap = tiny_preset()
     assert wrap.prior3d.init == "wrap"
@@ -244,7 +245,7 @@ def test_cli_rejects_unknown_names(capsys):
 
 
 def test_cli_passes_seed_and_same_machine(monkeypatch, tmp_path):
-    import dhsp_lite.bench.quality as quality
+    import benchmarks.quality as quality
 
     seen = {}
 
@@ -285,6 +286,18 @@ def test_write_keeping_notes_keeps_hand_written_part(tmp_path: Path) -> None:
     text = path.read_text()
     assert text.startswith("# v2\n| b |\n") and "v1" not in text
     assert text.endswith(f"{NOTES_MARKER}\n\nThe hybrid wins because ...\n")
+    assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_write_section_replaces_one_section_and_keeps_the_rest(tmp_path: Path) -> None:
+    path = tmp_path / "B.md"
+    write_section(path, "speed", "| s | 1 |", title="# Bench")
+    write_section(path, "quality", "| q | 1 |")
+    path.write_text(path.read_text() + "hand-written line\n")
+    write_section(path, "speed", "| s | 2 |")
+    text = path.read_text()
+    assert text.startswith("# Bench\n") and "| s | 1 |" not in text and text.count("<!-- speed -->") == 1
+    assert text.index("| s | 2 |") < text.index("| q | 1 |") < text.index("hand-written line")
     assert not list(tmp_path.glob("*.tmp"))
 
 

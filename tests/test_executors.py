@@ -21,15 +21,16 @@ import pytest
 import torch
 import trimesh
 
-from dhsp_lite.bench.__main__ import main as bench_main
-from dhsp_lite.bench.executors import (
+from benchmarks.__main__ import main as bench_main
+from benchmarks.quality import done_keys, read_records, run_quality
+from dhsp_lite.executors import (
     DASK_INSTALL_HINT,
     InlineExecutor,
     ProcessExecutor,
     import_distributed,
     make_executor,
 )
-from dhsp_lite.bench.quality import ScoreConfig, cpu_model, done_keys, read_records, run_quality
+from dhsp_lite.methods import ScoreConfig, cpu_model
 from dhsp_lite.sweep import tiny_preset
 
 #: The pipeline methods (torch arithmetic, where threads could change the digits) and the start meshes.
@@ -98,7 +99,7 @@ def test_missing_dask_names_the_extra(monkeypatch: pytest.MonkeyPatch, capsys: p
 
 
 def test_cli_hands_the_scheduler_to_run_quality(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    import dhsp_lite.bench.quality as quality
+    import benchmarks.quality as quality
 
     seen: dict = {}
     monkeypatch.setattr(quality, "run_quality", lambda preset, cases, methods, **kw: seen.update(kw) or 0)
@@ -126,7 +127,7 @@ def cluster():
     """A LocalCluster of 2 worker processes; a case whose worker dies is not retried (allowed-failures 0)."""
     if not _dask_available():
         pytest.skip(f"Dask is not installed: {DASK_INSTALL_HINT}")
-    from dhsp_lite.bench.executors import DaskExecutor
+    from dhsp_lite.executors import DaskExecutor
 
     ex = DaskExecutor(workers=2, config={"distributed.scheduler.allowed-failures": 0}, dashboard_address=":0")
     yield ex
@@ -161,7 +162,7 @@ def test_local_cluster_writes_the_records_of_the_process_pool(pool_records: Path
 
 def _held_task(marker: str, held: str, args: tuple) -> tuple:
     """The benchmark's task, except that the case of shape ``held`` writes its pid and waits (to be killed)."""
-    from dhsp_lite.bench.quality import _case_task
+    from benchmarks.quality import _case_task
 
     if args[0] == held:
         tmp = Path(marker + ".tmp")

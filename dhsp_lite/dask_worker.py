@@ -8,9 +8,9 @@ Two things happen in the worker's main thread before its first task:
   unaligned fastbin chunk detected``; measured here with pymeshlab 2025.7 on Linux, a plain thread
   does the same); imported once in the main thread first, it does not.
 
-:class:`~dhsp_lite.bench.executors.DaskExecutor` registers :class:`WorkerSetup` on every worker of
+:class:`~dhsp_lite.executors.DaskExecutor` registers :class:`WorkerSetup` on every worker of
 the cluster it connects to (restarted ones included). Workers started by hand may also preload it:
-``dask worker tcp://HOST:8786 --nthreads 1 --preload dhsp_lite.bench.dask_worker``.
+``dask worker tcp://HOST:8786 --nthreads 1 --preload dhsp_lite.dask_worker``.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from dhsp_lite.bench.executors import one_thread
+from dhsp_lite.executors import one_thread
 
 
 def prepare_worker() -> None:
@@ -39,5 +39,5 @@ class WorkerSetup(WorkerPlugin):
 
 
 def dask_setup(worker: Any) -> None:
-    """The hook ``dask worker --preload dhsp_lite.bench.dask_worker`` calls."""
+    """The hook ``dask worker --preload dhsp_lite.dask_worker`` calls."""
     prepare_worker()

@@ -1,12 +1,12 @@
-"""Command line of the benchmarks: ``python -m dhsp_lite.bench quality|report``.
+"""Command line of the benchmarks: ``python -m benchmarks quality|report``.
 
 Examples::
 
-    python -m dhsp_lite.bench quality --preset default --jobs 2
-    python -m dhsp_lite.bench quality --preset default --grid all/clean --grid blob,table,kc_spot/noise1,noise2
-    python -m dhsp_lite.bench quality --preset default --scheduler local --jobs 2     # a Dask LocalCluster
-    python -m dhsp_lite.bench quality --preset default --scheduler tcp://HOST:8786    # an existing Dask cluster
-    python -m dhsp_lite.bench report
+    python -m benchmarks quality --preset default --jobs 2
+    python -m benchmarks quality --preset default --grid all/clean --grid blob,table,kc_spot/noise1,noise2
+    python -m benchmarks quality --preset default --scheduler local --jobs 2     # a Dask LocalCluster
+    python -m benchmarks quality --preset default --scheduler tcp://HOST:8786    # an existing Dask cluster
+    python -m benchmarks report
 """
 
 from __future__ import annotations
@@ -16,8 +16,11 @@ import sys
 import warnings
 from pathlib import Path
 
-from dhsp_lite.bench.cases import CONDITIONS, available_shapes
+from dhsp_lite.conditions import CONDITIONS, available_shapes
 from dhsp_lite.config import INIT_KINDS
+
+#: The docs folder of the repository (results/ and RESULTS.md).
+DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 
 def _names(text: str, allowed: list[str], what: str) -> list[str]:
@@ -31,8 +34,8 @@ def _names(text: str, allowed: list[str], what: str) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``python -m dhsp_lite.bench``."""
-    p = argparse.ArgumentParser(prog="python -m dhsp_lite.bench", description=__doc__.splitlines()[0])
+    """The argument parser of ``python -m benchmarks``."""
+    p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     q = sub.add_parser("quality", help="run the quality benchmark (appends to OUT/results/quality.jsonl)")
     q.add_argument("--preset", default="default", help="ci, default or paper")
@@ -58,9 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rerun the methods whose records were made on another CPU model (or name none)")
     q.add_argument("--no-texture", action="store_true",
                    help="geometry only: skip the hybrid's texture stage (and its texture scores)")
-    q.add_argument("--out", default="docs", help="folder holding results/ (and RESULTS.md)")
+    q.add_argument("--out", default=str(DOCS), help="folder holding results/ (and RESULTS.md)")
     r = sub.add_parser("report", help="write OUT/RESULTS.md and the plots from OUT/results/quality.jsonl")
-    r.add_argument("--out", default="docs")
+    r.add_argument("--out", default=str(DOCS))
     r.add_argument("--preset", default=None, help="only results of this preset (default: the most common)")
     return p
 
@@ -71,8 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     results = out / "results" / "quality.jsonl"
     if args.command == "quality":
-        from dhsp_lite.bench.quality import METHODS, plan_cases, run_quality
+        from benchmarks.quality import plan_cases, run_quality
         from dhsp_lite.config import load_preset, with_changes
+        from dhsp_lite.methods import METHODS
 
         warnings.filterwarnings("ignore")
         shapes_all, conds_all = available_shapes(), list(CONDITIONS)
@@ -96,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 2
         if args.scheduler is not None:
-            from dhsp_lite.bench.executors import import_distributed
+            from dhsp_lite.executors import import_distributed
 
             try:
                 if not args.scheduler.strip():
@@ -110,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
                         texture=not args.no_texture, scheduler=args.scheduler)
         print(f"{n} new records in {results}")
         return 0
-    from dhsp_lite.bench.report import write_report
+    from benchmarks.report import write_report
 
     path = write_report(results, out, preset=args.preset)
     print(f"wrote {path}")

@@ -1,6 +1,6 @@
 """Where the cases of a grid run: this process, a local process pool, or a Dask cluster.
 
-The quality benchmark (:func:`dhsp_lite.bench.quality.run_quality`) and the notebooks' sweep helper
+The quality benchmark (:func:`benchmarks.quality.run_quality`) and the notebooks' sweep helper
 (:func:`dhsp_lite.sweep.run_sweep`) hand each case to an :class:`Executor` as one task and read
 the results back as they complete. Three executors sit behind that one small interface
 (``submit(fn, *args)`` returns a future, ``as_completed(futures)`` yields them as they finish, and
@@ -9,14 +9,14 @@ the workers can run):
 
 - :class:`InlineExecutor`: every task in this process, one after the other (``jobs=1``);
 - :class:`ProcessExecutor`: a pool of spawned processes on this machine (``jobs > 1``, the default
-  of ``python -m dhsp_lite.bench quality --jobs N``); nothing to start;
+  of ``python -m benchmarks quality --jobs N``); nothing to start;
 - :class:`DaskExecutor`: `Dask distributed <https://distributed.dask.org>`_, either a
   ``LocalCluster`` started here with the requested workers (``scheduler="local"``) or an existing
   cluster (``scheduler="tcp://HOST:8786"``). Needs the ``dask`` extra
   (``pip install -e ".[dask]"``); it is imported only when asked for.
 
 Every worker runs one torch thread: the pool's processes from their start (:func:`one_thread`),
-the Dask workers from their start (a worker plugin, :mod:`dhsp_lite.bench.dask_worker`) and each
+the Dask workers from their start (a worker plugin, :mod:`dhsp_lite.dask_worker`) and each
 Dask task again from its own start (:func:`call_in_one_thread`). With Dask the workers need not share the client's
 files: a task returns its results and the client writes them (``shares_files`` tells which).
 
@@ -239,7 +239,7 @@ class DaskExecutor(Executor):
         else:
             self.client = distributed.Client(address)
             self.address = address
-        from dhsp_lite.bench.dask_worker import WorkerSetup
+        from dhsp_lite.dask_worker import WorkerSetup
 
         self.client.register_plugin(WorkerSetup())  # one torch thread, pymeshlab imported in the main thread
         self.workers = max(1, sum(self.client.nthreads().values()))

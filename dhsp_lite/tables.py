@@ -37,6 +37,38 @@ def write_keeping_notes(path: str | os.PathLike, text: str) -> Path:
     return path
 
 
+def write_section(path: str | os.PathLike, name: str, body: str, title: str = "") -> Path:
+    """Replace the ``<!-- name -->`` … ``<!-- /name -->`` section of a markdown file, atomically.
+
+    For a file several runs of one benchmark fill part by part; the other sections, and anything
+    outside the markers, are kept. A missing section is appended (a missing file starts with
+    ``title``).
+
+    Args:
+        path: the markdown file.
+        name: the section's marker name.
+        body: the section's new text.
+        title: the first line of a new file.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    start, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    old = path.read_text(encoding="utf-8") if path.exists() else f"{title}\n"
+    block = f"{start}\n{body.rstrip()}\n{end}\n"
+    if start in old and end in old:
+        head, rest = old.split(start, 1)
+        new = head + block + rest.split(end, 1)[1].lstrip("\n")
+    else:
+        new = old.rstrip() + "\n\n" + block
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(new, encoding="utf-8")
+    os.replace(tmp, path)
+    return path
+
+
 def fmt(value, digits: int = 3) -> str:
     """A table cell: '–' for missing / NaN, 'inf' kept, floats with ``digits`` significant places."""
     if value is None:

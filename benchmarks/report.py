@@ -13,16 +13,11 @@ import statistics
 from collections import Counter
 from pathlib import Path
 
-from dhsp_lite.bench.cases import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS, get_condition
-from dhsp_lite.bench.quality import GEOMETRY_METHODS as RUN_GEOMETRY_METHODS
-from dhsp_lite.bench.quality import (
-    METHOD_LABELS,
-    TEXTURE_METHODS,
-    VARIANT_MAX_MOVE,
-    VARIANT_METHODS,
-    read_records,
-)
-from dhsp_lite.bench.tables import fmt, markdown_table, nanmean, write_keeping_notes
+from benchmarks.quality import read_records
+from dhsp_lite.conditions import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS, get_condition
+from dhsp_lite.methods import GEOMETRY_METHODS as RUN_GEOMETRY_METHODS
+from dhsp_lite.methods import METHOD_LABELS, TEXTURE_METHODS, VARIANT_MAX_MOVE, VARIANT_METHODS
+from dhsp_lite.tables import fmt, markdown_table, nanmean, write_keeping_notes
 
 GEOMETRY_COLUMNS = (("f1", "F@1 % ↑"), ("f05", "F@0.5 % ↑"), ("cd", "CD ↓"), ("nc", "NC ↑"), ("emd", "EMD ↓"))
 TEXTURE_COLUMNS = (("psnr", "PSNR ↑"), ("ssim", "SSIM ↑"), ("iou", "IoU ↑"), ("niqe", "NIQE ↓"))
@@ -454,7 +449,7 @@ def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: 
     if not rows:
         return []
     return ["## Ablations: each departure from the paper undone", "",
-            f"Each row is the `{preset}` preset with one setting changed back (`python -m dhsp_lite.bench quality "
+            f"Each row is the `{preset}` preset with one setting changed back (`python -m benchmarks quality "
             "--set STAGE.FIELD=VALUE`, records under the preset name `"
             f"{preset}[STAGE.FIELD=VALUE]`), against `{preset}` itself on the same cases and seed: mean F@1 % of "
             f"both and on how many cases `{preset}` is ahead.", "",
@@ -464,11 +459,18 @@ def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: 
             markdown_table(["change", "shape", "condition", preset, "changed"], per_case, 3)]
 
 
+def _shown_path(path: Path) -> str:
+    """``path`` relative to the repository when it lies inside it (no machine's absolute path in the docs)."""
+    path = Path(path).resolve()
+    root = Path(__file__).resolve().parents[1]
+    return path.relative_to(root).as_posix() if path.is_relative_to(root) else path.name
+
+
 def write_report(results: Path, out: Path, preset: str | None = None, seed: int | None = None) -> Path:
     """Write ``out/RESULTS.md`` and the PNG plots under ``out/results/``.
 
     Args:
-        results: the JSON-lines file of :func:`dhsp_lite.bench.quality.run_quality`.
+        results: the JSON-lines file of :func:`benchmarks.quality.run_quality`.
         out: the docs folder.
         preset: only records of this preset (None: the most common one in the file).
         seed: the seed of the tables (None: the most common one of the preset; a record without
@@ -499,12 +501,14 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
     plots = out / "results"
     first = res.records[0] if res.records else records[0]
     dates = sorted(r.get("date", "") for r in records)
-    commands = list(dict.fromkeys(r.get("command", "?") for r in records))
+    # the harness was ``python -m dhsp_lite.bench`` before it left the package: show today's command
+    commands = list(dict.fromkeys(r.get("command", "?").replace("python -m dhsp_lite.bench", "python -m benchmarks")
+                                  for r in records))
     lines = [
         "# dhsp-lite: quality benchmark",
         "",
-        f"Generated {datetime.date.today().isoformat()} by `python -m dhsp_lite.bench report` from "
-        f"`{results}` ({len(res.by_key)} results, {len(res.records) - len(res.by_key)} older ones superseded by a "
+        f"Generated {datetime.date.today().isoformat()} by `python -m benchmarks report` from "
+        f"`{_shown_path(results)}` ({len(res.by_key)} results, {len(res.records) - len(res.by_key)} older ones superseded by a "
         f"rerun, {len(res.errors)} failures). Scoring as in `docs/EVALUATION.md` "
         f"(GT frame with longest side 1; {_scoring(first)}).",
         "",

@@ -1,0 +1,201 @@
+"""The quality benchmark: every method on every (shape, condition) case, one JSON line per result.
+
+:func:`run_quality` runs the cases of a grid (:func:`plan_cases`) with
+:func:`dhsp_lite.methods.run_case` and appends each record (under a file lock) to a JSON-lines file
+as soon as it is scored; a rerun skips the (shape, condition, method) triples already there
+(:func:`done_keys`). Where the cases run is an executor (:mod:`dhsp_lite.executors`): this process,
+a local process pool (whose workers append as they score) or a Dask cluster (each case is one task
+that returns its records, and the client alone appends them, so a worker that dies loses its case
+and nothing else). A method that failed is recorded with an ``error`` field: a resumed grid tries
+it again.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import sys
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from dhsp_lite.config import Preset
+from dhsp_lite.executors import Executor, open_executor
+from dhsp_lite.methods import METHODS, ScoreConfig, cpu_model, run_case
+from dhsp_lite.pipeline import json_default
+
+#: The results file of the repository (``docs/results/quality.jsonl`` beside this folder).
+DEFAULT_RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "quality.jsonl"
+
+
+# ----------------------------------------------------------------------------- results file
+
+
+def append_record(path: Path, record: dict) -> None:
+    """Append one JSON line to ``path`` under an exclusive lock (safe across worker processes)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    line = json.dumps(record, default=json_default, allow_nan=True) + "\n"
+    with open(path, "a", encoding="utf-8") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            fh.write(line)
+            fh.flush()
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def read_records(path: Path) -> list[dict]:
+    """All records of a JSON-lines results file (a torn last line is ignored)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def done_keys(
+    path: Path, preset_name: str | None = None, seed: int | None = None, cpu: str | None = None
+) -> set[tuple[str, str, str]]:
+    """(shape, condition, method) triples already in ``path`` (of ``preset_name``, ``seed``, ``cpu`` when given).
+
+    A method that failed (its record holds ``error``) is not done: a resumed grid tries it again.
+    A record without a ``seed`` field counts as seed 0; with ``cpu`` given, a record made on another
+    CPU model, or one that does not name its CPU, is not done either (results differ across machines).
+    """
+    return {
+        (r["shape"], r["condition"], r["method"])
+        for r in read_records(path)
+        if "error" not in r
+        and (preset_name is None or r.get("preset") == preset_name)
+        and (seed is None or r.get("seed", 0) == seed)
+        and (cpu is None or r.get("cpu_model") == cpu)
+    }
+
+
+# ----------------------------------------------------------------------------- the grid
+
+
+def plan_cases(grids: list[tuple[list[str], list[str]]]) -> list[tuple[str, str]]:
+    """(shape, condition) cases of several grids, in order: grid by grid, condition-major, no repeats.
+
+    Args:
+        grids: (shapes, conditions) pairs; each is a full cross product.
+    """
+    seen: set[tuple[str, str]] = set()
+    out = []
+    for shapes, conditions in grids:
+        for cond in conditions:
+            for shape in shapes:
+                if (shape, cond) not in seen:
+                    seen.add((shape, cond))
+                    out.append((shape, cond))
+    return out
+
+
+def _case_task(args: tuple) -> tuple[str, str, list[dict], float, str | None]:
+    """One case as one task: (shape, condition, its records, seconds, error or None).
+
+    ``args`` is the tuple :func:`run_quality` builds. When its results path is set (a worker on this
+    machine) every record is also appended there as soon as it is scored; otherwise (Dask) the
+    client appends the returned records. Records scored before a failure of the whole case are
+    returned too.
+    """
+    shape, condition, preset, methods, seed, results, score, skip, extra, texture = args
+    t0 = time.perf_counter()
+    records: list[dict] = []
+    try:
+        def keep(rec: dict) -> None:
+            if results is not None:
+                append_record(results, rec)
+            records.append(rec)
+
+        run_case(shape, condition, preset, methods, seed, score, skip, False, extra, texture=texture, on_record=keep)
+        return shape, condition, records, time.perf_counter() - t0, None
+    except Exception as exc:  # noqa: BLE001 - reported by the client, the grid goes on
+        return shape, condition, records, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"
+
+
+def run_quality(
+    preset: Preset,
+    cases: list[tuple[str, str]],
+    methods: Iterable[str] = METHODS,
+    jobs: int = 1,
+    results: Path = DEFAULT_RESULTS,
+    seed: int = 0,
+    score: ScoreConfig | None = None,
+    log=print,
+    same_machine: bool = False,
+    texture: bool = True,
+    scheduler: str | Executor | None = None,
+    task: Callable[[tuple], tuple] | None = None,
+) -> int:
+    """Run every case not yet (fully) in ``results``, one task per case.
+
+    Args:
+        preset: stage sizes.
+        cases: (shape, condition) pairs, most important first.
+        methods: methods to run.
+        jobs: worker processes (each with one torch thread): of a process pool on this machine, or
+            of the Dask ``LocalCluster`` with ``scheduler="local"``; 1 without a scheduler runs in
+            this process, also with one torch thread (restored afterwards).
+        results: the JSON-lines file (appended to; resumed from).
+        seed: seed.
+        score: scoring sizes (None: :func:`~dhsp_lite.methods.score_config_for` the preset).
+        log: where progress lines go.
+        same_machine: count as done only the records made on this CPU model (:func:`~dhsp_lite.methods.cpu_model`), so
+            that cases first run elsewhere are run again here; the report keeps the newest record.
+        texture: run and score the hybrid's texture stage (False: geometry only).
+        scheduler: where the cases run (:func:`dhsp_lite.executors.make_executor`): None, this
+            machine; ``"local"``, a Dask ``LocalCluster`` of ``jobs`` workers started for this call;
+            ``"tcp://HOST:8786"``, an existing Dask cluster; or an open
+            :class:`~dhsp_lite.executors.Executor` (left open). With Dask each case returns its
+            records and they are appended here, in this process only.
+        task: the function run per case with the argument tuple (None: :func:`_case_task`; tests
+            wrap it, e.g. to hold one case back).
+
+    Returns:
+        Number of new records written.
+
+    Raises:
+        ImportError: a Dask scheduler was asked for and Dask is not installed (the message names
+            the extra).
+    """
+    methods = list(methods)
+    results = Path(results)
+    skip = done_keys(results, preset.name, seed, cpu_model() if same_machine else None)
+    todo = [(s, c) for s, c in cases if any((s, c, m) not in skip for m in methods)]
+    log(f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run with {jobs} job(s)"
+        if scheduler is None else f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run")
+    if not todo:
+        return 0
+    extra = {"command": " ".join(["python -m benchmarks", *sys.argv[1:]])}
+    total = 0
+    t_start = time.perf_counter()
+    with open_executor(scheduler, jobs, threads=1) as ex:
+        if scheduler is not None:
+            log(f"running {ex.describe()}")
+        # a worker of this machine appends as it scores; elsewhere the records come back to be appended here
+        target = results if ex.shares_files else None
+        items = [((s, c, preset, methods, seed, target, score, {k for k in skip if k[:2] == (s, c)}, extra,
+                   texture),) for s, c in todo]
+        for i, fut in ex.map_unordered(task or _case_task, items, [f"case-{s}-{c}" for s, c in todo]):
+            try:
+                shape, cond, records, secs, err = fut.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. its worker died: the case runs again on resume
+                log(f"[{time.perf_counter() - t_start:7.0f} s] {'/'.join(todo[i])}: lost, {type(exc).__name__}: {exc}")
+                continue
+            if target is None:
+                for rec in records:
+                    append_record(results, rec)
+            total += len(records)
+            log(f"[{time.perf_counter() - t_start:7.0f} s] {shape}/{cond}: {len(records)} records in {secs:.0f} s"
+                + (f"  ERROR {err}" if err else ""))
+    return total
