@@ -63,8 +63,8 @@ def paper_fraction(name: str) -> dict:
         p3, p2, tx = p.prior3d, p.prior2d, p.texture
         w3 = sum(s * f for s, f in zip(p3.stage_steps, p3.stage_faces, strict=True)) * p3.channels**2 * p3.res_blocks
         w3 += p2.iterations * p2.cleanup_steps * p3.stage_faces[-1] * p3.channels**2 * p3.res_blocks
-        w2 = p2.iterations * p2.steps * p2.resolution**2 * p2.channels**2
-        wt = tx.steps * tx.resolution**2 * tx.channels**2
+        w2 = p2.iterations * p2.dip.steps * p2.resolution**2 * p2.dip.channels**2
+        wt = tx.dip.steps * tx.resolution**2 * tx.dip.channels**2
         return w3, w2 + wt
 
     ours, paper = work(load_preset(name)), work(load_preset("paper"))

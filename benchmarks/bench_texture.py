@@ -134,7 +134,7 @@ def method_config(method: str, preset: Preset):
     if method == PLAIN:
         return dataclasses.replace(preset.texture, start="plain")
     if method == BAKE:
-        return dataclasses.replace(preset.texture, steps=0)
+        return dataclasses.replace(preset.texture, dip=dataclasses.replace(preset.texture.dip, steps=0))
     return preset.texture
 
 
@@ -157,16 +157,33 @@ def comparable(settings: str, method: str) -> str:
     return json.dumps(key, sort_keys=True, default=str)
 
 
+#: DIP settings the texture stage gained when they moved to ``TextureConfig.dip``, at the values it
+#: always ran with before: left out of the resume key at these values, so older records still match.
+TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scale": 0.1, "perturb_std": 0.02,
+                      "bf16": False}
+
+
+def _flat(cfg, dropped: dict | None = None) -> dict:
+    """``dataclasses.asdict`` of a stage config with its ``dip`` fields lifted to the top (the stored
+    keys' layout), less the ``dropped`` fields that hold their given value."""
+    out = dataclasses.asdict(cfg)
+    out.update(out.pop("dip", {}))
+    for name, value in (dropped or {}).items():
+        if out.get(name) == value:
+            out.pop(name)
+    return out
+
+
 def settings_key(method: str, preset: Preset, geometry: str) -> str:
     """What a result depends on besides (shape, condition, seed), as a JSON string (the resume key)."""
-    tex = dataclasses.asdict(method_config(method, preset))
+    tex = _flat(method_config(method, preset), TEXTURE_DIP_BEFORE)
     if method == POISSON:
         return json.dumps(POISSON_SETTINGS, sort_keys=True)
     key: dict = {"faces": preset.prior3d.stage_faces[-1], "n_points": preset.n_points}
     if method in TEXTURES:
         key["texture"] = tex
     if geometry == "own":
-        key["preset"] = dataclasses.asdict(preset)
+        key["preset"] = {**dataclasses.asdict(preset), "prior2d": _flat(preset.prior2d), "texture": tex}
     return json.dumps(key, sort_keys=True, default=str)
 
 

@@ -66,8 +66,9 @@ def scaled(preset: Preset, factor: float) -> Preset:
         return max(1, round(n * factor))
 
     p3 = dataclasses.replace(preset.prior3d, stage_steps=tuple(s(n) for n in preset.prior3d.stage_steps))
-    p2 = dataclasses.replace(preset.prior2d, steps=s(preset.prior2d.steps), cleanup_steps=s(preset.prior2d.cleanup_steps))
-    tx = dataclasses.replace(preset.texture, steps=s(preset.texture.steps))
+    p2 = dataclasses.replace(preset.prior2d, dip=dataclasses.replace(preset.prior2d.dip, steps=s(preset.prior2d.dip.steps)),
+                             cleanup_steps=s(preset.prior2d.cleanup_steps))
+    tx = dataclasses.replace(preset.texture, dip=dataclasses.replace(preset.texture.dip, steps=s(preset.texture.dip.steps)))
     return dataclasses.replace(preset, prior3d=p3, prior2d=p2, texture=tx)
 
 

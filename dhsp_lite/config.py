@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 import random
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 import numpy as np
 import torch
@@ -102,6 +102,51 @@ class Prior3DConfig:
             raise ValueError(f"wrap_spacing must be > 0, got {self.wrap_spacing}")
 
 
+#: Kinds of the DIP's fixed input noise (``DIPConfig.input_noise``).
+INPUT_NOISES: tuple[str, ...] = ("normal", "uniform")
+
+
+@dataclass(frozen=True)
+class DIPConfig:
+    """The Deep Image Prior of a 2D stage: its network, its input noise and its fit.
+
+    One config for both 2D stages, the XYZ map (``Prior2DConfig.dip``) and the texture
+    (``TextureConfig.dip``); change a field with ``with_changes(preset, {"prior2d.dip.steps": 100})``.
+
+    Attributes:
+        channels: width of the DIP skip network.
+        depth: number of stride-2 down / bilinear up blocks (the map side must be divisible by
+            ``2 ** depth``).
+        steps: Adam steps of one fit.
+        lr: Adam learning rate (paper: 1e-2).
+        input_channels: channels of the fixed input noise z (paper: 32).
+        input_noise: ``"normal"`` (paper: N(0, 0.1)) or ``"uniform"`` (authors' code: U(0, 1) * 0.1).
+        input_scale: scale of the fixed input noise.
+        perturb_std: std of the fresh perturbation added to z every step.
+        bf16: run the DIP under bfloat16 autocast with the channels-last layout (faster on CPUs
+            with AVX-512 bf16; the loss and the map stay float32). False: float32 throughout.
+    """
+
+    channels: int = 32
+    depth: int = 5
+    steps: int = 300
+    lr: float = 1e-2
+    input_channels: int = 32
+    input_noise: str = "normal"
+    input_scale: float = 0.1
+    perturb_std: float = 0.02
+    bf16: bool = False
+
+    def __post_init__(self) -> None:
+        if self.input_noise not in INPUT_NOISES:
+            raise ValueError(f"unknown input_noise {self.input_noise!r}: choose from {', '.join(INPUT_NOISES)}")
+        if self.steps < 0 or self.depth < 1 or self.channels < 1 or self.input_channels < 1:
+            raise ValueError(
+                f"DIP sizes must be positive (steps may be 0): channels={self.channels}, depth={self.depth}, "
+                f"steps={self.steps}, input_channels={self.input_channels}"
+            )
+
+
 @dataclass(frozen=True)
 class Prior2DConfig:
     """Settings of the 2D self-prior (Deep Image Prior on UV XYZ maps).
@@ -109,15 +154,8 @@ class Prior2DConfig:
     Attributes:
         resolution: side of the square UV atlas in pixels.
         padding: gutter between atlas charts in pixels.
-        channels: width of the DIP skip network.
-        depth: number of stride-2 down / bilinear up blocks.
-        steps: Adam steps of the XYZ fit per hybrid iteration.
-        lr: Adam learning rate (paper: 1e-2).
-        input_channels: channels of the fixed input noise z (paper: 32).
-        input_noise: ``"normal"`` (paper: N(0, 0.1)) or ``"uniform"``
-            (authors' code: U(0, 1) * 0.1).
-        input_scale: scale of the fixed input noise.
-        perturb_std: std of the fresh perturbation added to z every step.
+        dip: the DIP network and its fit (``dip.steps``: Adam steps of the XYZ fit per hybrid
+            iteration).
         iterations: number of 3D <-> 2D alternations (paper: 3).
         cleanup_steps: 3D-prior steps after each 2D step.
         subdivide: midpoint subdivisions of the mesh before reading the dense map
@@ -128,8 +166,6 @@ class Prior2DConfig:
         zero_head: start the DIP's last layer at zero, so that in the residual mode the first
             dense map is exactly the current mesh's own map (False: random, as the paper's
             network; it must then first unlearn a random offset of ~``output_scale``).
-        bf16: run the DIP under bfloat16 autocast with the channels-last layout (faster on CPUs
-            with AVX-512 bf16; the loss and the map stay float32). False: float32 throughout.
         max_move: when reading the dense map back, atlas copies of a vertex
             whose reading lies farther than this many mean edge lengths from the
             vertex are ignored, and a vertex with none left keeps its position
@@ -140,21 +176,13 @@ class Prior2DConfig:
 
     resolution: int = 256
     padding: int = 4
-    channels: int = 32
-    depth: int = 5
-    steps: int = 200
-    lr: float = 1e-2
-    input_channels: int = 32
-    input_noise: str = "normal"
-    input_scale: float = 0.1
-    perturb_std: float = 0.02
+    dip: DIPConfig = field(default_factory=lambda: DIPConfig(steps=200))
     iterations: int = 3
     cleanup_steps: int = 50
     subdivide: int = 0
     residual: bool = True
     output_scale: float = 0.1
     zero_head: bool = False
-    bf16: bool = False
     max_move: float | None = None
 
     def __post_init__(self) -> None:
@@ -176,10 +204,8 @@ class TextureConfig:
     Attributes:
         resolution: side of the texture image in pixels.
         padding: gutter between atlas charts in pixels.
-        channels: width of the DIP skip network.
-        depth: number of down / up blocks.
-        steps: Adam steps (paper: 2000).
-        lr: Adam learning rate.
+        dip: the DIP network and its fit (``dip.steps``, paper: 2000; ``dip.bf16`` only with the
+            ``"plain"`` start).
         gutter: pixels the charts are dilated into the gutter.
         start: ``"plain"`` (the paper: the DIP paints the texture from noise, sigmoid output)
             or ``"baked"`` (the points' colors are baked into the atlas first,
@@ -204,10 +230,7 @@ class TextureConfig:
 
     resolution: int = 256
     padding: int = 4
-    channels: int = 32
-    depth: int = 5
-    steps: int = 300
-    lr: float = 1e-2
+    dip: DIPConfig = field(default_factory=DIPConfig)
     gutter: int = 4
     start: str = "plain"
     residual_scale: float = 0.5
@@ -222,6 +245,8 @@ class TextureConfig:
             raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
         if self.start not in TEXTURE_STARTS:
             raise ValueError(f"unknown texture start {self.start!r}: choose from {', '.join(TEXTURE_STARTS)}")
+        if self.start == "baked" and self.dip.bf16:
+            raise ValueError("dip.bf16 applies to the plain texture start only; the baked start's correction runs in float32")
         if not self.residual_scale > 0:
             raise ValueError(f"residual_scale must be > 0, got {self.residual_scale}")
         if self.bake_neighbors < 1:
@@ -281,16 +306,14 @@ def _presets() -> dict[str, Preset]:
             ),
             prior2d=Prior2DConfig(
                 resolution=64,
-                channels=16,
-                depth=4,
-                steps=40,
+                dip=DIPConfig(channels=16, depth=4, steps=40),
                 iterations=1,
                 cleanup_steps=20,
                 subdivide=0,
                 **robust2d,
             ),
             texture=TextureConfig(
-                resolution=192, channels=16, depth=4, steps=40, lr=5e-3, start="baked", bake_neighbors=16,
+                resolution=192, dip=DIPConfig(channels=16, depth=4, steps=40, lr=5e-3), start="baked", bake_neighbors=16,
                 bake_bandwidth=None, residual_support=2.0, holdout=0.1, patience=20,
             ),
         ),
@@ -300,7 +323,7 @@ def _presets() -> dict[str, Preset]:
             prior3d=Prior3DConfig(chamfer_balance=1.0, **robust3d),
             prior2d=Prior2DConfig(resolution=128, **robust2d),
             texture=TextureConfig(
-                steps=120, lr=5e-3, start="baked", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
+                dip=DIPConfig(steps=120, lr=5e-3), start="baked", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
                 holdout=0.1, patience=40,
             ),
         ),
@@ -319,15 +342,14 @@ def _presets() -> dict[str, Preset]:
             prior2d=Prior2DConfig(
                 resolution=1024,
                 padding=8,
-                channels=128,
-                steps=4000,
+                dip=DIPConfig(channels=128, steps=4000),
                 iterations=3,
                 cleanup_steps=2000,
                 subdivide=2,
                 residual=False,
                 output_scale=1.0,
             ),
-            texture=TextureConfig(resolution=1024, padding=8, channels=128, steps=2000, gutter=8),
+            texture=TextureConfig(resolution=1024, padding=8, dip=DIPConfig(channels=128, steps=2000), gutter=8),
         ),
     }
 
@@ -408,7 +430,8 @@ def with_changes(preset: Preset, changes: dict[str, object]) -> Preset:
     Args:
         preset: the preset to change.
         changes: ``"stage.field" -> value`` with stage one of ``prior3d``, ``prior2d``, ``texture``
-            (or ``"n_points"``).
+            (the DIP of a 2D stage: ``"prior2d.dip.field"``, ``"texture.dip.field"``), or
+            ``"n_points"``.
 
     Returns:
         The changed preset (the configs check the new values when built).
@@ -422,21 +445,43 @@ def with_changes(preset: Preset, changes: dict[str, object]) -> Preset:
     top: dict[str, object] = {}
     labels = []
     for key, value in changes.items():
-        stage, _, name = key.partition(".")
+        stage, *path = key.split(".")
         if key == "n_points":
             top["n_points"] = int(value)
-        elif stage not in stages or not name:
-            raise ValueError(f"unknown setting {key!r}: use 'prior3d.FIELD', 'prior2d.FIELD', 'texture.FIELD' or 'n_points'")
+        elif stage not in stages or not path:
+            raise ValueError(
+                f"unknown setting {key!r}: use 'prior3d.FIELD', 'prior2d.FIELD', 'prior2d.dip.FIELD', "
+                "'texture.FIELD', 'texture.dip.FIELD' or 'n_points'"
+            )
         else:
-            cfg = stages[stage]
-            if name not in {f.name for f in fields(cfg)}:
-                raise ValueError(f"{stage} has no setting {name!r}: choose from {', '.join(f.name for f in fields(cfg))}")
+            current = _setting(stages[stage], stage, path)
             if isinstance(value, str):
-                value = _parse_value(value, getattr(cfg, name))
-            stages[stage] = replace(cfg, **{name: value})
+                value = _parse_value(value, current)
+            stages[stage] = _replaced(stages[stage], path, value)
         shown = ",".join(str(v) for v in value) if isinstance(value, tuple) else value
         labels.append(f"{key}={'none' if shown is None else shown}")
     return replace(preset, name=f"{preset.name}[{';'.join(labels)}]", **stages, **top)
+
+
+def _setting(cfg, where: str, path: list[str]):
+    """The current value at ``path`` (field names) below the config ``cfg``, checked to be a setting."""
+    for name in path:
+        names = [f.name for f in fields(cfg)]
+        if name not in names:
+            hint = ""
+            if "dip" in names and name in {f.name for f in fields(cfg.dip)}:
+                hint = f" (the DIP's settings are under {where}.dip: {where}.dip.{name})"
+            raise ValueError(f"{where} has no setting {name!r}{hint}: choose from {', '.join(names)}")
+        cfg, where = getattr(cfg, name), f"{where}.{name}"
+    if is_dataclass(cfg):
+        raise ValueError(f"{where} is a group of settings: change one of {', '.join(f.name for f in fields(cfg))}")
+    return cfg
+
+
+def _replaced(cfg, path: list[str], value):
+    """``cfg`` with the setting at ``path`` set to ``value`` (nested configs rebuilt, hence checked)."""
+    head, *rest = path
+    return replace(cfg, **{head: _replaced(getattr(cfg, head), rest, value) if rest else value})
 
 
 #: The settings where ``ci`` / ``default`` depart from the paper's method (not its budget: steps,
@@ -464,8 +509,8 @@ def paper_choices(preset: Preset) -> dict[str, object]:
     paper = load_preset("paper")
     choices: dict[str, object] = {}
     for key in DEPARTURES:
-        stage, _, name = key.partition(".")
-        ours, theirs = getattr(getattr(preset, stage), name), getattr(getattr(paper, stage), name)
+        path = key.split(".")
+        ours, theirs = _setting(preset, "preset", path), _setting(paper, "preset", path)
         if ours != theirs:
             choices[key] = theirs
     return choices

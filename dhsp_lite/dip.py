@@ -349,16 +349,15 @@ def fit_dip_config(
     progress: bool = True,
     **kwargs,
 ) -> DIPResult:
-    """:func:`fit_dip` with sizes taken from a :class:`Prior2DConfig` or :class:`TextureConfig`.
+    """:func:`fit_dip` with the map side ``cfg.resolution`` and the network and fit of ``cfg.dip``.
 
-    Fields a config lacks (``TextureConfig`` has no input-noise settings)
-    take the :func:`fit_dip` defaults; ``kwargs`` (``base``, ``snapshot_steps``,
-    ``callback``, ...) are passed on and override the config.
+    ``kwargs`` (``base``, ``output_scale``, ``zero_head``, ``snapshot_steps``, ``callback``, ...)
+    are passed on and override the config.
 
     Args:
         uv: (N, 2) uvs.
         values: (N, C) values.
-        cfg: the stage config.
+        cfg: the stage config (:class:`Prior2DConfig` or :class:`TextureConfig`).
         output: ``"linear"`` or ``"sigmoid"``.
         seed: seed.
         device: torch device.
@@ -368,11 +367,11 @@ def fit_dip_config(
     Returns:
         The :class:`DIPResult`.
     """
-    args = dict(resolution=cfg.resolution, channels=cfg.channels, depth=cfg.depth, steps=cfg.steps, lr=cfg.lr)
-    for name in ("input_channels", "input_noise", "input_scale", "perturb_std", "zero_head", "bf16"):
-        if hasattr(cfg, name):
-            args[name] = getattr(cfg, name)
-    if args.get("bf16"):
-        args["channels_last"] = True  # measured faster together on this CPU
+    dip = cfg.dip
+    args = dict(
+        resolution=cfg.resolution, channels=dip.channels, depth=dip.depth, steps=dip.steps, lr=dip.lr,
+        input_channels=dip.input_channels, input_noise=dip.input_noise, input_scale=dip.input_scale,
+        perturb_std=dip.perturb_std, bf16=dip.bf16, channels_last=dip.bf16,  # measured faster together here
+    )
     args.update(kwargs)
     return fit_dip(uv, values, output=output, seed=seed, device=device, progress=progress, **args)

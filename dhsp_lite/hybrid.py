@@ -135,6 +135,7 @@ def refine_2d(
         device=dev,
         progress=progress,
         snapshot_steps=snapshot_steps,
+        zero_head=cfg.zero_head,
         **extra,
     )
     dense = dip.image.detach().cpu()

@@ -390,7 +390,7 @@ def run_case(
                 t0 = time.perf_counter()
                 colors = fit_vertex_colors(
                     state.vertices, state.faces, state.points, state.colors,
-                    steps=preset.texture.steps, seed=seed, device="cpu", progress=progress,
+                    steps=preset.texture.dip.steps, seed=seed, device="cpu", progress=progress,
                 )
                 secs = time.perf_counter() - t0
                 mesh = vertex_colored_mesh(norm.invert(state.vertices), state.faces, colors)

@@ -59,8 +59,8 @@ def quick_preset(preset: Preset) -> Preset:
         preset,
         n_points=2000,
         prior3d=r(preset.prior3d, stage_faces=(preset.prior3d.init_faces,), stage_steps=(25,), n_samples=2000),
-        prior2d=r(preset.prior2d, steps=10, iterations=1, cleanup_steps=10),
-        texture=r(preset.texture, steps=15),
+        prior2d=r(preset.prior2d, dip=r(preset.prior2d.dip, steps=10), iterations=1, cleanup_steps=10),
+        texture=r(preset.texture, dip=r(preset.texture.dip, steps=15)),
     )
 
 
@@ -77,8 +77,9 @@ def tiny_preset() -> Preset:
         n_points=1000,
         prior3d=r(ci.prior3d, init_faces=200, stage_faces=(200,), stage_steps=(4,), channels=8, res_blocks=1,
                   n_samples=1000),
-        prior2d=r(ci.prior2d, resolution=32, channels=8, depth=2, steps=3, iterations=1, cleanup_steps=2),
-        texture=r(ci.texture, resolution=32, channels=8, depth=2, steps=3),
+        prior2d=r(ci.prior2d, resolution=32, dip=r(ci.prior2d.dip, channels=8, depth=2, steps=3), iterations=1,
+                  cleanup_steps=2),
+        texture=r(ci.texture, resolution=32, dip=r(ci.texture.dip, channels=8, depth=2, steps=3)),
     )
 
 

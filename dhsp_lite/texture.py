@@ -99,9 +99,6 @@ def fit_residual_dip(
     snapshot_steps: Sequence[int] = (),
     support: torch.Tensor | None = None,
     held: np.ndarray | torch.Tensor | None = None,
-    input_channels: int = 32,
-    input_scale: float = 0.1,
-    perturb_std: float = 0.02,
 ) -> ResidualDIPResult:
     """Fit a bounded DIP correction on top of a start image.
 
@@ -111,8 +108,8 @@ def fit_residual_dip(
     zero-initialised, so the image at step 0 equals ``base`` exactly, and no
     step can move a color by more than ``residual_scale``. The loss is the
     mean squared error between the bilinear read of the image at ``uv`` and
-    ``values``; z is fixed normal noise (std ``input_scale``) perturbed every
-    step by fresh noise of std ``perturb_std``. The returned image is the
+    ``values``; z is the fixed input noise of ``cfg.dip`` (``input_noise``, ``input_scale``)
+    perturbed every step by fresh noise of std ``cfg.dip.perturb_std``. The returned image is the
     output for the clean z with batch-norm in train mode (the convention of
     :func:`dhsp_lite.dip.fit_dip`).
 
@@ -135,9 +132,6 @@ def fit_residual_dip(
         support: optional (H, W) weights in [0, 1] of the correction per pixel (where no point
             constrains the correction, e.g. far from every projected point, it should fade).
         held: optional (N,) bool, the points left out of the loss and used to pick the step.
-        input_channels: channels of z.
-        input_scale: std of z.
-        perturb_std: std of the per-step perturbation of z (0 disables).
 
     Returns:
         The :class:`ResidualDIPResult` (``image`` (C, H, W), ``history``, ``snapshots``,
@@ -150,7 +144,7 @@ def fit_residual_dip(
     uv = torch.as_tensor(uv, dtype=torch.float32, device=device)
     values = torch.as_tensor(values, dtype=torch.float32, device=device)
     base = torch.as_tensor(base, dtype=torch.float32, device=device)
-    res = cfg.resolution
+    res, dip = cfg.resolution, cfg.dip
     if uv.dim() != 2 or uv.shape[1] != 2 or values.dim() != 2 or len(uv) != len(values) or len(uv) == 0:
         raise ValueError(
             f"uv must be (N, 2) and values (N, C) with the same N > 0, got {tuple(uv.shape)}, {tuple(values.shape)}"
@@ -165,14 +159,14 @@ def fit_residual_dip(
         scale = cfg.residual_scale * support
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        net = SkipNet(input_channels, values.shape[1], cfg.channels, cfg.depth, output="linear").to(device)
+        net = SkipNet(dip.input_channels, values.shape[1], dip.channels, dip.depth, output="linear").to(device)
     net.check_resolution(res, res)
     with torch.no_grad():
         net.head.weight.zero_()
         net.head.bias.zero_()
     gen = torch.Generator(device=device).manual_seed(seed + 1)
-    z = make_input_noise(input_channels, res, res, "normal", input_scale, gen, device)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    z = make_input_noise(dip.input_channels, res, res, dip.input_noise, dip.input_scale, gen, device)
+    opt = torch.optim.Adam(net.parameters(), lr=dip.lr)
 
     def compose(x: torch.Tensor) -> torch.Tensor:
         return base + scale * torch.tanh(net(x)[0])
@@ -201,16 +195,16 @@ def fit_residual_dip(
     validation: dict[int, float] = {0: held_error(base)} if held_uv is not None else {}
     best_step, best_image = 0, base.clone()
     net.train()
-    for step in tqdm(range(1, cfg.steps + 1), disable=not progress, desc="texture", leave=False):
+    for step in tqdm(range(1, dip.steps + 1), disable=not progress, desc="texture", leave=False):
         opt.zero_grad(set_to_none=True)
-        zin = z + perturb_std * torch.randn(z.shape, generator=gen, device=device) if perturb_std > 0 else z
+        zin = z + dip.perturb_std * torch.randn(z.shape, generator=gen, device=device) if dip.perturb_std > 0 else z
         loss = F.mse_loss(sample_map(compose(zin), uv if held_uv is None else train_uv),
                           values if held_uv is None else train_values)  # fmt: skip
         loss.backward()
         opt.step()
         history.append(float(loss.detach()))
-        check = held_uv is not None and (step % CHECK_EVERY == 0 or step == cfg.steps)
-        if step in wanted or check or (held_uv is None and step == cfg.steps):
+        check = held_uv is not None and (step % CHECK_EVERY == 0 or step == dip.steps)
+        if step in wanted or check or (held_uv is None and step == dip.steps):
             img = clean_image()
             if step in wanted:
                 snapshots[step] = img
@@ -220,7 +214,7 @@ def fit_residual_dip(
                     best_step, best_image = step, img
                 elif cfg.patience is not None and step - best_step >= cfg.patience:
                     break  # no better check for `patience` steps: the correction has stopped generalising
-            elif held_uv is None and step == cfg.steps:
+            elif held_uv is None and step == dip.steps:
                 best_step, best_image = step, img
     return ResidualDIPResult(
         image=best_image, history=history, snapshots=snapshots, net=net, noise=z, best_step=best_step,
@@ -291,7 +285,7 @@ def fit_texture(
     if cfg.start == "baked":
         held = np.zeros(len(points), dtype=bool)
         n_held = int(round(cfg.holdout * len(points)))
-        if cfg.steps > 0 and 0 < n_held < len(points):
+        if cfg.dip.steps > 0 and 0 < n_held < len(points):
             held[np.random.default_rng(seed + 2).choice(len(points), n_held, replace=False)] = True
         bake = bake_texture(
             mesh_vertices, mesh_faces, atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth, projection

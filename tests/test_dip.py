@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from dhsp_lite.config import TextureConfig
+from dhsp_lite.config import DIPConfig, TextureConfig
 from dhsp_lite.dip import SkipNet, fit_dip, fit_dip_config, make_input_noise
 from dhsp_lite.uvmap import sample_map
 
@@ -103,7 +103,7 @@ def test_fit_dip_base_and_sigmoid_output() -> None:
     col = fit_dip_config(
         uv,
         torch.rand(200, 3),
-        TextureConfig(resolution=32, channels=8, depth=3, steps=3),
+        TextureConfig(resolution=32, dip=DIPConfig(channels=8, depth=3, steps=3)),
         output="sigmoid",
         progress=False,
     )

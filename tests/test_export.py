@@ -126,7 +126,7 @@ def test_reconstruction_is_in_input_coordinates(offset, scale) -> None:
         n_points=1500,
         prior3d=dataclasses.replace(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,)),
         prior2d=dataclasses.replace(ci.prior2d, iterations=0),
-        texture=dataclasses.replace(ci.texture, steps=3),
+        texture=dataclasses.replace(ci.texture, dip=dataclasses.replace(ci.texture.dip, steps=3)),
     )
     cloud = sample_colored_points(make_shape("blob"), 1500, seed=0)
     offset = np.asarray(offset)

@@ -100,7 +100,8 @@ def test_run_hybrid_gives_the_pipelines_mesh() -> None:
     tiny = dataclasses.replace(
         ci, n_points=1500,
         prior3d=dataclasses.replace(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,), n_samples=1500),
-        prior2d=dataclasses.replace(ci.prior2d, steps=5, iterations=2, cleanup_steps=3),
+        prior2d=dataclasses.replace(ci.prior2d, dip=dataclasses.replace(ci.prior2d.dip, steps=5), iterations=2,
+                                    cleanup_steps=3),
     )
     pc = sample_colored_points(make_shape("blob"), 1500, seed=0)
     settings = RunSettings(preset=tiny, device="cpu", seed=4, texture=False)

@@ -355,6 +355,28 @@ def test_with_changes_is_one_line_per_ablation() -> None:
         with_changes(d, {"prior2d.max_move": "-1"})
 
 
+def test_with_changes_reaches_the_dip_of_each_2d_stage() -> None:
+    from dhsp_lite.config import DIPConfig, TextureConfig, with_changes
+
+    d = load_preset("default")
+    a = with_changes(d, {"prior2d.dip.steps": "50", "texture.dip.perturb_std": 0})
+    assert a.name == "default[prior2d.dip.steps=50;texture.dip.perturb_std=0]"
+    assert a.prior2d.dip.steps == 50 and a.texture.dip.perturb_std == 0
+    assert a.prior2d.dip.channels == d.prior2d.dip.channels and a.texture.dip.steps == d.texture.dip.steps
+    assert dataclasses.replace(a, name=d.name, prior2d=d.prior2d, texture=d.texture) == d
+    with pytest.raises(ValueError, match=r"prior2d\.dip\.steps"):  # the old flat key says where it went
+        with_changes(d, {"prior2d.steps": 50})
+    with pytest.raises(ValueError, match="group of settings"):
+        with_changes(d, {"texture.dip": "x"})
+    with pytest.raises(ValueError, match="input_noise"):
+        with_changes(d, {"prior2d.dip.input_noise": "pink"})
+    with pytest.raises(ValueError, match="positive"):
+        DIPConfig(depth=0)
+    with pytest.raises(ValueError, match="bf16"):  # the baked start's correction has no bf16 path
+        TextureConfig(start="baked", dip=DIPConfig(bf16=True))
+    assert TextureConfig(start="plain", dip=DIPConfig(bf16=True)).dip.bf16
+
+
 def test_paper_choices_undo_one_departure_each() -> None:
     from dhsp_lite.config import DEPARTURES, paper_choices, with_changes
 
@@ -376,7 +398,7 @@ def test_paper_preset_keeps_the_paper_and_the_defaults_depart_from_it() -> None:
     assert paper.prior3d.edge_loss == "squared" and paper.prior3d.lr_final == 1.0
     assert paper.prior3d.chamfer_surface_weight == 1.0
     assert paper.prior2d.max_move is None and paper.prior2d.subdivide == 2 and not paper.prior2d.residual
-    assert not paper.prior2d.zero_head and not paper.prior2d.bf16
+    assert not paper.prior2d.zero_head and not paper.prior2d.dip.bf16
     for preset in (default, ci):
         assert preset.prior3d.init == "wrap" and preset.prior2d.max_move == 1.0
 

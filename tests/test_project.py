@@ -73,15 +73,15 @@ def test_paper_preset_holds_the_paper_settings():
     p = load_preset("paper")
     assert p.prior3d.init_faces >= 4000  # ~2000 vertices on a closed mesh = ~4000 faces
     assert set(p.prior3d.stage_steps) == {2000}
-    assert p.prior2d.resolution == 1024 and p.prior2d.steps == 4000
-    assert p.texture.resolution == 1024 and p.texture.steps == 2000
+    assert p.prior2d.resolution == 1024 and p.prior2d.dip.steps == 4000
+    assert p.texture.resolution == 1024 and p.texture.dip.steps == 2000
     assert p.prior2d.iterations == 3 and p.prior3d.edge_weight == 0.2
     ci, default = load_preset("ci"), load_preset("default")
     assert ci.prior3d.init_faces < default.prior3d.init_faces <= p.prior3d.init_faces
     for preset in (ci, default, p):
         assert len(preset.prior3d.stage_faces) == len(preset.prior3d.stage_steps)
-        assert preset.prior2d.resolution % 2 ** preset.prior2d.depth == 0
-        assert preset.texture.resolution % 2 ** preset.texture.depth == 0
+        assert preset.prior2d.resolution % 2 ** preset.prior2d.dip.depth == 0
+        assert preset.texture.resolution % 2 ** preset.texture.dip.depth == 0
 
 
 def test_set_seed_makes_draws_repeat():

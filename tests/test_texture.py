@@ -11,7 +11,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from dhsp_lite.bake import bake_texture
-from dhsp_lite.config import TextureConfig, load_preset
+from dhsp_lite.config import DIPConfig, TextureConfig, load_preset
 from dhsp_lite.texture import fill_gutter, fit_residual_dip, fit_texture
 from dhsp_lite.uvmap import make_atlas, points_uv, project_points, sample_map
 
@@ -51,13 +51,13 @@ def _color(p: np.ndarray) -> np.ndarray:
 
 def test_fit_texture_reproduces_smooth_colors() -> None:
     mesh = trimesh.creation.icosphere(subdivisions=3)
-    cfg = TextureConfig(resolution=64, padding=2, channels=16, depth=4, steps=120, gutter=2)
+    cfg = TextureConfig(resolution=64, padding=2, dip=DIPConfig(channels=16, depth=4, steps=120), gutter=2)
     atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
     points, _ = trimesh.sample.sample_surface(mesh, 3000, seed=0)
     colors = np.clip(_color(points), 0, 1)
     texture, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, seed=0, progress=False)
     assert texture.shape == (64, 64, 3) and texture.min() >= 0 and texture.max() <= 1
-    assert info["distance"].max() < 1e-6 and len(info["history"]) == cfg.steps
+    assert info["distance"].max() < 1e-6 and len(info["history"]) == cfg.dip.steps
     # Held-out surface points: read the texture at their uv, compare with the color field.
     test_pts, _ = trimesh.sample.sample_surface(mesh, 1000, seed=1)
     fid, bary, _ = project_points(mesh.vertices, mesh.faces, test_pts)
@@ -79,7 +79,7 @@ def test_baked_start_is_the_bake_at_step_zero_and_stays_within_the_bound() -> No
     mesh = trimesh.creation.icosphere(subdivisions=3)
     points, _ = trimesh.sample.sample_surface(mesh, 3000, seed=0)
     colors = np.clip(_color(points), 0, 1)
-    cfg = TextureConfig(resolution=64, padding=2, channels=16, depth=4, steps=0, gutter=2, start="baked")
+    cfg = TextureConfig(resolution=64, padding=2, dip=DIPConfig(channels=16, depth=4, steps=0), gutter=2, start="baked")
     atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
     texture, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, seed=0, progress=False)
     bake = bake_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth)
@@ -88,7 +88,7 @@ def test_baked_start_is_the_bake_at_step_zero_and_stays_within_the_bound() -> No
     np.testing.assert_array_equal(texture[mask], bake.image[mask].astype(np.float32))  # step 0 is the bake
     assert info["history"] == []
     # With steps, the DIP moves every pixel by at most residual_scale and lowers the loss at the points.
-    cfg = replace(cfg, steps=30, residual_scale=0.05)
+    cfg = replace(cfg, dip=replace(cfg.dip, steps=30), residual_scale=0.05)
     _, info2 = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, seed=0, progress=False)
     assert np.abs(info2["raw"] - info["baked"]).max() <= 0.05 + 1e-6
     assert np.abs(info2["raw"] - info["baked"]).max() > 1e-4  # it did move
@@ -96,7 +96,7 @@ def test_baked_start_is_the_bake_at_step_zero_and_stays_within_the_bound() -> No
     # fit_residual_dip on its own: snapshot 0 and a 0-step fit return the base unchanged.
     base = torch.rand(3, 64, 64)
     uv = torch.rand(50, 2)
-    res = fit_residual_dip(uv, torch.rand(50, 3), base, replace(cfg, steps=2), progress=False, snapshot_steps=(0,))
+    res = fit_residual_dip(uv, torch.rand(50, 3), base, replace(cfg, dip=replace(cfg.dip, steps=2)), progress=False, snapshot_steps=(0,))
     torch.testing.assert_close(res.snapshots[0], base)
     with pytest.raises(ValueError, match="base"):
         fit_residual_dip(uv, torch.rand(50, 3), base[:, :32], cfg, progress=False)
@@ -107,7 +107,7 @@ def test_correction_fades_where_no_point_projects() -> None:
     points, _ = trimesh.sample.sample_surface(mesh, 4000, seed=0)
     points = points[points[:, 2] > 0.3]  # only the top of the sphere is scanned
     colors = np.clip(_color(points), 0, 1)
-    cfg = TextureConfig(resolution=64, padding=2, channels=16, depth=4, steps=30, gutter=2, start="baked",
+    cfg = TextureConfig(resolution=64, padding=2, dip=DIPConfig(channels=16, depth=4, steps=30), gutter=2, start="baked",
                         residual_support=2.0)  # fmt: skip
     atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
     _, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, seed=0, progress=False)
@@ -129,7 +129,7 @@ def test_holdout_returns_the_best_checked_step() -> None:
     values = (0.5 + 0.2 * torch.randn(400, 3)).clamp(0, 1)  # pure noise around the start: nothing to learn
     held = np.zeros(400, dtype=bool)
     held[:80] = True
-    cfg = TextureConfig(resolution=64, channels=16, depth=4, steps=35, start="baked", holdout=0.2)
+    cfg = TextureConfig(resolution=64, dip=DIPConfig(channels=16, depth=4, steps=35), start="baked", holdout=0.2)
     res = fit_residual_dip(uv, values, base, cfg, progress=False, held=held, snapshot_steps=(10, 20, 30, 35))
     assert sorted(res.validation) == [0, 10, 20, 30, 35]
     assert res.best_step == min(res.validation, key=res.validation.get)
@@ -153,7 +153,7 @@ def test_texture_config_checks_and_the_paper_preset() -> None:
     with pytest.raises(ValueError, match="bake_bandwidth"):
         TextureConfig(bake_bandwidth=-0.5)
     paper = load_preset("paper").texture  # the paper's plain DIP from noise, its settings unchanged
-    assert (paper.start, paper.resolution, paper.padding, paper.channels, paper.depth, paper.steps, paper.lr,
+    assert (paper.start, paper.resolution, paper.padding, paper.dip.channels, paper.dip.depth, paper.dip.steps, paper.dip.lr,
             paper.gutter) == ("plain", 1024, 8, 128, 5, 2000, 1e-2, 8)  # fmt: skip
 
 
@@ -188,7 +188,7 @@ def test_patience_stops_the_correction_and_keeps_its_best_check() -> None:
     values = (0.5 + 0.2 * torch.randn(400, 3)).clamp(0, 1)  # nothing to learn: the best check stays early
     held = np.zeros(400, dtype=bool)
     held[:80] = True
-    full_cfg = TextureConfig(resolution=64, channels=16, depth=4, steps=80, start="baked", holdout=0.2)
+    full_cfg = TextureConfig(resolution=64, dip=DIPConfig(channels=16, depth=4, steps=80), start="baked", holdout=0.2)
     full = fit_residual_dip(uv, values, base, full_cfg, progress=False, held=held)
     stopped = fit_residual_dip(uv, values, base, replace(full_cfg, patience=20), progress=False, held=held)
     assert full.best_step <= 30, "the test needs a case whose best check comes early"
