@@ -11,7 +11,7 @@ Final-image convention (decided here): the image in :class:`DIPResult` is
 computed with **batch-norm in train mode** (statistics of the current
 feature maps, exactly what the loss saw during fitting; the running averages
 of a few hundred steps lag behind the weights) and no perturbation, under
-``torch.no_grad``. ``final_bn="eval"`` uses the running statistics instead.
+``torch.no_grad``.
 """
 
 from __future__ import annotations
@@ -195,15 +195,11 @@ def fit_dip(
     input_noise: str = "normal",
     input_scale: float = 0.1,
     perturb_std: float = 0.02,
-    skip_channels: int = 4,
     output: str = "linear",
     base: torch.Tensor | None = None,
     output_scale: float = 1.0,
     zero_head: bool = False,
-    ema_decay: float | None = None,
-    final_bn: str = "train",
     bf16: bool = False,
-    channels_last: bool = False,
     seed: int = 0,
     device: str | torch.device = "cpu",
     progress: bool = True,
@@ -218,7 +214,7 @@ def fit_dip(
     starts near the mesh and only learns offsets (with a small
     ``output_scale``, e.g. 0.1, the start is close to the mesh itself). A
     residual map did no harm at ~100 steps in the prototype but overfit
-    noise as steps grew: keep steps low or use ``ema_decay``.
+    noise as steps grew: keep steps low.
 
     Args:
         uv: (N, 2) uv of the known values.
@@ -232,7 +228,6 @@ def fit_dip(
         input_noise: ``"normal"`` or ``"uniform"`` (see :func:`make_input_noise`).
         input_scale: scale of z.
         perturb_std: std of the fresh noise added to z every step (0 disables).
-        skip_channels: width of the skip branches.
         output: ``"linear"`` (XYZ) or ``"sigmoid"`` (colors in (0, 1)).
         base: optional (C, H, W) map added to the network output.
         output_scale: factor on the network output before adding ``base``.
@@ -240,14 +235,9 @@ def fit_dip(
             map is exactly ``base`` (a residual fit then starts *at* the current mesh instead of
             at base + a random offset it must first unlearn; the body still learns from the
             second step on). With a sigmoid output the first map is 0.5 everywhere.
-        ema_decay: if set (e.g. 0.99), the returned image is the exponential
-            moving average of the per-step (perturbed) outputs, as in the
-            authors' denoising code, instead of the final clean output.
-        final_bn: ``"train"`` (default; batch statistics, as during fitting)
-            or ``"eval"`` (running statistics) for the final image.
-        bf16: run the network under bfloat16 autocast (faster on CPUs with
-            AVX-512 bf16 at wide networks; the loss and the map stay float32).
-        channels_last: use the channels-last memory format (pairs with ``bf16``).
+        bf16: run the network under bfloat16 autocast in the channels-last memory format (the
+            two together measured faster on a CPU with AVX-512 bf16; the loss and the map stay
+            float32).
         seed: seed of the weights, z and the perturbations (deterministic on CPU).
         device: torch device.
         progress: show a tqdm bar.
@@ -270,8 +260,6 @@ def fit_dip(
             f"uv must be (N, 2) and values (N, C) with the same N > 0, got {tuple(uv.shape)}, "
             f"{tuple(values.shape)}"
         )
-    if final_bn not in ("train", "eval"):
-        raise ValueError(f"final_bn must be 'train' or 'eval', got {final_bn!r}")
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
     n_out = values.shape[1]
@@ -284,7 +272,7 @@ def fit_dip(
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        net = SkipNet(input_channels, n_out, channels, depth, skip_channels, output).to(device)
+        net = SkipNet(input_channels, n_out, channels, depth, output=output).to(device)
     if zero_head:
         with torch.no_grad():
             net.head.weight.zero_()
@@ -292,7 +280,7 @@ def fit_dip(
     net.check_resolution(resolution, resolution)
     gen = torch.Generator(device=device).manual_seed(seed + 1)
     z = make_input_noise(input_channels, resolution, resolution, input_noise, input_scale, gen, device)
-    if channels_last:
+    if bf16:
         net = net.to(memory_format=torch.channels_last)
         z = z.contiguous(memory_format=torch.channels_last)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
@@ -305,20 +293,15 @@ def fit_dip(
         out = raw[0] * output_scale if output_scale != 1.0 else raw[0]
         return out + base if base is not None else out
 
-    def clean_image() -> torch.Tensor:
-        was_training = net.training
-        net.train(final_bn == "train")
+    def clean_image() -> torch.Tensor:  # batch-norm in train mode: the module docstring's convention
         with torch.no_grad():
-            img = compose(run(z)).detach().clone()
-        net.train(was_training)
-        return img
+            return compose(run(z)).detach().clone()
 
     history: list[float] = []
     snapshots: dict[int, torch.Tensor] = {}
     wanted = set(int(s) for s in snapshot_steps)
     if 0 in wanted:
         snapshots[0] = clean_image()
-    ema: torch.Tensor | None = None
     net.train()
     for step in tqdm(range(1, steps + 1), disable=not progress, desc="DIP", leave=False):
         opt.zero_grad(set_to_none=True)
@@ -328,15 +311,11 @@ def fit_dip(
         loss.backward()
         opt.step()
         history.append(float(loss.detach()))
-        if ema_decay is not None:
-            d = img.detach()
-            ema = d.clone() if ema is None else ema.mul_(ema_decay).add_(d, alpha=1.0 - ema_decay)
         if step in wanted:
             snapshots[step] = clean_image()
         if callback is not None:
             callback(step, history[-1])
-    image = ema if ema is not None else clean_image()
-    return DIPResult(image=image, history=history, snapshots=snapshots, net=net, noise=z)
+    return DIPResult(image=clean_image(), history=history, snapshots=snapshots, net=net, noise=z)
 
 
 def fit_dip_config(
@@ -371,7 +350,7 @@ def fit_dip_config(
     args = dict(
         resolution=cfg.resolution, channels=dip.channels, depth=dip.depth, steps=dip.steps, lr=dip.lr,
         input_channels=dip.input_channels, input_noise=dip.input_noise, input_scale=dip.input_scale,
-        perturb_std=dip.perturb_std, bf16=dip.bf16, channels_last=dip.bf16,  # measured faster together here
+        perturb_std=dip.perturb_std, bf16=dip.bf16,
     )
     args.update(kwargs)
     return fit_dip(uv, values, output=output, seed=seed, device=device, progress=progress, **args)

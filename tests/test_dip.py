@@ -132,7 +132,7 @@ def test_fit_dip_bf16_channels_last_runs_and_fits() -> None:
     values = _smooth(uv)
     kw = dict(resolution=32, channels=8, depth=3, steps=30, progress=False)
     ref = fit_dip(uv, values, **kw)
-    fast = fit_dip(uv, values, bf16=True, channels_last=True, **kw)
+    fast = fit_dip(uv, values, bf16=True, **kw)
     assert fast.image.dtype == torch.float32 and torch.isfinite(fast.image).all()
     # bf16 rounding changes the trajectory but not the outcome: same order of loss (measured within 2x).
     assert fast.history[-1] < fast.history[0] / 5
