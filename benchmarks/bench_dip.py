@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import os
-import platform
 import statistics
 import sys
 import time
@@ -36,7 +35,9 @@ import torch
 import torch.nn.functional as F
 import trimesh
 
+from benchmarks.flops import cpu_capability, efficiency, gemm_gflops, step_gflop
 from dhsp_lite.dip import SkipNet, make_input_noise
+from dhsp_lite.methods import cpu_model
 from dhsp_lite.shared_data import shared_file
 from dhsp_lite.tables import write_keeping_notes
 from dhsp_lite.uvmap import (
@@ -76,6 +77,15 @@ def time_dip(
         if i >= warmup:
             times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def dip_gflop(resolution: int, width: int, depth: int, n_points: int) -> float:
+    """GFLOP of one DIP step's forward and backward pass (:func:`benchmarks.flops.step_gflop`)."""
+    gen = torch.Generator().manual_seed(0)
+    net = SkipNet(32, 3, width, depth)
+    z = make_input_noise(32, resolution, resolution, "normal", 0.1, gen)
+    uv, values = torch.rand(n_points, 2, generator=gen), torch.rand(n_points, 3, generator=gen)
+    return step_gflop(lambda: F.mse_loss(sample_map(net(z)[0], uv), values))
 
 
 def _decimate(mesh: trimesh.Trimesh, n_faces: int) -> trimesh.Trimesh:
@@ -173,8 +183,8 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"- command: `python -m benchmarks.bench_dip {' '.join(argv if argv is not None else sys.argv[1:])}`",
         f"- date: {_dt.datetime.now().isoformat(timespec='minutes')}",
-        f"- torch {torch.__version__} (default {torch.get_num_threads()} threads), CPU: {platform.processor() or platform.machine()}"
-        f" ({os.cpu_count()} cores)",
+        f"- torch {torch.__version__} (default {torch.get_num_threads()} threads), CPU: {cpu_model()}"
+        f" ({os.cpu_count()} cores, torch kernels: {cpu_capability()})",
         f"- load average at start (1/5/15 min): {load_before[0]:.2f} / {load_before[1]:.2f} / {load_before[2]:.2f}"
         " -- above ~0.5 other processes share these cores and timings are upper bounds",
         "",
@@ -186,7 +196,10 @@ def main(argv: list[str] | None = None) -> int:
             f"## DIP step time (s / step; depth {args.depth}, {args.points} points, median of {args.steps} after"
             f" {args.warmup} warm-up)",
             "",
-            "One step = skip-net forward on z + eps, grid_sample at the points, MSE, backward, Adam.",
+            "One step = skip-net forward on z + eps, grid_sample at the points, MSE, backward, Adam. Each cell:"
+            " seconds per step (steps per second); the step's arithmetic rate (its convolutions' FLOPs,"
+            " forward + backward, counted by `torch.utils.flop_counter`, over the time) and that rate's share"
+            " of this CPU's matrix-multiply rate in the same dtype and thread count (the GEMM ceiling below).",
             "",
             "| threads | resolution | " + " | ".join(f"{w} ch" for w in args.widths) + " | load (1 min) |",
             "|---|---|" + "---|" * (len(args.widths) + 1),
@@ -194,19 +207,27 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(sec), flush=True)
         default_threads = torch.get_num_threads()
         runs = [(t, False) for t in args.threads] + ([(1, True)] if args.bf16 else [])
+        gflop = {(r, w): dip_gflop(r, w, args.depth, args.points) for r in args.resolutions for w in args.widths}
+        ceilings = []
         for threads, bf16 in runs:
             torch.set_num_threads(threads)
+            ceiling = gemm_gflops(torch.bfloat16 if bf16 else torch.float32)
+            ceilings.append(f"{threads} thread(s) {'bf16' if bf16 else 'float32'}: {ceiling:.1f} GFLOP/s")
             for res in args.resolutions:
                 cells = []
                 for w in args.widths:
                     s = time_dip(res, w, args.depth, args.points, args.warmup, args.steps, bf16)
-                    cells.append(f"{s:.3f} ({1 / s:.1f}/s)")
+                    cells.append(f"{s:.3f} ({1 / s:.1f}/s) · {efficiency(gflop[res, w], s, ceiling)}")
                 label = f"{threads} bf16+CL" if bf16 else str(threads)
                 row = f"| {label} | {res}² | " + " | ".join(cells) + f" | {os.getloadavg()[0]:.1f} |"
                 print(row, flush=True)
                 sec.append(row)
         torch.set_num_threads(default_threads)
         sec += [
+            "",
+            "GFLOP per step (forward + backward): "
+            + "; ".join(f"{r}² {w} ch {g:.2f}" for (r, w), g in gflop.items()) + ".",
+            "GEMM ceiling (1024² float32 / bf16 matrix product, median of 5): " + "; ".join(ceilings) + ".",
             "",
             "Reference measured before the project (32 ch): 128² / 256² / 512² = 0.069 / 0.16 / 1.15 s/step.",
             "When other processes load the 2 cores, 2 torch threads spin-wait and can be several times slower"

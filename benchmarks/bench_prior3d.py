@@ -108,7 +108,18 @@ def run_one(
             chamfer_times.append(t2 - t1)
             cpu_times.append(time.process_time() - c0)
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    from benchmarks.flops import cpu_capability, gemm_gflops, step_gflop
+
+    def loss_of_one_step() -> torch.Tensor:
+        verts = model()
+        samples = sample_surface_points(verts, faces_t, cfg.n_samples, gen)
+        return chamfer_kdtree(samples, target, tree) + cfg.edge_weight * edge_loss(verts, edges_t)
+
+    gflop = step_gflop(loss_of_one_step)
     return {
+        "gflop": gflop,
+        "gemm_gflops": gemm_gflops(),
+        "capability": cpu_capability(),
         "faces": len(faces),
         "edges": int(edges_t.shape[0]),
         "parts": model.n_parts,
@@ -259,6 +270,8 @@ def main() -> None:
         if not args.no_write:
             _write(DOC, "quality", body)
         return
+    from benchmarks.flops import efficiency
+
     tables = []
     torch_version = "?"
     for threads in args.threads:
@@ -266,7 +279,8 @@ def main() -> None:
         for n_faces in args.faces:
             cmd = [
                 sys.executable,
-                __file__,
+                "-m",
+                "benchmarks.bench_prior3d",
                 "--_child",
                 f"{n_faces},{threads}",
                 "--steps",
@@ -284,19 +298,24 @@ def main() -> None:
                 "--max-part-faces",
                 str(args.max_part_faces),
             ]
-            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=DOC.parents[1]).stdout
             res = json.loads(out.strip().splitlines()[-1])
             torch_version = res["torch"]
             ref = EARLIER_REFERENCE.get(n_faces)
             rows.append(
                 f"| {n_faces} | {res['faces']} | {res['edges']} | {res['parts']} | {res['step_s']:.3f} | "
-                f"{res['cpu_s']:.3f} | {res['chamfer_s']:.3f} | {res['peak_mb']:.0f} | {ref if ref is not None else '-'} |"
+                f"{res['cpu_s']:.3f} | {res['chamfer_s']:.3f} | {res['gflop']:.2f} | "
+                f"{efficiency(res['gflop'], res['step_s'], res['gemm_gflops'])} | {res['peak_mb']:.0f} | "
+                f"{ref if ref is not None else '-'} |"
             )
             print(rows[-1], flush=True)
         header = (
             f"### {threads} torch thread(s)\n\n"
+            f"float32 GEMM ceiling (1024² matrix product): {res['gemm_gflops']:.1f} GFLOP/s; torch kernels "
+            f"{res['capability']}\n\n"
             "| target faces | faces | edges | parts | s / step (median) | CPU s / step | of which Chamfer s "
-            "| peak RSS added (MB) | earlier reference s / step |\n|---|---|---|---|---|---|---|---|---|"
+            "| GFLOP / step | rate, share of GEMM | peak RSS added (MB) | earlier reference s / step |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|"
         )
         tables.append(header + "\n" + "\n".join(rows))
     load_after = os.getloadavg()
@@ -313,6 +332,9 @@ def main() -> None:
         f"forward + vertex averaging + {args.samples} differentiable surface samples + KD-tree Chamfer "
         f"vs {args.points} points + edge loss + backward + Adam; median of {args.steps} steps after "
         f"{args.warmup} warm-up steps; mesh = decimated icosphere; each size in a fresh process.\n"
+        "- GFLOP / step: the matrix products and convolutions of one step's forward and backward pass "
+        "(`torch.utils.flop_counter`; gathers, the KD-tree and Adam are not arithmetic it counts); rate = "
+        "GFLOP / s per step, and its share of the float32 GEMM ceiling at the same thread count.\n"
         "- memory: `ru_maxrss` after the steps minus before the model was built (peak resident set "
         "added by the model, its activations and gradients, and the KD-trees; includes torch's CPU "
         "allocator, which tracemalloc does not see).\n"
