@@ -35,9 +35,9 @@ import torch
 import torch.nn.functional as F
 import trimesh
 
-from benchmarks.flops import cpu_capability, efficiency, gemm_gflops, step_gflop
+from benchmarks.flops import efficiency, gemm_gflops, step_gflop
 from dhsp_lite.dip import SkipNet, make_input_noise
-from dhsp_lite.methods import cpu_model
+from dhsp_lite.methods import cpu_capability, cpu_model
 from dhsp_lite.shared_data import shared_file
 from dhsp_lite.tables import write_keeping_notes
 from dhsp_lite.uvmap import (

@@ -108,7 +108,8 @@ def run_one(
             chamfer_times.append(t2 - t1)
             cpu_times.append(time.process_time() - c0)
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    from benchmarks.flops import cpu_capability, gemm_gflops, step_gflop
+    from benchmarks.flops import gemm_gflops, step_gflop
+    from dhsp_lite.methods import cpu_capability
 
     def loss_of_one_step() -> torch.Tensor:
         verts = model()

@@ -9,7 +9,7 @@ ceiling is the share of the machine's arithmetic a step uses.
 
 The bf16 rate depends on the CPU more than anything else measured here: on a CPU with AVX-512
 bf16 torch multiplies bf16 matrices faster than float32, on one with AVX2 only it emulates them
-and runs tens of times slower. :func:`cpu_capability` names what torch found.
+and runs tens of times slower. :func:`dhsp_lite.methods.cpu_capability` names what torch found.
 """
 
 from __future__ import annotations
@@ -48,14 +48,6 @@ def gemm_gflops(dtype: torch.dtype = torch.float32, n: int = 1024, repeats: int 
         a @ b
         times.append(time.perf_counter() - t0)
     return 2.0 * n**3 / statistics.median(times) / 1e9
-
-
-def cpu_capability() -> str:
-    """The vector instruction set torch's CPU kernels use here (``AVX2``, ``AVX512``, ...)."""
-    try:
-        return str(torch.backends.cpu.get_cpu_capability())
-    except AttributeError:  # older torch
-        return "unknown"
 
 
 def efficiency(gflop: float, seconds: float, ceiling: float) -> str:

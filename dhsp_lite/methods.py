@@ -122,12 +122,25 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def cpu_capability() -> str:
+    """The vector instruction set torch's CPU kernels use here (``AVX2``, ``AVX512``, ...).
+
+    Two machines that report the same :func:`cpu_model` can differ here (and then in the last
+    bits of every sum, and in the bf16 speed by tens of times): records keep both.
+    """
+    try:
+        return str(torch.backends.cpu.get_cpu_capability())
+    except AttributeError:  # older torch
+        return "unknown"
+
+
 def machine_info() -> dict:
     """Platform, CPU model and count, torch threads and library versions, stored with every result."""
     return {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "cpu_model": cpu_model(),
+        "cpu_capability": cpu_capability(),
         "cpu_count": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "torch": torch.__version__,

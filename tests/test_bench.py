@@ -391,3 +391,16 @@ def test_report_ablation_section(tmp_path: Path) -> None:
     # default hybrid (85 + 65) / 2 = 75; changed (79 + 66) / 2 = 72.5; default ahead on a only
     assert cells[2:] == ["2", "clean", "75.00", "72.50", "2.50", "1/2"]
     assert "default[prior3d.init=hull]" not in text.split("## Ablations")[0]  # not mixed into the main tables
+
+
+def test_step_gflop_counts_forward_and_backward_products() -> None:
+    import torch
+
+    from benchmarks.flops import efficiency, gemm_gflops, step_gflop
+
+    layer = torch.nn.Linear(4, 3, bias=False)
+    x = torch.randn(2, 4, requires_grad=True)
+    # forward 2*(2*4*3) = 48 FLOP; backward: the input's and the weight's gradients, 48 each
+    assert step_gflop(lambda: layer(x).sum()) * 1e9 == pytest.approx(144)
+    assert gemm_gflops(n=128, repeats=2) > 0
+    assert efficiency(2.0, 0.5, 8.0) == "4.0 GF/s, 50 %"
