@@ -396,7 +396,32 @@ def _stability_section(res: Results, every_seed: list[dict]) -> list[str]:
     return lines
 
 
-def _claim_section(res: Results) -> list[str]:
+def _claim_over_seeds(every_seed: list[dict]) -> str | None:
+    """One line: over every (shape, condition) run with several seeds, how often each seed's hybrid is ahead."""
+    f1: dict[tuple[str, str, int, str], float] = {}
+    for r in every_seed:
+        if r.get("method") in ("hybrid", "3d_only", "3d_knn", "hybrid_knn") and "error" not in r and "f1" in r:
+            f1[(r["shape"], r["condition"], int(r.get("seed", 0)), r["method"])] = float(r["f1"])  # newest kept
+    runs = sorted({k[:3] for k in f1 if all((*k[:3], m) in f1 for m in ("hybrid", "3d_only", "3d_knn"))})
+    seeds_of: dict[tuple[str, str], set[int]] = {}
+    for s, c, seed in runs:
+        seeds_of.setdefault((s, c), set()).add(seed)
+    runs = [run for run in runs if len(seeds_of[run[:2]]) >= 2]
+    if not runs:
+        return None
+    only = sum(f1[(*k, "hybrid")] > f1[(*k, "3d_only")] for k in runs)
+    knn = sum(f1[(*k, "hybrid")] > f1[(*k, "3d_knn")] for k in runs)
+    paired = [k for k in runs if (*k, "hybrid_knn") in f1]
+    text = (f"Over the {len({k[:2] for k in runs})} cases run with several seeds ({len(runs)} runs, "
+            f"seeds {', '.join(str(s) for s in sorted({k[2] for k in runs}))}): the hybrid is ahead of its 3D-only "
+            f"ablation in **{only} of {len(runs)}** runs and of 3D-only + kNN mean in **{knn} of {len(runs)}**")
+    if paired:
+        ahead = sum(f1[(*k, "hybrid_knn")] > f1[(*k, "3d_knn")] for k in paired)
+        text += f"; with the same kNN pass on both (`hybrid_knn` vs `3d_knn`) in **{ahead} of {len(paired)}**"
+    return text + "."
+
+
+def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[str]:
     """How often the hybrid is ahead of its 3D-only ablation and of 3D-only + kNN mean (the paper's claim)."""
     cases = [(s, c) for (s, c, m) in sorted(res.by_key) if m == "hybrid"]
     both = [(s, c) for s, c in cases if all((s, c, m) in res.by_key for m in ("3d_only", "3d_knn"))]
@@ -424,6 +449,9 @@ def _claim_section(res: Results) -> list[str]:
         lines += ["", f"With the same final kNN-mean pass on both meshes (`hybrid_knn` vs `3d_knn`), the hybrid is "
                       f"ahead on **{ahead} of {len(paired)}** cases (mean F@1 difference {statistics.fmean(gain):+.2f}, "
                       f"from {min(gain):+.2f} to {max(gain):+.2f})."]
+    over = _claim_over_seeds(every_seed or [])
+    if over:
+        lines += ["", over]
     return lines
 
 
@@ -532,7 +560,7 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
               "setting per case with the ground truth, which no real user can: it is the strictest bar. "
               "NIQE on renders is noisy: compare it with the ground truth's own NIQE in the texture tables.)", ""]
     lines += _targets_section(res, every_seed) + [""]
-    lines += _claim_section(res) + [""]
+    lines += _claim_section(res, every_seed) + [""]
     lines += _stability_section(res, every_seed) + [""]
     if main_text:
         lines += ["## Main table: clean input (25k points)", "",

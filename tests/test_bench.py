@@ -354,6 +354,9 @@ def test_report_targets_claim_stability_and_old_default(tmp_path: Path) -> None:
             extra.append({**r, "method": "start", "f1": 99.0 if (r["shape"], r["condition"]) == ("b", "pts1k") else 10.0})
             if r["shape"] == "a" and r["condition"] == "noise2":  # seeds 1, 2: sd 5 on (a, noise2)
                 extra += [{**r, "seed": 1, "f1": r["f1"] + 5.0}, {**r, "seed": 2, "f1": r["f1"] - 5.0}]
+                # seed 1's ablations: the hybrid behind its 3D-only run, ahead of the kNN mean
+                extra += [{**r, "seed": 1, "method": "3d_only", "f1": r["f1"] + 6.0},
+                          {**r, "seed": 1, "method": "3d_knn", "f1": r["f1"] + 4.0}]
     results.write_text("".join(json.dumps(r) + "\n" for r in rows + extra))
     text = write_report(results, tmp_path).read_text()
     targets = text.split("## Targets of the default preset")[1].split("\n## ")[0]
@@ -368,6 +371,9 @@ def test_report_targets_claim_stability_and_old_default(tmp_path: Path) -> None:
     claim = text.split("## The paper's claim")[1].split("\n## ")[0]
     # ahead of 3D only on all 8 cases, of kNN mean on the 4 of shape a only
     assert "**4 of 8 (50 %)**" in claim
+    # over seeds: (a, noise2) with seeds 0 and 1; ahead of 3D only with seed 0 only, of the kNN mean with both
+    assert "Over the 1 cases run with several seeds (2 runs, seeds 0, 1)" in claim
+    assert "3D-only ablation in **1 of 2** runs and of 3D-only + kNN mean in **2 of 2**" in claim
     stability = text.split("## Stability")[1].split("\n## ")[0]
     assert "Collapses: 1 of 8 cases" in stability and "| b | pts1k | below start mesh of the preset |" in stability
     assert "seed sd above 2: 1 of 1" in stability
