@@ -36,19 +36,12 @@ import torch.nn.functional as F
 import trimesh
 
 from benchmarks.flops import efficiency, gemm_gflops, step_gflop
+from dhsp_lite.atlas import make_atlas, pixels_per_triangle, subdivide_with_atlas
 from dhsp_lite.dip import SkipNet, make_input_noise
 from dhsp_lite.methods import cpu_capability, cpu_model
 from dhsp_lite.shared_data import shared_file
 from dhsp_lite.tables import write_keeping_notes
-from dhsp_lite.uvmap import (
-    make_atlas,
-    map_to_subdivided_mesh,
-    map_to_vertices,
-    mesh_to_map,
-    pixels_per_triangle,
-    sample_map,
-    subdivide_with_atlas,
-)
+from dhsp_lite.uvmap import map_to_subdivided_mesh, map_to_vertices, mesh_to_map, sample_map
 
 
 def time_dip(

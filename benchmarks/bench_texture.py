@@ -57,6 +57,7 @@ from tqdm.auto import tqdm
 
 from benchmarks.quality import append_record, read_records
 from data_gen import SHAPES
+from dhsp_lite.atlas import make_atlas
 from dhsp_lite.bake import texel_density
 from dhsp_lite.conditions import DATA_MESHES, get_condition, make_input
 from dhsp_lite.conditions import load_gt as cases_load_gt
@@ -70,7 +71,6 @@ from dhsp_lite.render import color_error, texture_metrics
 from dhsp_lite.shared_data import data_dir
 from dhsp_lite.tables import write_keeping_notes
 from dhsp_lite.texture import fit_texture
-from dhsp_lite.uvmap import make_atlas
 from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
 
 ROOT = Path(__file__).resolve().parents[1]

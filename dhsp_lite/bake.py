@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dhsp_lite.uvmap import Atlas, project_points, rasterize_atlas
+from dhsp_lite.atlas import Atlas, rasterize_atlas
+from dhsp_lite.uvmap import project_points
 
 __all__ = ["BANDWIDTHS", "BakedTexture", "bake_texture", "choose_bandwidth", "texel_density"]
 

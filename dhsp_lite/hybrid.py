@@ -24,13 +24,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from dhsp_lite.atlas import Atlas, make_atlas
 from dhsp_lite.config import Preset, Prior2DConfig, pick_device
 from dhsp_lite.dip import fit_dip_config
 from dhsp_lite.prior3d import fit_stage
 from dhsp_lite.remesh import decimate
 from dhsp_lite.uvmap import (
-    Atlas,
-    make_atlas,
     map_to_subdivided_mesh,
     map_to_vertices,
     mesh_to_map,

@@ -203,8 +203,8 @@ def stage_hybrid(state: State, seed: int, settings: RunSettings, k: int, progres
 
 def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool = True) -> dict:
     """The last stage: an atlas of the final mesh and the texture fitted to the points' colours."""
+    from dhsp_lite.atlas import make_atlas
     from dhsp_lite.texture import fit_texture
-    from dhsp_lite.uvmap import make_atlas
 
     cfg = settings.preset.texture
     atlas = make_atlas(state.vertices, state.faces, cfg.resolution, cfg.padding)

@@ -133,7 +133,7 @@ def draw_atlas(
     Args:
         ax: matplotlib axes.
         atlas: the atlas.
-        mask: (H, W) bool chart mask (:func:`~dhsp_lite.uvmap.chart_mask`) drawn underneath; None: none.
+        mask: (H, W) bool chart mask (:func:`~dhsp_lite.atlas.chart_mask`) drawn underneath; None: none.
         linewidth: width of the triangle edges.
         alpha: opacity of the triangles (the mask shows through).
         cmap: qualitative colormap of the charts.

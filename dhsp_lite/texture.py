@@ -1,7 +1,7 @@
 """Texture from colored points: project to the mesh, fit a DIP, fill the gutter.
 
 The texture is an (H, W, 3) float image in [0, 1] laid out by a
-:class:`~dhsp_lite.uvmap.Atlas` (row 0 at v = 1). Inside the charts it is the
+:class:`~dhsp_lite.atlas.Atlas` (row 0 at v = 1). Inside the charts it is the
 DIP output; the gutter pixels within ``cfg.gutter`` pixels of a chart copy
 the color of their nearest chart pixel so that bilinear / mip-mapped reads at
 chart borders do not bleed gutter colors.
@@ -27,10 +27,11 @@ import torch.nn.functional as F
 from scipy import ndimage
 from tqdm.auto import tqdm
 
+from dhsp_lite.atlas import Atlas, chart_mask
 from dhsp_lite.bake import bake_texture
 from dhsp_lite.config import TextureConfig, pick_device
 from dhsp_lite.dip import DIPResult, SkipNet, fit_dip_config, make_input_noise
-from dhsp_lite.uvmap import Atlas, chart_mask, points_uv, project_points, sample_map
+from dhsp_lite.uvmap import points_uv, project_points, sample_map
 
 __all__ = ["ResidualDIPResult", "fill_gutter", "fit_residual_dip", "fit_texture"]
 

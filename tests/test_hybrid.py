@@ -9,9 +9,10 @@ import pytest
 import torch
 import trimesh
 
+from dhsp_lite.atlas import make_atlas, uv_to_pixel
 from dhsp_lite.config import load_preset
 from dhsp_lite.hybrid import map_to_vertices_limited, refine_2d
-from dhsp_lite.uvmap import _uv_to_pixel, make_atlas, map_to_vertices, mesh_to_map
+from dhsp_lite.uvmap import map_to_vertices, mesh_to_map
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -39,7 +40,7 @@ def test_limited_read_drops_the_copy_that_jumps() -> None:
     copies = np.bincount(atlas.vmapping, minlength=len(v))
     target = int(np.flatnonzero(copies >= 2)[0])
     copy = int(np.flatnonzero(atlas.vmapping == target)[0])
-    x, y = np.round(_uv_to_pixel(atlas.uv[copy : copy + 1], atlas.resolution)[0]).astype(int)
+    x, y = np.round(uv_to_pixel(atlas.uv[copy : copy + 1], atlas.resolution)[0]).astype(int)
     bad = image.clone()
     bad[:, max(y - 1, 0) : y + 2, max(x - 1, 0) : x + 2] += 5.0
     plain = map_to_vertices(bad, atlas, len(v)).numpy()

@@ -10,10 +10,11 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
+from dhsp_lite.atlas import make_atlas
 from dhsp_lite.bake import bake_texture
 from dhsp_lite.config import DIPConfig, TextureConfig, load_preset
 from dhsp_lite.texture import fill_gutter, fit_residual_dip, fit_texture
-from dhsp_lite.uvmap import make_atlas, points_uv, project_points, sample_map
+from dhsp_lite.uvmap import points_uv, project_points, sample_map
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

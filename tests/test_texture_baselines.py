@@ -10,9 +10,9 @@ import trimesh
 from PIL import Image
 from scipy.spatial import cKDTree
 
+from dhsp_lite.atlas import make_atlas, rasterize_atlas
 from dhsp_lite.bake import bake_texture, texel_density
 from dhsp_lite.render import color_error, sample_surface_points, surface_colors
-from dhsp_lite.uvmap import make_atlas, rasterize_atlas
 from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
 
 

@@ -1,4 +1,4 @@
-"""Tests of dhsp_lite.uvmap: atlas layout, projection, sparse / dense UV maps."""
+"""Tests of dhsp_lite.atlas and dhsp_lite.uvmap: atlas layout, rasterisation, projection, sparse / dense UV maps."""
 
 from __future__ import annotations
 
@@ -7,24 +7,26 @@ import pytest
 import torch
 import trimesh
 
-from dhsp_lite.uvmap import (
+from dhsp_lite.atlas import (
     Atlas,
-    SparseMap,
     chart_mask,
     face_id_image,
     make_atlas,
+    min_chart_gap,
+    pixels_per_triangle,
+    rasterize_atlas,
+    resolution_for,
+    subdivide_with_atlas,
+)
+from dhsp_lite.uvmap import (
+    SparseMap,
     map_to_subdivided_mesh,
     map_to_vertices,
     mesh_to_map,
-    min_chart_gap,
-    pixels_per_triangle,
     points_uv,
     project_points,
-    rasterize_atlas,
     rasterize_sparse,
-    resolution_for,
     sample_map,
-    subdivide_with_atlas,
 )
 
 
@@ -126,6 +128,17 @@ def test_face_id_image_matches_pixel_centre_convention() -> None:
     # Barycentrics reproduce the pixel-centre uv.
     uv_rec = np.einsum("hwk,kd->hwd", bary, atlas.uv)
     np.testing.assert_allclose(uv_rec[expected], np.stack([u, v], -1)[expected], atol=1e-12)
+
+
+def test_rasterisation_is_computed_once_per_atlas_and_read_only() -> None:
+    atlas = _half_triangle_atlas(8)
+    face_id, bary = rasterize_atlas(atlas)
+    assert rasterize_atlas(atlas)[0] is face_id and rasterize_atlas(atlas)[1] is bary
+    with pytest.raises(ValueError, match="read-only"):
+        face_id[0, 0] = 5
+    other = _half_triangle_atlas(8)  # the same layout, made again: its own cache
+    assert rasterize_atlas(other)[0] is not face_id
+    np.testing.assert_array_equal(rasterize_atlas(other)[0], face_id)
 
 
 def test_rasterize_sparse_means_and_counts() -> None:
