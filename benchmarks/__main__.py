@@ -62,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--no-texture", action="store_true",
                    help="geometry only: skip the hybrid's texture stage (and its texture scores)")
     q.add_argument("--out", default=str(DOCS), help="folder holding results/ (and RESULTS.md)")
+    q.add_argument("--keep-meshes", default=None, metavar="DIR",
+                   help="also write every method's mesh of every case run to DIR/<preset>/seed<N>/ (NPZ), so that "
+                        "a later pass can be scored without fitting again (e.g. ~/.cache/dhsp-lite/meshes)")
     r = sub.add_parser("report", help="write OUT/RESULTS.md and the plots from OUT/results/quality.jsonl")
     r.add_argument("--out", default=str(DOCS))
     r.add_argument("--preset", default=None, help="only results of this preset (default: the most common)")
@@ -111,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
         n = run_quality(preset, plan_cases(grids), methods, jobs=args.jobs, results=results, seed=args.seed,
                         log=lambda m: print(m, flush=True), same_machine=args.same_machine,
-                        texture=not args.no_texture, scheduler=args.scheduler)
+                        texture=not args.no_texture, scheduler=args.scheduler,
+                        mesh_dir=Path(args.keep_meshes).expanduser() if args.keep_meshes else None)
         print(f"{n} new records in {results}")
         return 0
     from benchmarks.report import write_report

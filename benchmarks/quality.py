@@ -14,10 +14,13 @@ from __future__ import annotations
 
 import fcntl
 import json
+import os
 import sys
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
+
+import numpy as np
 
 from dhsp_lite.config import Preset
 from dhsp_lite.executors import Executor, open_executor
@@ -100,6 +103,34 @@ def plan_cases(grids: list[tuple[list[str], list[str]]]) -> list[tuple[str, str]
     return out
 
 
+def mesh_path(mesh_dir: Path, preset: str, seed: int, shape: str, condition: str, method: str) -> Path:
+    """Where :func:`save_meshes` keeps one method's mesh of one case."""
+    return Path(mesh_dir) / preset / f"seed{seed}" / f"{shape}_{condition}_{method}.npz"
+
+
+def save_meshes(meshes: dict, mesh_dir: Path, preset: str, seed: int, shape: str, condition: str) -> list[Path]:
+    """Write each method's mesh of a case (``vertices`` (V, 3) float64, ``faces`` (F, 3) int64, GT frame) as NPZ.
+
+    The input and the GT are not written (:func:`dhsp_lite.conditions.make_input` remakes the input
+    from the seed). Each file is written to a temporary name and renamed.
+
+    Returns:
+        The paths written.
+    """
+    written = []
+    for method, mesh in meshes.items():
+        if method in ("input", "gt") or not hasattr(mesh, "faces"):
+            continue
+        path = mesh_path(mesh_dir, preset, seed, shape, condition, method)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.stem + ".tmp.npz")
+        np.savez_compressed(tmp, vertices=np.asarray(mesh.vertices, dtype=np.float64),
+                            faces=np.asarray(mesh.faces, dtype=np.int64))
+        os.replace(tmp, path)
+        written.append(path)
+    return written
+
+
 def _case_task(args: tuple) -> tuple[str, str, list[dict], float, str | None]:
     """One case as one task: (shape, condition, its records, seconds, error or None).
 
@@ -108,16 +139,20 @@ def _case_task(args: tuple) -> tuple[str, str, list[dict], float, str | None]:
     client appends the returned records. Records scored before a failure of the whole case are
     returned too.
     """
-    shape, condition, preset, methods, seed, results, score, skip, extra, texture = args
+    shape, condition, preset, methods, seed, results, score, skip, extra, texture, mesh_dir = args
     t0 = time.perf_counter()
     records: list[dict] = []
+    meshes: dict = {}
     try:
         def keep(rec: dict) -> None:
             if results is not None:
                 append_record(results, rec)
             records.append(rec)
 
-        run_case(shape, condition, preset, methods, seed, score, skip, False, extra, texture=texture, on_record=keep)
+        run_case(shape, condition, preset, methods, seed, score, skip, False, extra, texture=texture, on_record=keep,
+                 meshes=meshes)
+        if mesh_dir is not None:
+            save_meshes(meshes, Path(mesh_dir), preset.name, seed, shape, condition)
         return shape, condition, records, time.perf_counter() - t0, None
     except Exception as exc:  # noqa: BLE001 - reported by the client, the grid goes on
         return shape, condition, records, time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"
@@ -136,6 +171,7 @@ def run_quality(
     texture: bool = True,
     scheduler: str | Executor | None = None,
     task: Callable[[tuple], tuple] | None = None,
+    mesh_dir: Path | None = None,
 ) -> int:
     """Run every case not yet (fully) in ``results``, one task per case.
 
@@ -160,6 +196,10 @@ def run_quality(
             records and they are appended here, in this process only.
         task: the function run per case with the argument tuple (None: :func:`_case_task`; tests
             wrap it, e.g. to hold one case back).
+        mesh_dir: also keep every method's mesh of every case run now under this folder
+            (:func:`save_meshes`, :func:`mesh_path`), so that a later post-processing pass can be
+            scored without fitting again; None: keep none. Needs workers that share this machine's
+            files (not a remote Dask cluster).
 
     Returns:
         Number of new records written.
@@ -184,8 +224,10 @@ def run_quality(
             log(f"running {ex.describe()}")
         # a worker of this machine appends as it scores; elsewhere the records come back to be appended here
         target = results if ex.shares_files else None
+        if mesh_dir is not None and not ex.shares_files:
+            raise ValueError("mesh_dir needs workers on this machine: a remote Dask cluster writes its own disks")
         items = [((s, c, preset, methods, seed, target, score, {k for k in skip if k[:2] == (s, c)}, extra,
-                   texture),) for s, c in todo]
+                   texture, mesh_dir),) for s, c in todo]
         for i, fut in ex.map_unordered(task or _case_task, items, [f"case-{s}-{c}" for s, c in todo]):
             try:
                 shape, cond, records, secs, err = fut.result()

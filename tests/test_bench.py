@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from benchmarks.__main__ import main as bench_main
@@ -65,6 +66,27 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
     assert 0.0 <= mm["f1"] <= 100.0 and mm["max_move"] == 1.0 and "psnr" not in mm
     assert len(mm["moves_undone"]) == len(mm["copies_dropped"]) == tiny_preset().prior2d.iterations
     assert mm["prior3d_seconds"] == by_method["hybrid"]["prior3d_seconds"]  # one shared stage 0
+
+
+def test_kept_meshes_score_as_their_records(tmp_path: Path) -> None:
+    """--keep-meshes: each method's mesh is on disk, and scoring it again gives its record's numbers."""
+    import trimesh
+
+    from benchmarks.quality import mesh_path
+    from dhsp_lite.conditions import load_gt
+    from dhsp_lite.metrics import geometry_metrics
+
+    results, meshes = tmp_path / "results" / "quality.jsonl", tmp_path / "meshes"
+    preset = tiny_preset()
+    run_quality(preset, [("sphere", "pts1k")], ("hull", "3d_only", "3d_knn"), results=results, score=TINY_SCORE,
+                log=lambda m: None, mesh_dir=meshes, seed=3)
+    for rec in read_records(results):
+        with np.load(mesh_path(meshes, preset.name, 3, "sphere", "pts1k", rec["method"])) as npz:
+            mesh = trimesh.Trimesh(npz["vertices"], npz["faces"], process=False)
+        again = geometry_metrics(mesh, load_gt("sphere"), n_samples=TINY_SCORE.n_samples,
+                                 emd_samples=TINY_SCORE.emd_samples, seed=3)
+        assert again["f1"] == rec["f1"] and again["cd"] == rec["cd"], rec["method"]
+    assert not list(meshes.rglob("*.tmp.npz"))
 
 
 def test_start_method_follows_the_preset_init(tmp_path: Path) -> None:
