@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 
 from benchmarks.__main__ import main as bench_main
 from benchmarks.quality import done_keys, read_records, run_quality
@@ -432,3 +433,34 @@ def test_step_gflop_counts_forward_and_backward_products() -> None:
     assert step_gflop(lambda: layer(x).sum()) * 1e9 == pytest.approx(144)
     assert gemm_gflops(n=128, repeats=2) > 0
     assert efficiency(2.0, 0.5, 8.0) == "4.0 GF/s, 50 %"
+
+
+def test_final_passes_score_kept_meshes_and_resume(tmp_path: Path) -> None:
+    from benchmarks.bench_final_pass import make_pass, score_passes, write_table
+
+    results, meshes, passes = tmp_path / "results" / "quality.jsonl", tmp_path / "meshes", tmp_path / "fp.jsonl"
+    preset = tiny_preset()
+    run_quality(preset, [("sphere", "pts1k")], ("3d_only", "3d_knn"), results=results, score=TINY_SCORE,
+                log=lambda m: None, mesh_dir=meshes)
+    n = score_passes(preset, meshes, [("sphere", "pts1k")], [0], ["3d_only"], ["knn30", "knn30g", "knn5n"], passes,
+                     score=TINY_SCORE, grid_results=results, log=lambda m: None)
+    got = {r["pass"]: r["f1"] for r in read_records(passes)}
+    grid = {r["method"]: r["f1"] for r in read_records(results)}
+    assert n == 4 and got["none"] == grid["3d_only"] and got["knn30"] == grid["3d_knn"]  # the grid's own pass
+    rec = next(r for r in read_records(passes) if r["pass"] == "knn30g")
+    assert rec["n_points"] >= 4 * rec["vertices"] and got["knn30g"] == got["knn30"]  # dense enough: not gated
+    from benchmarks.bench_final_pass import GATE_POINTS_PER_VERTEX
+
+    mesh = trimesh.creation.icosphere(subdivisions=4)  # 2,562 vertices against 1,000 points: gated
+    cloud = trimesh.creation.icosphere(subdivisions=3).vertices[:1000]
+    assert len(cloud) < GATE_POINTS_PER_VERTEX * len(mesh.vertices) and make_pass("knn30g")(mesh, cloud) is mesh
+    assert not np.allclose(make_pass("knn30")(mesh, cloud).vertices, mesh.vertices)
+    moved = make_pass("knn5n")(mesh, cloud)  # normal-only: each vertex moves along its own normal
+    step = moved.vertices - mesh.vertices
+    np.testing.assert_allclose(np.cross(step, mesh.vertex_normals), 0, atol=1e-12)
+    assert score_passes(preset, meshes, [("sphere", "pts1k")], [0], ["3d_only"], ["knn30"], passes, score=TINY_SCORE,
+                        grid_results=results, log=lambda m: None) == 0  # resumed
+    write_table(read_records(passes), preset.name, str(tmp_path / "FP.md"), "test")
+    assert "| pts1k | 3d_only | 1 |" in (tmp_path / "FP.md").read_text()
+    with pytest.raises(ValueError, match="unknown pass"):
+        make_pass("median3")

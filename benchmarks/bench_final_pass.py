@@ -1,0 +1,220 @@
+"""Score final passes (a kNN mean and its variants) on meshes the quality grid kept, without refitting.
+
+The quality grid run with ``--keep-meshes DIR`` leaves every method's mesh of every case under
+``DIR/<preset>/seed<N>/``. This script takes the kept meshes of some base methods (``3d_only``,
+``hybrid``), remakes each case's input from its seed (:func:`dhsp_lite.conditions.make_input`, the
+same points the fit saw), applies each final pass, and scores the result as the grid does
+(:func:`dhsp_lite.methods.score_config_for`). The base itself is scored again too: it must give
+its grid record's F@1 (a check that the kept mesh and the remade input are the ones of the grid).
+
+Passes (``--passes``):
+
+- ``knn<K>``: every vertex to the mean of its K nearest input points (``knn30`` is the grid's
+  ``3d_knn`` / ``hybrid_knn``);
+- ``knn<K>n``: the same displacement, but only its component along the vertex normal (the
+  surface moves toward the points, the triangles do not slide);
+- ``knn<K>g``: ``knn<K>`` only where the input has at least 4 points per mesh vertex, else the
+  mesh unchanged (the 30-neighbour mean of a sparse cloud reaches across the surface and pulls
+  it inside).
+
+Usage::
+
+    python -m benchmarks quality --preset default --grid all/noise1 --keep-meshes ~/.cache/dhsp-lite/meshes
+    python -m benchmarks.bench_final_pass --mesh-dir ~/.cache/dhsp-lite/meshes --grid all/noise1
+
+Records go to ``docs/results/final_pass.jsonl`` (resumed: a (shape, condition, seed, base, pass)
+already there is not scored again), the table to ``docs/FINAL_PASS.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import re
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from benchmarks.quality import append_record, mesh_path, read_records
+from dhsp_lite.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
+from dhsp_lite.config import Preset, load_preset
+from dhsp_lite.methods import ScoreConfig, machine_info, score_config_for
+from dhsp_lite.metrics import geometry_metrics
+from dhsp_lite.smoothing import knn_mean
+from dhsp_lite.tables import fmt, markdown_table, write_keeping_notes
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"
+DOC = ROOT / "docs" / "FINAL_PASS.md"
+#: Input points per mesh vertex below which the gated passes leave the mesh unchanged.
+GATE_POINTS_PER_VERTEX = 4.0
+
+
+def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trimesh]:
+    """The pass called ``name`` (``knn30``, ``knn30n``, ``knn30g``, ``none``): ``(mesh, points) -> mesh``.
+
+    Raises:
+        ValueError: an unknown name.
+    """
+    if name == "none":
+        return lambda mesh, points: mesh
+    m = re.fullmatch(r"knn(\d+)([ng]?)", name)
+    if not m or int(m.group(1)) < 1:
+        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n or knn<K>g")
+    k, kind = int(m.group(1)), m.group(2)
+
+    def apply(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:
+        if kind == "g" and len(points) < GATE_POINTS_PER_VERTEX * len(mesh.vertices):
+            return mesh
+        moved = knn_mean(mesh, points, min(k, len(points)))
+        if kind != "n":
+            return moved
+        normals = np.asarray(mesh.vertex_normals)
+        shift = np.einsum("vd,vd->v", np.asarray(moved.vertices) - mesh.vertices, normals)
+        out = mesh.copy()
+        out.vertices = np.asarray(mesh.vertices) + shift[:, None] * normals
+        return out
+
+    return apply
+
+
+def _grid(text: str) -> list[tuple[str, str]]:
+    shapes, _, conds = text.partition("/")
+    shapes_l = available_shapes() if shapes == "all" else shapes.split(",")
+    conds_l = list(CONDITIONS) if conds == "all" else conds.split(",")
+    return [(s, c) for c in conds_l for s in shapes_l]
+
+
+def score_passes(
+    preset: Preset,
+    mesh_dir: Path,
+    cases: list[tuple[str, str]],
+    seeds: list[int],
+    bases: list[str],
+    passes: list[str],
+    results: Path,
+    score: ScoreConfig | None = None,
+    grid_results: Path | None = ROOT / "docs" / "results" / "quality.jsonl",
+    log=print,
+) -> int:
+    """Score every pass on every kept base mesh not yet in ``results``; returns the records written.
+
+    Args:
+        preset: the preset the grid ran (its name finds the meshes, its ``n_points`` remakes the input).
+        mesh_dir: the grid's ``--keep-meshes`` folder.
+        cases: (shape, condition) pairs.
+        seeds: grid seeds.
+        bases: kept methods the passes start from.
+        passes: pass names (:func:`make_pass`); ``none`` (the base itself) is always scored.
+        results: JSON-lines file (appended to, resumed from).
+        score: scoring sizes (None: :func:`dhsp_lite.methods.score_config_for` the preset).
+        grid_results: the grid's records: the base re-scored must give its record's F@1 (None: no check).
+        log: where progress lines go.
+
+    Raises:
+        ValueError: an unknown pass, or a kept mesh that does not score as its grid record.
+    """
+    score = score or score_config_for(preset)
+    passes = ["none", *[q for q in passes if q != "none"]]
+    fns = {name: make_pass(name) for name in passes}
+    done = {(r["shape"], r["condition"], r["seed"], r["base"], r["pass"]) for r in read_records(results)
+            if r.get("preset") == preset.name}
+    grid_f1 = {} if grid_results is None else {
+        (r["shape"], r["condition"], r.get("seed", 0), r["method"]): r.get("f1")
+        for r in read_records(grid_results) if r.get("preset") == preset.name and "error" not in r}
+    info, written = machine_info(), 0
+    for seed in seeds:
+        for shape, cond in cases:
+            paths = {b: mesh_path(mesh_dir, preset.name, seed, shape, cond, b) for b in bases}
+            todo = [(b, q) for b in bases if paths[b].exists() for q in passes if (shape, cond, seed, b, q) not in done]
+            if not todo:
+                continue
+            gt = load_gt(shape)
+            points = make_input(gt, get_condition(cond), max_points=preset.n_points, seed=seed).points
+            for base, name in todo:
+                with np.load(paths[base]) as npz:
+                    mesh = trimesh.Trimesh(npz["vertices"], npz["faces"], process=False)
+                t0 = time.perf_counter()
+                out = fns[name](mesh, points)
+                secs = time.perf_counter() - t0
+                geo = geometry_metrics(out, gt, n_samples=score.n_samples, emd_samples=score.emd_samples, seed=seed)
+                recorded = grid_f1.get((shape, cond, seed, base))
+                if name == "none" and recorded is not None and recorded != geo["f1"]:
+                    raise ValueError(f"{shape}/{cond} seed {seed} {base}: the kept mesh scores F@1 {geo['f1']}, its "
+                                     f"grid record {recorded}: not the grid's mesh or not its input")
+                rec = {"shape": shape, "condition": cond, "seed": seed, "preset": preset.name, "base": base,
+                       "pass": name, "seconds": secs, "n_points": len(points), "vertices": len(mesh.vertices),
+                       "date": datetime.datetime.now().isoformat(timespec="seconds"), **info, **geo}
+                append_record(results, rec)
+                written += 1
+                log(f"{shape}/{cond} seed {seed} {base} + {name}: F@1 {geo['f1']:.2f}")
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Score the passes on every kept mesh of the grid; write the records and the table."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--mesh-dir", required=True, help="the --keep-meshes folder of the quality grid")
+    p.add_argument("--preset", default="default")
+    p.add_argument("--seed", type=int, nargs="+", default=[0])
+    p.add_argument("--grid", action="append", default=[], metavar="SHAPES/CONDITIONS", help="e.g. all/noise1")
+    p.add_argument("--bases", default="3d_only,hybrid")
+    p.add_argument("--passes", default="knn30,knn30n,knn30g,knn10")
+    p.add_argument("--results", default=str(RESULTS))
+    p.add_argument("--out", default=str(DOC), help="markdown table ('-': print only)")
+    args = p.parse_args(argv)
+    preset = load_preset(args.preset)
+    try:
+        passes = [q for q in args.passes.split(",") if q]
+        for q in passes:
+            make_pass(q)
+        score_passes(preset, Path(args.mesh_dir).expanduser(), [c for g in (args.grid or ["all/noise1"]) for c in _grid(g)],
+                     args.seed, args.bases.split(","), passes, Path(args.results), log=lambda m: print(m, flush=True))
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    write_table(read_records(Path(args.results)), preset.name, args.out,
+                " ".join(sys.argv[1:] if argv is None else argv))
+    return 0
+
+
+def write_table(records: list[dict], preset: str, out: str, command: str) -> None:
+    """Mean F@1 per (condition, base, pass) and how often the pass is ahead of its base."""
+    by = {(r["shape"], r["condition"], r["seed"], r["base"], r["pass"]): r["f1"] for r in records
+          if r.get("preset") == preset}
+    passes = list(dict.fromkeys(k[4] for k in by))
+    rows = []
+    for cond in dict.fromkeys(k[1] for k in by):
+        for base in dict.fromkeys(k[3] for k in by):
+            runs = sorted({(s, sd) for s, c, sd, b, _ in by if c == cond and b == base})
+            if not runs:
+                continue
+            row: list = [cond, base, len(runs)]
+            for q in passes:
+                have = [(by[(s, cond, sd, base, q)], by[(s, cond, sd, base, "none")]) for s, sd in runs
+                        if (s, cond, sd, base, q) in by and (s, cond, sd, base, "none") in by]
+                row.append("–" if not have else f"{fmt(statistics.fmean(a for a, _ in have), 2)} "
+                           f"({sum(a > b for a, b in have)}/{len(have)})")
+            rows.append(row)
+    text = "\n".join([
+        "# Final passes on the grid's kept meshes",
+        "",
+        f"Made by `python -m benchmarks.bench_final_pass {command}` (preset `{preset}`). Mean F@1 % over the "
+        "(shape, seed) runs of each condition; in brackets, in how many runs the pass is ahead of its base "
+        "mesh (`none`). The passes are defined in the script's docstring.",
+        "",
+        markdown_table(["condition", "base", "runs", *passes], rows, 2) if rows else "(no records yet)",
+        "",
+    ])
+    print(text)
+    if out != "-":
+        write_keeping_notes(out, text)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
