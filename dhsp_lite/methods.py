@@ -42,7 +42,7 @@ import platform
 import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -235,10 +235,7 @@ def run_case(
     score = score or score_config_for(preset)
     cond = get_condition(condition)
     gt = load_gt(shape)
-    gt_textured = gt.visual.kind == "texture"
     pc = make_input(gt, cond, max_points=preset.n_points, seed=seed)
-    keep = meshes if meshes is not None else {}
-    keep["input"], keep["gt"] = pc, gt
     base = {
         "shape": shape,
         "condition": condition,
@@ -252,174 +249,224 @@ def run_case(
         **machine_info(),
         **(extra or {}),
     }
-    records: list[dict] = []
+    case = _Case(pc, gt, preset, seed, score, progress, texture, base, meshes if meshes is not None else {}, on_record)
+    case.keep["input"], case.keep["gt"] = pc, gt
+    if any(m in methods for m in ("poisson", "apss", "rimls")):
+        _peers(case, methods, poisson_settings)
+    if "start" in methods:
+        case.safely("start", _start_mesh)
+    if "hull" in methods:
+        case.safely("hull", _hull_mesh)
+    _pipeline_methods(case, methods)
+    return case.records
 
-    def emit(method: str, seconds: float, metrics: dict, **fields) -> None:
-        rec = {**base, "method": method, "seconds": float(seconds), **fields, **metrics}
-        records.append(rec)
-        if on_record is not None:
-            on_record(rec)
 
-    def run_safely(method: str, fn) -> None:
+# ----------------------------------------------------------------------------- the methods of a case
+
+
+@dataclass
+class _Case:
+    """One case being run: its input, ground truth and settings, and the records scored so far."""
+
+    pc: PointCloud
+    gt: trimesh.Trimesh
+    preset: Preset
+    seed: int
+    score: ScoreConfig
+    progress: bool
+    texture: bool
+    base: dict
+    keep: dict
+    on_record: Callable[[dict], None] | None
+    records: list[dict] = field(default_factory=list)
+    best_k: int = 10  # normals' neighbours of the winning Poisson setting (APSS / RIMLS use it too)
+
+    @property
+    def gt_textured(self) -> bool:
+        return self.gt.visual.kind == "texture"
+
+    def scores(self, mesh: trimesh.Trimesh, geometry: bool = True, texture: bool = False) -> dict:
+        return _scores(mesh, self.gt, self.score, geometry, texture, self.seed)
+
+    def emit(self, method: str, seconds: float, metrics: dict, mesh: trimesh.Trimesh | None = None, **fields) -> None:
+        """Record one scored method (and keep its mesh)."""
+        if mesh is not None:
+            self.keep[method] = mesh
+        rec = {**self.base, "method": method, "seconds": float(seconds), **fields, **metrics}
+        self.records.append(rec)
+        if self.on_record is not None:
+            self.on_record(rec)
+
+    def safely(self, method: str, fn: Callable[..., None], *args) -> None:
+        """``fn(self, *args)``; a failure is recorded as the method's ``error`` (the others still run)."""
         try:
-            fn()
+            fn(self, *args)
         except Exception as exc:  # one failing method must not lose the others
-            emit(method, float("nan"), {}, error=f"{type(exc).__name__}: {exc}", trace=traceback.format_exc(limit=3))
+            self.emit(method, float("nan"), {}, error=f"{type(exc).__name__}: {exc}",
+                      trace=traceback.format_exc(limit=3))
 
-    # --- peers
-    best_k = 10
+
+def _peers(case: _Case, methods: Sequence[str], poisson_settings: Sequence[tuple[int, float]] | None) -> None:
+    """Screened Poisson tuned on the case (every setting recorded), then APSS / RIMLS with its normals."""
+    from dhsp_lite.peers import POISSON_SETTINGS, mc_apss, mc_rimls, screened_poisson
+
     if "poisson" in methods or "apss" in methods or "rimls" in methods:
-        from dhsp_lite.peers import POISSON_SETTINGS, screened_poisson
-
         trials = []
         for k, trim in poisson_settings or POISSON_SETTINGS:
             t0 = time.perf_counter()
             try:
-                mesh = screened_poisson(pc, k_normals=k, trim_fraction=trim)
+                mesh = screened_poisson(case.pc, k_normals=k, trim_fraction=trim)
             except Exception:  # noqa: BLE001 - a failing setting just does not win
                 continue
             secs = time.perf_counter() - t0
-            geo = _scores(mesh, gt, score, True, False, seed)
+            geo = case.scores(mesh)
             trials.append((geo["f1"], k, trim, mesh, secs, geo))
         if trials:
-            f1, best_k, best_trim, mesh, secs, geo = max(trials, key=lambda t: t[0])
+            _, case.best_k, best_trim, mesh, secs, geo = max(trials, key=lambda t: t[0])
             if "poisson" in methods:
                 all_f1 = {f"k{k}_t{t}": g["f1"] for _, k, t, _, _, g in trials}
                 for _, k, t, _, s, g in trials:
-                    emit(f"poisson_k{k}_t{t}", s, g, setting=f"k={k}, trim={t}", faces=None)
-                tex = _scores(mesh, gt, score, False, gt_textured and pc.colors is not None, seed)
-                keep["poisson"] = mesh
-                emit("poisson", secs, {**geo, **tex}, setting=f"k={best_k}, trim={best_trim}",
-                     tuning_seconds=float(sum(t[4] for t in trials)), settings_f1=all_f1, faces=len(mesh.faces))
-    for name in ("apss", "rimls"):
+                    case.emit(f"poisson_k{k}_t{t}", s, g, setting=f"k={k}, trim={t}", faces=None)
+                tex = case.scores(mesh, geometry=False, texture=case.gt_textured and case.pc.colors is not None)
+                case.emit("poisson", secs, {**geo, **tex}, mesh, setting=f"k={case.best_k}, trim={best_trim}",
+                          tuning_seconds=float(sum(t[4] for t in trials)), settings_f1=all_f1, faces=len(mesh.faces))
+    for name, fit in (("apss", mc_apss), ("rimls", mc_rimls)):
         if name in methods:
-            def peer(name=name):
-                from dhsp_lite.peers import mc_apss, mc_rimls
+            case.safely(name, _implicit_peer, name, fit)
 
-                t0 = time.perf_counter()
-                mesh = (mc_apss if name == "apss" else mc_rimls)(pc, k_normals=best_k)
-                secs = time.perf_counter() - t0
-                keep[name] = mesh
-                emit(name, secs, _scores(mesh, gt, score, True, False, seed), faces=len(mesh.faces),
-                     setting=f"k={best_k}")
-            run_safely(name, peer)
 
-    if "start" in methods:
-        def start():
-            from dhsp_lite.normalize import Normalization
-            from dhsp_lite.remesh import initial_mesh
+def _implicit_peer(case: _Case, name: str, fit: Callable) -> None:
+    t0 = time.perf_counter()
+    mesh = fit(case.pc, k_normals=case.best_k)
+    secs = time.perf_counter() - t0
+    case.emit(name, secs, case.scores(mesh), mesh, faces=len(mesh.faces), setting=f"k={case.best_k}")
 
-            t0 = time.perf_counter()
-            norm = Normalization.fit(pc.points)
-            cfg = preset.prior3d
-            v, f = initial_mesh(norm.apply(pc.points), cfg.init_faces, cfg.init, wrap_spacing=cfg.wrap_spacing,
-                                smooth=cfg.start_smooth)
-            mesh = trimesh.Trimesh(norm.invert(v), f, process=False)
-            keep["start"] = mesh
-            emit("start", time.perf_counter() - t0, _scores(mesh, gt, score, True, False, seed), faces=len(f),
-                 init=cfg.init)
-        run_safely("start", start)
 
-    if "hull" in methods:
-        def hull():
-            from dhsp_lite.normalize import Normalization
-            from dhsp_lite.remesh import convex_hull_mesh
+def _start_mesh(case: _Case) -> None:
+    from dhsp_lite.normalize import Normalization
+    from dhsp_lite.remesh import initial_mesh
 
-            t0 = time.perf_counter()
-            norm = Normalization.fit(pc.points)
-            v, f = convex_hull_mesh(norm.apply(pc.points), preset.prior3d.init_faces)
-            mesh = trimesh.Trimesh(norm.invert(v), f, process=False)
-            keep["hull"] = mesh
-            emit("hull", time.perf_counter() - t0, _scores(mesh, gt, score, True, False, seed), faces=len(f))
-        run_safely("hull", hull)
+    t0 = time.perf_counter()
+    norm = Normalization.fit(case.pc.points)
+    cfg = case.preset.prior3d
+    v, f = initial_mesh(norm.apply(case.pc.points), cfg.init_faces, cfg.init, wrap_spacing=cfg.wrap_spacing,
+                        smooth=cfg.start_smooth)
+    mesh = trimesh.Trimesh(norm.invert(v), f, process=False)
+    case.emit("start", time.perf_counter() - t0, case.scores(mesh), mesh, faces=len(f), init=cfg.init)
 
-    # --- the pipeline: 3D prior once, then 3D-only and hybrid branches
+
+def _hull_mesh(case: _Case) -> None:
+    from dhsp_lite.normalize import Normalization
+    from dhsp_lite.remesh import convex_hull_mesh
+
+    t0 = time.perf_counter()
+    norm = Normalization.fit(case.pc.points)
+    v, f = convex_hull_mesh(norm.apply(case.pc.points), case.preset.prior3d.init_faces)
+    mesh = trimesh.Trimesh(norm.invert(v), f, process=False)
+    case.emit("hull", time.perf_counter() - t0, case.scores(mesh), mesh, faces=len(f))
+
+
+def _knn_pass(case: _Case, mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The final pass of 3d_knn and hybrid_knn: every vertex to the mean of its 30 nearest points."""
+    from dhsp_lite.smoothing import knn_mean
+
+    return knn_mean(mesh, case.pc.points, min(30, len(case.pc)))
+
+
+def _pipeline_methods(case: _Case, methods: Sequence[str]) -> None:
+    """The 3D prior once, then the 3D-only branch (and its smoothed variants) and the hybrid branches."""
     want_3d = any(m in methods for m in ("3d_only", "p2m_s", "3d_taubin", "3d_knn"))
     want_h = any(m in methods for m in ("hybrid", "hybrid_knn", "hybrid_vc"))
     want_mm = "hybrid_mm1" in methods
     if not (want_3d or want_h or want_mm):
-        return records
+        return
+    wanted = [name for name, want in (("3d_only", want_3d), ("hybrid", want_h), ("hybrid_mm1", want_mm)) if want]
+    branches = _pipeline_states(case.pc, case.preset, case.seed, wanted, case.progress, case.texture)
+    if want_3d:
+        _three_d_methods(case, methods, branches)
+    if want_h:
+        _hybrid_methods(case, methods, branches)
+    if want_mm:
+        case.safely("hybrid_mm1", _limited_hybrid, branches)
+
+
+def _three_d_methods(case: _Case, methods: Sequence[str], branches: dict) -> None:
+    from dhsp_lite.pipeline import result_mesh
+    from dhsp_lite.smoothing import hc_laplacian, taubin
+
+    t_prior = branches["prior3d_seconds"]
+    state = branches["3d_only"]
+    mesh3d = result_mesh(state, branches["norm"])
+    t3d = t_prior + _stage_seconds(state, "hybrid")
+    smoothers = {
+        "3d_only": lambda m: m,
+        "p2m_s": lambda m: hc_laplacian(m, 1),
+        "3d_taubin": lambda m: taubin(m, 10),
+        "3d_knn": lambda m: _knn_pass(case, m),
+    }
+
+    def smoothed(case: _Case, name: str, smooth: Callable) -> None:
+        t0 = time.perf_counter()
+        mesh = smooth(mesh3d)
+        secs = t3d + time.perf_counter() - t0
+        case.emit(name, secs, case.scores(mesh), mesh, faces=len(mesh.faces), prior3d_seconds=t_prior)
+
+    for name, smooth in smoothers.items():
+        if name in methods:
+            case.safely(name, smoothed, name, smooth)
+
+
+def _hybrid_methods(case: _Case, methods: Sequence[str], branches: dict) -> None:
     from dhsp_lite.pipeline import result_mesh
 
-    wanted = [name for name, want in (("3d_only", want_3d), ("hybrid", want_h), ("hybrid_mm1", want_mm)) if want]
+    t_prior, norm = branches["prior3d_seconds"], branches["norm"]
+    state = branches["hybrid"]
+    th = t_prior + _stage_seconds(state, "hybrid")
+    t_tex = _stage_seconds(state, "texture")
 
-    def knn_pass(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-        """The final pass of 3d_knn and hybrid_knn: every vertex to the mean of its 30 nearest points."""
-        from dhsp_lite.smoothing import knn_mean
+    def hybrid(case: _Case) -> None:
+        mesh = result_mesh(state, norm)
+        tex = case.gt_textured and state.texture is not None
+        case.emit("hybrid", th, case.scores(mesh, texture=tex), mesh, faces=len(state.faces),
+                  prior3d_seconds=t_prior, texture_seconds=t_tex,
+                  seconds_2d=float(sum(s.get("seconds_2d", 0.0) for s in state.log)))
 
-        return knn_mean(mesh, pc.points, min(30, len(pc)))
+    def hybrid_knn(case: _Case) -> None:  # the same final pass as 3d_knn, on the hybrid's mesh
+        t0 = time.perf_counter()
+        mesh = _knn_pass(case, result_mesh(state, norm))
+        case.emit("hybrid_knn", th + time.perf_counter() - t0, case.scores(mesh), mesh, faces=len(state.faces),
+                  prior3d_seconds=t_prior)
 
-    branches = _pipeline_states(pc, preset, seed, wanted, progress, texture)
-    norm, t_prior = branches["norm"], branches["prior3d_seconds"]
-    if want_3d:
-        from dhsp_lite.smoothing import hc_laplacian, taubin
+    def vertex_colors(case: _Case) -> None:
+        from dhsp_lite.vertex_color import fit_vertex_colors, vertex_colored_mesh
 
-        state = branches["3d_only"]
-        mesh3d = result_mesh(state, norm)
-        t3d = t_prior + _stage_seconds(state, "hybrid")
-        smoothers = {
-            "3d_only": lambda m: m,
-            "p2m_s": lambda m: hc_laplacian(m, 1),
-            "3d_taubin": lambda m: taubin(m, 10),
-            "3d_knn": knn_pass,
-        }
-        for name, smooth in smoothers.items():
-            if name in methods:
-                def smoothed(name=name, smooth=smooth):
-                    t0 = time.perf_counter()
-                    mesh = smooth(mesh3d)
-                    secs = t3d + time.perf_counter() - t0
-                    keep[name] = mesh
-                    emit(name, secs, _scores(mesh, gt, score, True, False, seed), faces=len(mesh.faces),
-                         prior3d_seconds=t_prior)
-                run_safely(name, smoothed)
-    if want_h:
-        state = branches["hybrid"]
-        th = t_prior + _stage_seconds(state, "hybrid")
-        t_tex = _stage_seconds(state, "texture")
-        if "hybrid" in methods:
-            def hybrid():
-                mesh = result_mesh(state, norm)
-                keep["hybrid"] = mesh
-                tex = gt_textured and state.texture is not None
-                emit("hybrid", th, _scores(mesh, gt, score, True, tex, seed), faces=len(state.faces),
-                     prior3d_seconds=t_prior, texture_seconds=t_tex,
-                     seconds_2d=float(sum(s.get("seconds_2d", 0.0) for s in state.log)))
-            run_safely("hybrid", hybrid)
-        if "hybrid_knn" in methods:  # the same final pass as 3d_knn, on the hybrid's mesh
-            def hybrid_knn():
-                t0 = time.perf_counter()
-                mesh = knn_pass(result_mesh(state, norm))
-                keep["hybrid_knn"] = mesh
-                emit("hybrid_knn", th + time.perf_counter() - t0, _scores(mesh, gt, score, True, False, seed),
-                     faces=len(state.faces), prior3d_seconds=t_prior)
-            run_safely("hybrid_knn", hybrid_knn)
-        if "hybrid_vc" in methods and not (state.colors is not None and gt_textured):
-            emit("hybrid_vc", float("nan"), {}, skipped="no colours in the input or no texture in the GT")
-        elif "hybrid_vc" in methods:
-            def vertex_colors():
-                from dhsp_lite.vertex_color import fit_vertex_colors, vertex_colored_mesh
+        t0 = time.perf_counter()
+        colors = fit_vertex_colors(
+            state.vertices, state.faces, state.points, state.colors,
+            steps=case.preset.texture.dip.steps, seed=case.seed, device="cpu", progress=case.progress,
+        )
+        secs = time.perf_counter() - t0
+        mesh = vertex_colored_mesh(norm.invert(state.vertices), state.faces, colors)
+        case.emit("hybrid_vc", secs, case.scores(mesh, geometry=False, texture=True), mesh, faces=len(state.faces),
+                  texture_seconds=secs)
 
-                t0 = time.perf_counter()
-                colors = fit_vertex_colors(
-                    state.vertices, state.faces, state.points, state.colors,
-                    steps=preset.texture.dip.steps, seed=seed, device="cpu", progress=progress,
-                )
-                secs = time.perf_counter() - t0
-                mesh = vertex_colored_mesh(norm.invert(state.vertices), state.faces, colors)
-                keep["hybrid_vc"] = mesh
-                emit("hybrid_vc", secs, _scores(mesh, gt, score, False, True, seed), faces=len(state.faces),
-                     texture_seconds=secs)
-            run_safely("hybrid_vc", vertex_colors)
-    if want_mm:
-        def limited():
-            state = branches["hybrid_mm1"]
-            mesh = result_mesh(state, norm)
-            keep["hybrid_mm1"] = mesh
-            iters = [s for s in state.log if s["stage"].startswith("hybrid")]
-            emit("hybrid_mm1", t_prior + _stage_seconds(state, "hybrid"), _scores(mesh, gt, score, True, False, seed),
-                 faces=len(state.faces), prior3d_seconds=t_prior, max_move=VARIANT_MAX_MOVE,
-                 moves_undone=[int(s.get("moves_undone", 0)) for s in iters],
-                 copies_dropped=[int(s.get("copies_dropped", 0)) for s in iters])
-        run_safely("hybrid_mm1", limited)
-    return records
+    if "hybrid" in methods:
+        case.safely("hybrid", hybrid)
+    if "hybrid_knn" in methods:
+        case.safely("hybrid_knn", hybrid_knn)
+    if "hybrid_vc" in methods and not (state.colors is not None and case.gt_textured):
+        case.emit("hybrid_vc", float("nan"), {}, skipped="no colours in the input or no texture in the GT")
+    elif "hybrid_vc" in methods:
+        case.safely("hybrid_vc", vertex_colors)
+
+
+def _limited_hybrid(case: _Case, branches: dict) -> None:
+    from dhsp_lite.pipeline import result_mesh
+
+    state = branches["hybrid_mm1"]
+    mesh = result_mesh(state, branches["norm"])
+    iters = [s for s in state.log if s["stage"].startswith("hybrid")]
+    case.emit("hybrid_mm1", branches["prior3d_seconds"] + _stage_seconds(state, "hybrid"), case.scores(mesh), mesh,
+              faces=len(state.faces), prior3d_seconds=branches["prior3d_seconds"], max_move=VARIANT_MAX_MOVE,
+              moves_undone=[int(s.get("moves_undone", 0)) for s in iters],
+              copies_dropped=[int(s.get("copies_dropped", 0)) for s in iters])
