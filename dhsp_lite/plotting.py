@@ -1,10 +1,11 @@
-"""Static matplotlib pictures of meshes, edge neighbourhoods and fit histories.
+"""Static matplotlib pictures of meshes, colored point clouds, edge neighbourhoods and fit histories.
 
 For notebooks and reports where an interactive pythreejs view (``dhsp_lite.viewer``) is not
 wanted or cannot render. Meshes are projected orthographically for a z-up camera at elevation
-``elev`` / azimuth ``azim`` (degrees) — the same camera as :func:`data_gen.plot.splat`, so a mesh
-and a point cloud drawn with the same angles line up — and painted far to near with flat
-two-sided shading. Every function draws on axes it is given and returns nothing or a count; none
+``elev`` / azimuth ``azim`` (degrees) and painted far to near with flat two-sided shading;
+:func:`splat` draws a point cloud with the same camera (back-facing points dropped when normals
+are given), so a mesh and its points drawn with the same angles line up. UV maps are drawn by
+:mod:`dhsp_lite.plot_maps`. Every function draws on axes it is given and returns nothing or a count; none
 calls ``plt.show``.
 """
 
@@ -15,11 +16,12 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.collections import LineCollection, PolyCollection
 
+from dhsp_lite.io import PointCloud
 from dhsp_lite.meshcheck import check_mesh
 
 from .meshnet import MeshTopology
 
-__all__ = ["view_basis", "view_angles", "draw_mesh", "draw_edge_neighbourhood", "plot_history"]
+__all__ = ["view_basis", "view_angles", "draw_mesh", "splat", "draw_edge_neighbourhood", "plot_history"]
 
 MESH_COLOR = (0.62, 0.70, 0.86)
 NEIGHBOUR_COLORS = {"a": "#d62728", "b": "#2ca02c", "c": "#ff7f0e", "d": "#1f77b4"}
@@ -132,6 +134,64 @@ def draw_mesh(
     if title:
         ax.set_title(title, fontsize=9)
     return int(len(faces))
+
+
+def _auto_size(ax, points: np.ndarray, x: np.ndarray, y: np.ndarray) -> float:
+    """Marker area (points²) whose diameter is 1.8 median 3D nearest-neighbour distances on screen."""
+    from scipy.spatial import cKDTree
+
+    if len(points) < 2 or len(x) == 0:
+        return 4.0
+    spacing = float(np.median(cKDTree(points).query(points, k=2)[0][:, 1]))
+    fig = ax.figure
+    bbox = ax.get_window_extent().transformed(fig.dpi_scale_trans.inverted())  # inches
+    extent = max(float(np.ptp(x)), float(np.ptp(y)), 1e-12)
+    points_per_unit = 72.0 * min(bbox.width, bbox.height) / extent
+    return float(np.clip((1.8 * spacing * points_per_unit) ** 2, 0.5, 400.0))
+
+
+def splat(
+    ax,
+    cloud: PointCloud,
+    elev: float = 20.0,
+    azim: float = -60.0,
+    size: float | None = None,
+    cull: bool = True,
+    title: str | None = None,
+) -> int:
+    """Draw a colored point cloud on 2D matplotlib axes as seen from (elev, azim).
+
+    Args:
+        ax: matplotlib axes (2D).
+        cloud: the points; colours grey when None; normals used for culling.
+        elev: camera elevation in degrees.
+        azim: camera azimuth in degrees.
+        size: marker area in points²; None: large enough for neighbouring
+            points to touch (from the median nearest-neighbour distance).
+        cull: drop back-facing points (needs ``cloud.normals``).
+        title: axes title.
+
+    Returns:
+        Number of points drawn.
+    """
+    right, up, toward = view_basis(elev, azim)
+    pts = cloud.points
+    keep = np.ones(len(pts), dtype=bool)
+    if cull and cloud.normals is not None:
+        keep = cloud.normals @ toward > 0.0
+    depth = pts[keep] @ toward
+    order = np.argsort(depth)
+    shown = pts[keep][order]
+    colors = (0.6, 0.6, 0.62) if cloud.colors is None else cloud.colors[keep][order]
+    x, y = shown @ right, shown @ up
+    ax.set_aspect("equal")
+    if size is None:
+        size = _auto_size(ax, pts, x, y)
+    ax.scatter(x, y, c=colors, s=size, marker="o", linewidths=0)
+    ax.set_axis_off()
+    if title:
+        ax.set_title(title, fontsize=9)
+    return int(keep.sum())
 
 
 def _frame(ax, xy: np.ndarray, extent: float | None) -> None:

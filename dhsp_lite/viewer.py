@@ -270,7 +270,7 @@ def static_picture(
 
     Meshes are ray-cast by the project's renderer (:func:`dhsp_lite.render.render_albedo`, with
     their texture or colours and a headlight); point clouds are splatted from the same direction
-    (:func:`data_gen.plot.splat`). For executed notebooks and viewers without JavaScript, where a
+    (:func:`dhsp_lite.plotting.splat`). For executed notebooks and viewers without JavaScript, where a
     pythreejs view is a blank output.
 
     Args:
@@ -289,8 +289,7 @@ def static_picture(
 
     from matplotlib.figure import Figure
 
-    from data_gen.plot import splat
-    from dhsp_lite.plotting import view_angles
+    from dhsp_lite.plotting import splat, view_angles
     from dhsp_lite.render import Camera, render_albedo
 
     if not items:

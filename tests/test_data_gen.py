@@ -387,7 +387,7 @@ def test_splat_culls_back_faces() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from data_gen.plot import splat, view_basis
+    from dhsp_lite.plotting import splat, view_basis
 
     right, up, toward = view_basis(30.0, -45.0)
     np.testing.assert_allclose(np.cross(right, up), toward, atol=1e-12)  # right-handed screen frame
