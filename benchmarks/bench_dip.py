@@ -82,15 +82,9 @@ def dip_gflop(resolution: int, width: int, depth: int, n_points: int) -> float:
 
 
 def _decimate(mesh: trimesh.Trimesh, n_faces: int) -> trimesh.Trimesh:
-    import pymeshlab
+    from dhsp_lite.remesh import decimate_any
 
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(mesh.vertices, mesh.faces))
-    ms.meshing_decimation_quadric_edge_collapse(
-        targetfacenum=n_faces, preservenormal=True, planarquadric=True
-    )
-    m = ms.current_mesh()
-    return trimesh.Trimesh(m.vertex_matrix(), m.face_matrix(), process=True)
+    return trimesh.Trimesh(*decimate_any(mesh.vertices, mesh.faces, n_faces, planar=True), process=True)
 
 
 def sample_meshes(sizes: tuple[int, ...]) -> dict[str, trimesh.Trimesh]:

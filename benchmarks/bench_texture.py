@@ -66,7 +66,7 @@ from dhsp_lite.export import textured_mesh
 from dhsp_lite.io import PointCloud
 from dhsp_lite.methods import machine_info
 from dhsp_lite.peers import screened_poisson
-from dhsp_lite.remesh import decimate
+from dhsp_lite.remesh import decimate, decimate_any
 from dhsp_lite.render import color_error, texture_metrics
 from dhsp_lite.shared_data import data_dir
 from dhsp_lite.tables import write_keeping_notes
@@ -106,10 +106,7 @@ def paint_mesh(gt: trimesh.Trimesh, max_faces: int) -> tuple[np.ndarray, np.ndar
         try:
             v, f = decimate(v, f, max_faces)
         except (RuntimeError, ValueError, pymeshlab.PyMeshLabException):  # open or non-manifold GT: plain quadric
-            ms = pymeshlab.MeshSet()
-            ms.add_mesh(pymeshlab.Mesh(v, f))
-            ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(max_faces), preservenormal=True)
-            v, f = ms.current_mesh().vertex_matrix(), ms.current_mesh().face_matrix()
+            v, f = decimate_any(v, f, max_faces)
     return np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
 
 

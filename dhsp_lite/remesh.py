@@ -197,6 +197,28 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.
     raise RuntimeError(f"decimation to {n_faces} faces did not give a closed 2-manifold mesh")
 
 
+def decimate_any(
+    vertices: np.ndarray, faces: np.ndarray, n_faces: int, planar: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric edge-collapse decimation of any mesh (open or not manifold), with no repair.
+
+    For meshes that are only looked at or scored (ground truths, benchmark meshes);
+    :func:`decimate` is the one that keeps a closed manifold for the fit.
+
+    Args:
+        vertices: (V, 3) positions.
+        faces: (F, 3) vertex indices.
+        n_faces: target face count.
+        planar: pymeshlab's ``planarquadric`` (extra quadrics that keep flat regions flat).
+
+    Returns:
+        (vertices float64, faces int64).
+    """
+    ms = _meshset(vertices, faces)
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(n_faces), preservenormal=True, planarquadric=planar)
+    return _current(ms)
+
+
 def _even_outward(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     """A start mesh remeshed to about ``n_faces`` even triangles (decimated when 10 % over), facing out."""
     v, f = isotropic_remesh(vertices, faces, n_faces)

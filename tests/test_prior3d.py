@@ -417,3 +417,13 @@ def test_fit_from_alpha_wrap_reconstructs_a_torus() -> None:
     assert trimesh.Trimesh(res.vertices, res.faces, process=False).euler_number == 0
     f1 = fscore(_mesh_samples(res.vertices, res.faces), gt, 0.01)
     assert f1 >= 90.0, f1
+
+
+def test_decimate_any_reduces_an_open_mesh_without_repairing_it() -> None:
+    from dhsp_lite.remesh import decimate_any
+
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    keep = sphere.face_normals[:, 2] < 0.5  # cap cut off: an open mesh, which decimate() refuses
+    v, f = decimate_any(sphere.vertices, sphere.faces[keep], 500)
+    assert 450 <= len(f) <= 500 and v.dtype == np.float64 and f.dtype == np.int64
+    assert not trimesh.Trimesh(v, f, process=False).is_watertight  # still open: nothing was closed
