@@ -86,6 +86,19 @@ def done_keys(
 # ----------------------------------------------------------------------------- the grid
 
 
+def shown_arg(arg: str) -> str:
+    """A command-line argument as records show it: no machine's absolute path (the repository's
+    folders relative to it, the home folder as ``~``)."""
+    if not arg.startswith("/"):
+        return arg
+    path, root, home = Path(arg), DEFAULT_RESULTS.parents[2], Path.home()
+    if path.is_relative_to(root):
+        return path.relative_to(root).as_posix() or "."
+    if path.is_relative_to(home):
+        return "~/" + path.relative_to(home).as_posix()
+    return arg
+
+
 def plan_cases(grids: list[tuple[list[str], list[str]]]) -> list[tuple[str, str]]:
     """(shape, condition) cases of several grids, in order: grid by grid, condition-major, no repeats.
 
@@ -216,7 +229,7 @@ def run_quality(
         if scheduler is None else f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run")
     if not todo:
         return 0
-    extra = {"command": " ".join(["python -m benchmarks", *sys.argv[1:]])}
+    extra = {"command": " ".join(["python -m benchmarks", *(shown_arg(a) for a in sys.argv[1:])])}
     total = 0
     t_start = time.perf_counter()
     with open_executor(scheduler, jobs, threads=1) as ex:

@@ -464,3 +464,11 @@ def test_final_passes_score_kept_meshes_and_resume(tmp_path: Path) -> None:
     assert "| pts1k | 3d_only | 1 |" in (tmp_path / "FP.md").read_text()
     with pytest.raises(ValueError, match="unknown pass"):
         make_pass("median3")
+
+
+def test_recorded_commands_name_no_machine_path() -> None:
+    from benchmarks.quality import DEFAULT_RESULTS, shown_arg
+
+    root = DEFAULT_RESULTS.parents[2]
+    assert shown_arg(str(root / "docs")) == "docs" and shown_arg("--jobs") == "--jobs"
+    assert shown_arg(str(Path.home() / ".cache" / "m")) == "~/.cache/m"
