@@ -79,8 +79,10 @@ MIN_SWEEP_SHAPES = 3
 
 
 def _cpu_models(records) -> Counter:
-    """How many results each CPU model produced (older records, without the field: 'not recorded')."""
-    return Counter(r.get("cpu_model", "not recorded") for r in records)
+    """How many results each CPU model produced (older records, without the field: 'not recorded'), with
+    torch's kernel capability where the record has it (one model name can hide two machines)."""
+    return Counter(r.get("cpu_model", "not recorded") + (f" ({r['cpu_capability']})" if r.get("cpu_capability") else "")
+                   for r in records)
 
 
 def _scoring(rec: dict) -> str:
