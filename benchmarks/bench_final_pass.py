@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from benchmarks.quality import append_record, mesh_path, read_records
+from benchmarks.quality import append_record, mesh_path, read_records, shown_arg
 from dhsp_lite.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.methods import ScoreConfig, machine_info, score_config_for
@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     write_table(read_records(Path(args.results)), preset.name, args.out,
-                " ".join(sys.argv[1:] if argv is None else argv))
+                " ".join(shown_arg(a) for a in (sys.argv[1:] if argv is None else argv)))
     return 0
 
 
