@@ -303,7 +303,7 @@ class _Case:
             fn(self, *args)
         except Exception as exc:  # one failing method must not lose the others
             self.emit(method, float("nan"), {}, error=f"{type(exc).__name__}: {exc}",
-                      trace=traceback.format_exc(limit=3))
+                      trace=traceback.format_exc(limit=3).replace(f"{Path(__file__).resolve().parents[1]}/", ""))
 
 
 def _peers(case: _Case, methods: Sequence[str], poisson_settings: Sequence[tuple[int, float]] | None) -> None:
