@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import fcntl
 import json
-import os
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -24,6 +23,7 @@ import numpy as np
 
 from dhsp_lite.config import Preset
 from dhsp_lite.executors import Executor, open_executor
+from dhsp_lite.io import atomic_path
 from dhsp_lite.methods import METHODS, ScoreConfig, cpu_model, run_case
 from dhsp_lite.pipeline import json_default
 
@@ -135,11 +135,9 @@ def save_meshes(meshes: dict, mesh_dir: Path, preset: str, seed: int, shape: str
         if method in ("input", "gt") or not hasattr(mesh, "faces"):
             continue
         path = mesh_path(mesh_dir, preset, seed, shape, condition, method)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.stem + ".tmp.npz")
-        np.savez_compressed(tmp, vertices=np.asarray(mesh.vertices, dtype=np.float64),
-                            faces=np.asarray(mesh.faces, dtype=np.int64))
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            np.savez_compressed(tmp, vertices=np.asarray(mesh.vertices, dtype=np.float64),
+                                faces=np.asarray(mesh.faces, dtype=np.int64))
         written.append(path)
     return written
 

@@ -22,6 +22,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from dhsp_lite.io import atomic_path
+
 __all__ = ["cache_dir", "cached", "source_fingerprint"]
 
 T = TypeVar("T")
@@ -93,11 +95,8 @@ def cached(name: str, key: dict[str, Any], compute: Callable[[], T]) -> T:
             pass  # unreadable or from another version: compute again
     value = compute()
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as fh:
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
             pickle.dump((text, value), fh, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, path)
     except OSError:  # a read-only or full disk only costs the next run its time
         pass
     return value

@@ -7,6 +7,8 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from dhsp_lite.io import write_bytes_atomic
+
 #: Everything after this line in a generated markdown file is hand-written and kept on regeneration.
 NOTES_MARKER = "<!-- notes below are written by hand and kept when this file is regenerated -->"
 
@@ -30,10 +32,7 @@ def write_keeping_notes(path: str | os.PathLike, text: str) -> Path:
         at = old.find(NOTES_MARKER)
         if at >= 0:
             notes = "\n" + old[at:]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text.rstrip("\n") + "\n" + notes, encoding="utf-8")
-    os.replace(tmp, path)
+    write_bytes_atomic(path, (text.rstrip("\n") + "\n" + notes).encode("utf-8"))
     return path
 
 
@@ -62,10 +61,7 @@ def write_section(path: str | os.PathLike, name: str, body: str, title: str = ""
         new = head + block + rest.split(end, 1)[1].lstrip("\n")
     else:
         new = old.rstrip() + "\n\n" + block
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(new, encoding="utf-8")
-    os.replace(tmp, path)
+    write_bytes_atomic(path, new.encode("utf-8"))
     return path
 
 

@@ -33,6 +33,8 @@ import nbformat
 from nbclient import NotebookClient
 from nbclient.exceptions import CellExecutionError
 
+from dhsp_lite.io import write_bytes_atomic
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
@@ -62,12 +64,6 @@ def shrink_images(nb: nbformat.NotebookNode, max_width: int) -> int:
                     data["image/png"] = small
                     count += 1
     return count
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 def execute(path: Path, out_dir: Path, preset: str, timeout: int, max_width: int, html: bool,
@@ -101,12 +97,12 @@ def execute(path: Path, out_dir: Path, preset: str, timeout: int, max_width: int
     nb.cells.insert(0, note)
     out_dir.mkdir(parents=True, exist_ok=True)
     target = out_dir / path.name
-    _write_atomic(target, nbformat.writes(nb))
+    write_bytes_atomic(target, nbformat.writes(nb).encode("utf-8"))
     if html:
         from nbconvert import HTMLExporter
 
         body, _ = HTMLExporter().from_notebook_node(nb)
-        _write_atomic(target.with_suffix(".html"), body)
+        write_bytes_atomic(target.with_suffix(".html"), body.encode("utf-8"))
     return seconds, target
 
 

@@ -87,7 +87,7 @@ def test_kept_meshes_score_as_their_records(tmp_path: Path) -> None:
         again = geometry_metrics(mesh, load_gt("sphere"), n_samples=TINY_SCORE.n_samples,
                                  emd_samples=TINY_SCORE.emd_samples, seed=3)
         assert again["f1"] == rec["f1"] and again["cd"] == rec["cd"], rec["method"]
-    assert not list(meshes.rglob("*.tmp.npz"))
+    assert not [p for p in meshes.rglob("*") if ".tmp" in p.name]  # no temporary file left
 
 
 def test_start_method_follows_the_preset_init(tmp_path: Path) -> None:
@@ -309,7 +309,7 @@ def test_write_keeping_notes_keeps_hand_written_part(tmp_path: Path) -> None:
     text = path.read_text()
     assert text.startswith("# v2\n| b |\n") and "v1" not in text
     assert text.endswith(f"{NOTES_MARKER}\n\nThe hybrid wins because ...\n")
-    assert not list(tmp_path.glob("*.tmp"))
+    assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]  # no temporary file left
 
 
 def test_write_section_replaces_one_section_and_keeps_the_rest(tmp_path: Path) -> None:
@@ -321,7 +321,7 @@ def test_write_section_replaces_one_section_and_keeps_the_rest(tmp_path: Path) -
     text = path.read_text()
     assert text.startswith("# Bench\n") and "| s | 1 |" not in text and text.count("<!-- speed -->") == 1
     assert text.index("| s | 2 |") < text.index("| q | 1 |") < text.index("hand-written line")
-    assert not list(tmp_path.glob("*.tmp"))
+    assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]  # no temporary file left
 
 
 def test_failed_methods_are_retried_and_fixed_failures_not_reported(tmp_path: Path) -> None:

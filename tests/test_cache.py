@@ -32,7 +32,7 @@ def test_cached_computes_once_per_key_and_reads_it_back(tmp_path, monkeypatch) -
     cached("fit", {"points": moved, "cfg": cfg, "seed": 0}, lambda: compute("point"))
     cached("fit", {"points": points, "cfg": replace(cfg, lr=cfg.lr / 2), "seed": 0}, lambda: compute("cfg"))
     assert calls == ["a", "seed", "point", "cfg"]
-    assert len(list(tmp_path.glob("fit-*.pkl"))) == 4 and not list(tmp_path.glob("*.tmp"))
+    assert len(list(tmp_path.glob("fit-*.pkl"))) == 4 and not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
 
 
 def test_a_broken_file_is_computed_again_and_off_means_off(tmp_path, monkeypatch) -> None:
