@@ -27,7 +27,6 @@ import argparse
 import datetime as _dt
 import os
 import statistics
-import sys
 import time
 
 import numpy as np
@@ -36,6 +35,7 @@ import torch.nn.functional as F
 import trimesh
 
 from benchmarks.flops import efficiency, gemm_gflops, step_gflop
+from benchmarks.quality import shown_command
 from dhsp_lite.atlas import make_atlas, pixels_per_triangle, subdivide_with_atlas
 from dhsp_lite.dip import SkipNet, make_input_noise
 from dhsp_lite.methods import cpu_capability, cpu_model
@@ -168,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# DIP and UV-map benchmark",
         "",
-        f"- command: `python -m benchmarks.bench_dip {' '.join(argv if argv is not None else sys.argv[1:])}`",
+        f"- command: `{shown_command('python -m benchmarks.bench_dip', argv)}`",
         f"- date: {_dt.datetime.now().isoformat(timespec='minutes')}",
         f"- torch {torch.__version__} (default {torch.get_num_threads()} threads), CPU: {cpu_model()}"
         f" ({os.cpu_count()} cores, torch kernels: {cpu_capability()})",

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import torch
 
-from benchmarks.quality import read_records, run_quality
+from benchmarks.quality import read_records, run_quality, shown_command
 from dhsp_lite.executors import Executor, make_executor
 from dhsp_lite.methods import ScoreConfig, cpu_model
 from dhsp_lite.sweep import tiny_preset
@@ -114,8 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# Executors: local process pool vs Dask LocalCluster",
         "",
-        "- command: `" + " ".join(["python -m benchmarks.bench_executors", *(sys.argv[1:] if argv is None else argv)])
-        + "`",
+        "- command: `" + shown_command("python -m benchmarks.bench_executors", argv) + "`",
         f"- date: {_dt.datetime.now().isoformat(timespec='minutes')}",
         f"- torch {torch.__version__}, CPU: {cpu_model()} ({os.cpu_count()} cores), {platform.python_version()}",
         f"- grid: {len(cases)} tiny cases ({', '.join(s for s, _ in cases)} at pts1k; the `ci` preset cut to "

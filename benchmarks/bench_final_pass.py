@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from benchmarks.quality import append_record, mesh_path, read_records, shown_arg
+from benchmarks.quality import append_record, mesh_path, read_records, shown_command
 from dhsp_lite.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.methods import ScoreConfig, machine_info, score_config_for
@@ -179,12 +179,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     write_table(read_records(Path(args.results)), preset.name, args.out,
-                " ".join(shown_arg(a) for a in (sys.argv[1:] if argv is None else argv)))
+                shown_command("python -m benchmarks.bench_final_pass", argv))
     return 0
 
 
 def write_table(records: list[dict], preset: str, out: str, command: str) -> None:
-    """Mean F@1 per (condition, base, pass) and how often the pass is ahead of its base."""
+    """Mean F@1 per (condition, base, pass) and how often the pass is ahead of its base (``command``: what made it)."""
     by = {(r["shape"], r["condition"], r["seed"], r["base"], r["pass"]): r["f1"] for r in records
           if r.get("preset") == preset}
     passes = list(dict.fromkeys(k[4] for k in by))
@@ -204,7 +204,7 @@ def write_table(records: list[dict], preset: str, out: str, command: str) -> Non
     text = "\n".join([
         "# Final passes on the grid's kept meshes",
         "",
-        f"Made by `python -m benchmarks.bench_final_pass {command}` (preset `{preset}`). Mean F@1 % over the "
+        f"Made by `{command}` (preset `{preset}`). Mean F@1 % over the "
         "(shape, seed) runs of each condition; in brackets, in how many runs the pass is ahead of its base "
         "mesh (`none`). The passes are defined in the script's docstring.",
         "",

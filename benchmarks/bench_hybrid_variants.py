@@ -27,7 +27,6 @@ import argparse
 import copy
 import dataclasses
 import datetime as _dt
-import sys
 import time
 from pathlib import Path
 
@@ -35,7 +34,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from benchmarks.quality import append_record, read_records
+from benchmarks.quality import append_record, read_records, shown_command
 from dhsp_lite.conditions import get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset, set_seed
 from dhsp_lite.hybrid import hybrid_iteration
@@ -171,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
         variants = [(v, *parse_variant(v, preset)) for v in args.variants.split(",")]
         done = {(r["shape"], r["condition"], r["variant"], r["preset"], r["seed"]) for r in read_records(RECORDS)}
         machine = f"{cpu_model()}, {torch.get_num_threads()} torch thread(s)"
-        command = "python -m benchmarks.bench_hybrid_variants " + " ".join(argv if argv is not None else sys.argv[1:])
+        command = shown_command("python -m benchmarks.bench_hybrid_variants", argv)
         for shape, condition in cases:
             todo = [v for v in variants if (shape, condition, v[0], preset.name, args.seed) not in done]
             if not todo:

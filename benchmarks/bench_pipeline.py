@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from benchmarks.quality import shown_arg
 from data_gen import make_shape, sample_colored_points, write_example
 from dhsp_lite.config import load_preset
 from dhsp_lite.io import write_point_cloud
@@ -148,7 +149,7 @@ def main() -> None:
     fractions = [f"`{p}`: {100 * f['3d']:.2g} % of the paper's 3D-prior arithmetic, {100 * f['2d']:.2g} % of its "
                  f"2D-prior arithmetic" for p, f in ((p, paper_fraction(p)) for p in args.presets)]
     # the command as run, with the earlier checkout named by its commit instead of this machine's path
-    shown_args = [f"CHECKOUT_OF_{revisions['before']}" if args.before and a == args.before else a
+    shown_args = [f"CHECKOUT_OF_{revisions['before']}" if args.before and a == args.before else shown_arg(a)
                   for a in sys.argv[1:]]
     machine = (f"{cpu_model()}, {os.cpu_count()} cores, torch {torch.__version__}; the load column is the "
                "highest 1-minute load average seen around the run (other jobs: the times are upper bounds)")

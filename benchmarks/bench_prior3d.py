@@ -239,7 +239,9 @@ def main() -> None:
         return
 
     load_before = os.getloadavg()
-    cmdline = "python -m benchmarks.bench_prior3d " + " ".join(a for a in sys.argv[1:])
+    from benchmarks.quality import shown_command  # imported here: the timed child processes skip it
+
+    cmdline = shown_command("python -m benchmarks.bench_prior3d")
     if args.quality:
         rows = []
         for preset in args.quality:

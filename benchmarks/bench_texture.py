@@ -45,7 +45,6 @@ import dataclasses
 import datetime as _dt
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -55,7 +54,7 @@ import torch
 import trimesh
 from tqdm.auto import tqdm
 
-from benchmarks.quality import append_record, read_records
+from benchmarks.quality import append_record, read_records, shown_command
 from data_gen import SHAPES
 from dhsp_lite.atlas import make_atlas
 from dhsp_lite.bake import texel_density
@@ -430,7 +429,7 @@ def main(argv: list[str] | None = None) -> int:
                 settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"]):
             current_by_key[(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"])] = r
     current = list(current_by_key.values())
-    cmd = "python -m benchmarks.bench_texture " + " ".join(argv if argv is not None else sys.argv[1:])
+    cmd = shown_command("python -m benchmarks.bench_texture", argv)
     skipped: dict[str, str] = {}
     cases = [] if args.report else [(s, c, g) for g in args.geometry for c in args.conditions for s in args.shapes]
     for name, condition, geometry in tqdm(cases, desc="cases", disable=None):

@@ -16,7 +16,7 @@ import fcntl
 import json
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -86,17 +86,25 @@ def done_keys(
 # ----------------------------------------------------------------------------- the grid
 
 
-def shown_arg(arg: str) -> str:
-    """A command-line argument as records show it: no machine's absolute path (the repository's
-    folders relative to it, the home folder as ``~``)."""
-    if not arg.startswith("/"):
-        return arg
-    path, root, home = Path(arg), DEFAULT_RESULTS.parents[2], Path.home()
+def shown_path(path: str | Path) -> str | None:
+    """``path`` as the docs may show it: relative to the repository, or under ``~``; None elsewhere."""
+    path, root, home = Path(path).resolve(), DEFAULT_RESULTS.parents[2], Path.home()
     if path.is_relative_to(root):
         return path.relative_to(root).as_posix() or "."
     if path.is_relative_to(home):
         return "~/" + path.relative_to(home).as_posix()
-    return arg
+    return None
+
+
+def shown_arg(arg: str) -> str:
+    """A command-line argument as records show it: an absolute path in the repository or the home
+    folder through :func:`shown_path` (no machine's absolute path), anything else as it is."""
+    return (shown_path(arg) or arg) if arg.startswith("/") else arg
+
+
+def shown_command(prog: str, argv: Sequence[str] | None = None) -> str:
+    """``prog`` and its arguments (``sys.argv[1:]`` when None) as records and docs show them (:func:`shown_arg`)."""
+    return " ".join([prog, *(shown_arg(a) for a in (sys.argv[1:] if argv is None else argv))])
 
 
 def plan_cases(grids: list[tuple[list[str], list[str]]]) -> list[tuple[str, str]]:
@@ -227,7 +235,7 @@ def run_quality(
         if scheduler is None else f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run")
     if not todo:
         return 0
-    extra = {"command": " ".join(["python -m benchmarks", *(shown_arg(a) for a in sys.argv[1:])])}
+    extra = {"command": shown_command("python -m benchmarks")}
     total = 0
     t_start = time.perf_counter()
     with open_executor(scheduler, jobs, threads=1) as ex:

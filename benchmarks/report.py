@@ -13,7 +13,7 @@ import statistics
 from collections import Counter
 from pathlib import Path
 
-from benchmarks.quality import read_records
+from benchmarks.quality import read_records, shown_path
 from dhsp_lite.conditions import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS, get_condition
 from dhsp_lite.methods import GEOMETRY_METHODS as RUN_GEOMETRY_METHODS
 from dhsp_lite.methods import METHOD_LABELS, TEXTURE_METHODS, VARIANT_MAX_MOVE, VARIANT_METHODS
@@ -489,13 +489,6 @@ def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: 
             markdown_table(["change", "shape", "condition", preset, "changed"], per_case, 3)]
 
 
-def _shown_path(path: Path) -> str:
-    """``path`` relative to the repository when it lies inside it (no machine's absolute path in the docs)."""
-    path = Path(path).resolve()
-    root = Path(__file__).resolve().parents[1]
-    return path.relative_to(root).as_posix() if path.is_relative_to(root) else path.name
-
-
 def write_report(results: Path, out: Path, preset: str | None = None, seed: int | None = None) -> Path:
     """Write ``out/RESULTS.md`` and the PNG plots under ``out/results/``.
 
@@ -538,7 +531,7 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
         "# dhsp-lite: quality benchmark",
         "",
         f"Generated {datetime.date.today().isoformat()} by `python -m benchmarks report` from "
-        f"`{_shown_path(results)}` ({len(res.by_key)} results, {len(res.records) - len(res.by_key)} older ones superseded by a "
+        f"`{shown_path(results) or Path(results).name}` ({len(res.by_key)} results, {len(res.records) - len(res.by_key)} older ones superseded by a "
         f"rerun, {len(res.errors)} failures). Scoring as in `docs/EVALUATION.md` "
         f"(GT frame with longest side 1; {_scoring(first)}).",
         "",

@@ -472,3 +472,6 @@ def test_recorded_commands_name_no_machine_path() -> None:
     root = DEFAULT_RESULTS.parents[2]
     assert shown_arg(str(root / "docs")) == "docs" and shown_arg("--jobs") == "--jobs"
     assert shown_arg(str(Path.home() / ".cache" / "m")) == "~/.cache/m"
+    from benchmarks.quality import shown_command
+
+    assert shown_command("python -m x", ["--out", str(root / "docs"), "-j", "2"]) == "python -m x --out docs -j 2"
