@@ -170,11 +170,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     preset = load_preset(args.preset)
     try:
-        passes = [q for q in args.passes.split(",") if q]
-        for q in passes:
-            make_pass(q)
         score_passes(preset, Path(args.mesh_dir).expanduser(), [c for g in (args.grid or ["all/noise1"]) for c in _grid(g)],
-                     args.seed, args.bases.split(","), passes, Path(args.results), log=lambda m: print(m, flush=True))
+                     args.seed, args.bases.split(","), [q for q in args.passes.split(",") if q], Path(args.results),
+                     log=lambda m: print(m, flush=True))  # an unknown pass raises before anything is scored
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -307,29 +307,31 @@ class _Case:
 
 
 def _peers(case: _Case, methods: Sequence[str], poisson_settings: Sequence[tuple[int, float]] | None) -> None:
-    """Screened Poisson tuned on the case (every setting recorded), then APSS / RIMLS with its normals."""
+    """Screened Poisson tuned on the case (every setting recorded), then APSS / RIMLS with its normals.
+
+    Called when any of the three is wanted: the tuning also picks the normals' neighbours the others use.
+    """
     from dhsp_lite.peers import POISSON_SETTINGS, mc_apss, mc_rimls, screened_poisson
 
-    if "poisson" in methods or "apss" in methods or "rimls" in methods:
-        trials = []
-        for k, trim in poisson_settings or POISSON_SETTINGS:
-            t0 = time.perf_counter()
-            try:
-                mesh = screened_poisson(case.pc, k_normals=k, trim_fraction=trim)
-            except Exception:  # noqa: BLE001 - a failing setting just does not win
-                continue
-            secs = time.perf_counter() - t0
-            geo = case.scores(mesh)
-            trials.append((geo["f1"], k, trim, mesh, secs, geo))
-        if trials:
-            _, case.best_k, best_trim, mesh, secs, geo = max(trials, key=lambda t: t[0])
-            if "poisson" in methods:
-                all_f1 = {f"k{k}_t{t}": g["f1"] for _, k, t, _, _, g in trials}
-                for _, k, t, _, s, g in trials:
-                    case.emit(f"poisson_k{k}_t{t}", s, g, setting=f"k={k}, trim={t}", faces=None)
-                tex = case.scores(mesh, geometry=False, texture=case.gt_textured and case.pc.colors is not None)
-                case.emit("poisson", secs, {**geo, **tex}, mesh, setting=f"k={case.best_k}, trim={best_trim}",
-                          tuning_seconds=float(sum(t[4] for t in trials)), settings_f1=all_f1, faces=len(mesh.faces))
+    trials = []
+    for k, trim in poisson_settings or POISSON_SETTINGS:
+        t0 = time.perf_counter()
+        try:
+            mesh = screened_poisson(case.pc, k_normals=k, trim_fraction=trim)
+        except Exception:  # noqa: BLE001 - a failing setting just does not win
+            continue
+        secs = time.perf_counter() - t0
+        geo = case.scores(mesh)
+        trials.append((geo["f1"], k, trim, mesh, secs, geo))
+    if trials:
+        _, case.best_k, best_trim, mesh, secs, geo = max(trials, key=lambda t: t[0])
+        if "poisson" in methods:
+            all_f1 = {f"k{k}_t{t}": g["f1"] for _, k, t, _, _, g in trials}
+            for _, k, t, _, s, g in trials:
+                case.emit(f"poisson_k{k}_t{t}", s, g, setting=f"k={k}, trim={t}", faces=None)
+            tex = case.scores(mesh, geometry=False, texture=case.gt_textured and case.pc.colors is not None)
+            case.emit("poisson", secs, {**geo, **tex}, mesh, setting=f"k={case.best_k}, trim={best_trim}",
+                      tuning_seconds=float(sum(t[4] for t in trials)), settings_f1=all_f1, faces=len(mesh.faces))
     for name, fit in (("apss", mc_apss), ("rimls", mc_rimls)):
         if name in methods:
             case.safely(name, _implicit_peer, name, fit)
