@@ -8,5 +8,7 @@ Run from the repository root (this folder is not installed with the package)::
 
 :mod:`benchmarks.quality` runs the grid (one :func:`dhsp_lite.methods.run_case` per case, records
 appended and resumed), :mod:`benchmarks.report` writes the tables; the ``bench_*`` scripts each
-measure one thing and write their table under ``docs/``.
+measure one thing and write their table under ``docs/``. Every results file keeps one record
+schema (:mod:`benchmarks.records`: case, method, date, command and machine first), checked as each
+record is appended.
 """

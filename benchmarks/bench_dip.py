@@ -35,7 +35,7 @@ import torch.nn.functional as F
 import trimesh
 
 from benchmarks.flops import efficiency, gemm_gflops, step_gflop
-from benchmarks.quality import shown_command
+from benchmarks.records import shown_command
 from dhsp_lite.atlas import make_atlas, pixels_per_triangle, subdivide_with_atlas
 from dhsp_lite.dip import SkipNet, make_input_noise
 from dhsp_lite.methods import cpu_capability, cpu_model

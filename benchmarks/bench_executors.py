@@ -36,7 +36,8 @@ from pathlib import Path
 
 import torch
 
-from benchmarks.quality import read_records, run_quality, shown_command
+from benchmarks.quality import run_quality
+from benchmarks.records import read_records, shown_command
 from dhsp_lite.executors import Executor, make_executor
 from dhsp_lite.methods import ScoreConfig, cpu_model
 from dhsp_lite.sweep import tiny_preset

@@ -29,7 +29,6 @@ already there is not scored again), the table to ``docs/FINAL_PASS.md``.
 from __future__ import annotations
 
 import argparse
-import datetime
 import re
 import statistics
 import sys
@@ -40,10 +39,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from benchmarks.quality import append_record, mesh_path, read_records, shown_command
+from benchmarks.quality import mesh_path
+from benchmarks.records import append_record, read_records, shown_command, stamp
 from dhsp_lite.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset
-from dhsp_lite.methods import ScoreConfig, machine_info, score_config_for
+from dhsp_lite.methods import ScoreConfig, score_config_for
 from dhsp_lite.metrics import geometry_metrics
 from dhsp_lite.smoothing import knn_mean
 from dhsp_lite.tables import fmt, markdown_table, write_keeping_notes
@@ -101,6 +101,7 @@ def score_passes(
     score: ScoreConfig | None = None,
     grid_results: Path | None = ROOT / "docs" / "results" / "quality.jsonl",
     log=print,
+    command: str = "python -m benchmarks.bench_final_pass",
 ) -> int:
     """Score every pass on every kept base mesh not yet in ``results``; returns the records written.
 
@@ -115,6 +116,7 @@ def score_passes(
         score: scoring sizes (None: :func:`dhsp_lite.methods.score_config_for` the preset).
         grid_results: the grid's records: the base re-scored must give its record's F@1 (None: no check).
         log: where progress lines go.
+        command: the command line the records carry.
 
     Raises:
         ValueError: an unknown pass, or a kept mesh that does not score as its grid record.
@@ -127,7 +129,7 @@ def score_passes(
     grid_f1 = {} if grid_results is None else {
         (r["shape"], r["condition"], r.get("seed", 0), r["method"]): r.get("f1")
         for r in read_records(grid_results) if r.get("preset") == preset.name and "error" not in r}
-    info, written = machine_info(), 0
+    info, written = stamp(command), 0
     for seed in seeds:
         for shape, cond in cases:
             paths = {b: mesh_path(mesh_dir, preset.name, seed, shape, cond, b) for b in bases}
@@ -147,9 +149,9 @@ def score_passes(
                 if name == "none" and recorded is not None and recorded != geo["f1"]:
                     raise ValueError(f"{shape}/{cond} seed {seed} {base}: the kept mesh scores F@1 {geo['f1']}, its "
                                      f"grid record {recorded}: not the grid's mesh or not its input")
-                rec = {"shape": shape, "condition": cond, "seed": seed, "preset": preset.name, "base": base,
-                       "pass": name, "seconds": secs, "n_points": len(points), "vertices": len(mesh.vertices),
-                       "date": datetime.datetime.now().isoformat(timespec="seconds"), **info, **geo}
+                rec = {"shape": shape, "condition": cond, "preset": preset.name, "seed": seed,
+                       "method": f"{base}+{name}", "base": base, "pass": name, **info, "seconds": secs,
+                       "n_points": len(points), "vertices": len(mesh.vertices), **geo}
                 append_record(results, rec)
                 written += 1
                 log(f"{shape}/{cond} seed {seed} {base} + {name}: F@1 {geo['f1']:.2f}")
@@ -169,15 +171,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=str(DOC), help="markdown table ('-': print only)")
     args = p.parse_args(argv)
     preset = load_preset(args.preset)
+    command = shown_command("python -m benchmarks.bench_final_pass", argv)
     try:
         score_passes(preset, Path(args.mesh_dir).expanduser(), [c for g in (args.grid or ["all/noise1"]) for c in _grid(g)],
                      args.seed, args.bases.split(","), [q for q in args.passes.split(",") if q], Path(args.results),
-                     log=lambda m: print(m, flush=True))  # an unknown pass raises before anything is scored
+                     log=lambda m: print(m, flush=True), command=command)  # an unknown pass raises first
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    write_table(read_records(Path(args.results)), preset.name, args.out,
-                shown_command("python -m benchmarks.bench_final_pass", argv))
+    write_table(read_records(Path(args.results)), preset.name, args.out, command)
     return 0
 
 

@@ -34,11 +34,10 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from benchmarks.quality import append_record, read_records, shown_command
+from benchmarks.records import append_record, read_records, shown_command, stamp
 from dhsp_lite.conditions import get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset, set_seed
 from dhsp_lite.hybrid import hybrid_iteration
-from dhsp_lite.methods import cpu_model
 from dhsp_lite.metrics import geometry_metrics
 from dhsp_lite.pipeline import RunSettings, State, prepare_input, result_mesh, run_stages, stage_seed
 from dhsp_lite.tables import fmt, markdown_table, write_keeping_notes
@@ -132,7 +131,7 @@ def report(records: list[dict]) -> str:
         )
         undone = sum(i.get("moves_undone", 0) for i in its)
         spike = max((i.get("max_move", 0.0) for i in its), default=0.0)
-        rows.append([r["shape"], r["condition"], r["variant"], r["seed"], r["f1_start"], per_iter, r["f1"], r["cd"],
+        rows.append([r["shape"], r["condition"], r["method"], r["seed"], r["f1_start"], per_iter, r["f1"], r["cd"],
                      spike if any("max_move" in i for i in its) else None, undone, r["seconds"]])
     header = ["shape", "condition", "variant", "seed", "F@1 start", "F@1 per iteration (after 2D / after cleanup)",
               "F@1 end", "CD end", "largest 2D move", "vertices kept", "s"]
@@ -141,7 +140,7 @@ def report(records: list[dict]) -> str:
         "# Hybrid loop: 2D-prior variants from one 3D start", "",
         f"Generated {_dt.date.today().isoformat()} by `python -m benchmarks.bench_hybrid_variants --report` "
         f"from `docs/results/hybrid_variants.jsonl` ({len(records)} records; preset `{first.get('preset', '-')}`, "
-        f"{first.get('machine', '-')}).", "",
+        f"{first.get('cpu_model', '-')}, {first.get('torch_threads', '-')} torch thread(s)).", "",
         "Every variant of a case starts from the same stage-0 mesh (`F@1 start`) and runs the preset's "
         "3D ↔ 2D iterations; `3d` is the 3D-only ablation (cleanups only), `base` the preset unchanged. "
         "F@1 % and Chamfer after the 2D step / after the 3D cleanup of each iteration. `largest 2D move` is "
@@ -168,8 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         if any(len(c) != 2 for c in cases):
             raise ValueError(f"--cases must be shape/condition pairs, got {args.cases!r}")
         variants = [(v, *parse_variant(v, preset)) for v in args.variants.split(",")]
-        done = {(r["shape"], r["condition"], r["variant"], r["preset"], r["seed"]) for r in read_records(RECORDS)}
-        machine = f"{cpu_model()}, {torch.get_num_threads()} torch thread(s)"
+        done = {(r["shape"], r["condition"], r["method"], r["preset"], r["seed"]) for r in read_records(RECORDS)}
         command = shown_command("python -m benchmarks.bench_hybrid_variants", argv)
         for shape, condition in cases:
             todo = [v for v in variants if (shape, condition, v[0], preset.name, args.seed) not in done]
@@ -181,9 +179,8 @@ def main(argv: list[str] | None = None) -> int:
                                        seed=args.seed)["f1"]
             for name, prior2d, vpreset in tqdm(todo, desc=f"{shape}/{condition}"):
                 rec = run_variant(state, norm, gt, vpreset, prior2d, args.seed)
-                rec.update(shape=shape, condition=condition, variant=name, preset=preset.name, seed=args.seed,
-                           f1_start=float(f_start), stage0_seconds=s0, machine=machine, command=command,
-                           date=_dt.datetime.now().isoformat(timespec="seconds"))
+                rec = {"shape": shape, "condition": condition, "preset": preset.name, "seed": args.seed,
+                       "method": name, **stamp(command), **rec, "f1_start": float(f_start), "stage0_seconds": s0}
                 append_record(RECORDS, rec)
                 print(f"{shape}/{condition} {name}: F@1 {f_start:.2f} -> {rec['f1']:.2f}", flush=True)
     text = report(read_records(RECORDS))

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.quality import shown_arg
+from benchmarks.records import shown_arg
 from data_gen import make_shape, sample_colored_points, write_example
 from dhsp_lite.config import load_preset
 from dhsp_lite.io import write_point_cloud

@@ -239,7 +239,7 @@ def main() -> None:
         return
 
     load_before = os.getloadavg()
-    from benchmarks.quality import shown_command  # imported here: the timed child processes skip it
+    from benchmarks.records import shown_command  # imported here: the timed child processes skip it
 
     cmdline = shown_command("python -m benchmarks.bench_prior3d")
     if args.quality:

@@ -19,7 +19,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import sys
 import tempfile
@@ -31,10 +30,9 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from benchmarks.quality import append_record
+from benchmarks.records import append_record, shown_command, stamp
 from dhsp_lite.config import load_preset, with_changes
 from dhsp_lite.io import read_mesh, read_point_cloud
-from dhsp_lite.methods import machine_info
 from dhsp_lite.normalize import Normalization
 from dhsp_lite.pipeline import RunSettings, reconstruct
 from dhsp_lite.render import Camera, render_albedo
@@ -147,13 +145,13 @@ def main(argv: list[str] | None = None) -> int:
     welded.merge_vertices(merge_tex=True, merge_norm=True)
     sizes = sorted((len(part.faces) for part in welded.split(only_watertight=False)), reverse=True)
     record = {
-        "scan": args.scan, "preset": preset.name, "seed": args.seed, "n_points": len(pc),
+        "shape": args.scan, "condition": "scan", "preset": preset.name, "seed": args.seed, "method": "hybrid",
+        **stamp(shown_command("python -m benchmarks.bench_scan", argv)), "n_points": len(pc),
         "faces": int(len(mesh.faces)), "euler_number": int(welded.euler_number),
         "components": len(sizes), "faces_outside_largest": int(sum(sizes[1:])),
         "stray_median": float(np.median(stray)), "stray_p99": float(np.quantile(stray, 0.99)),
         "stray_max": float(stray.max()), "vertices_beyond_5pct": int((stray > 0.05).sum()),
         "seconds": wall, "stages": {s["stage"]: s["seconds"] for s in report["stages"]}, "png": str(png.relative_to(ROOT)),
-        "date": datetime.datetime.now().isoformat(timespec="seconds"), **machine_info(),
     }
     append_record(out / "scan.jsonl", record)
     print(json.dumps({k: record[k] for k in ("preset", "faces", "euler_number", "components", "faces_outside_largest",

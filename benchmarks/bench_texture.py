@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime as _dt
 import json
 import os
 import time
@@ -54,7 +53,7 @@ import torch
 import trimesh
 from tqdm.auto import tqdm
 
-from benchmarks.quality import append_record, read_records, shown_command
+from benchmarks.records import append_record, current_command, read_records, shown_command, stamp
 from data_gen import SHAPES
 from dhsp_lite.atlas import make_atlas
 from dhsp_lite.bake import texel_density
@@ -63,7 +62,6 @@ from dhsp_lite.conditions import load_gt as cases_load_gt
 from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.export import textured_mesh
 from dhsp_lite.io import PointCloud
-from dhsp_lite.methods import machine_info
 from dhsp_lite.peers import screened_poisson
 from dhsp_lite.remesh import decimate, decimate_any
 from dhsp_lite.render import color_error, texture_metrics
@@ -143,6 +141,16 @@ UNREAD: dict[str, tuple[str, ...]] = {
 }
 
 
+def _colored_gt(name: str) -> tuple[trimesh.Trimesh | None, str]:
+    """The ground truth of ``name`` if it has colours, else (None, why not)."""
+    gt = load_gt(name)
+    if gt is None:
+        return None, f"no file in {DATA_MESHES.get(name, name)!r} under $DHSP_DATA"
+    if gt.visual.kind not in ("texture", "vertex", "face"):
+        return None, "the mesh has no colours"
+    return gt, ""
+
+
 def comparable(settings: str, method: str) -> str:
     """A stored resume key without what ``method`` does not read (rows of older keys stay comparable)."""
     key = json.loads(settings)
@@ -157,6 +165,11 @@ def comparable(settings: str, method: str) -> str:
 #: always ran with before: left out of the resume key at these values, so older records still match.
 TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scale": 0.1, "perturb_std": 0.02,
                       "bf16": False}
+
+
+#: 3D-prior settings added after `own`-geometry rows were recorded, at the value that does what the
+#: code did before (no start smoothing): left out of the resume key at that value.
+PRIOR3D_BEFORE = {"start_smooth": 0}
 
 
 def _flat(cfg, dropped: dict | None = None) -> dict:
@@ -179,7 +192,8 @@ def settings_key(method: str, preset: Preset, geometry: str) -> str:
     if method in TEXTURES:
         key["texture"] = tex
     if geometry == "own":
-        key["preset"] = {**dataclasses.asdict(preset), "prior2d": _flat(preset.prior2d), "texture": tex}
+        key["preset"] = {**dataclasses.asdict(preset), "prior3d": _flat(preset.prior3d, PRIOR3D_BEFORE),
+                         "prior2d": _flat(preset.prior2d), "texture": tex}
     return json.dumps(key, sort_keys=True, default=str)
 
 
@@ -345,7 +359,7 @@ def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
     rows = _latest([r for r in all_rows if "color_mae" in r])
     runs: dict[tuple, list[float]] = {}
     for r in all_rows:
-        runs.setdefault((r.get("date", "?"), r.get("command", "?"), r.get("cpu_model", "?"), r.get("torch_threads", 0)),
+        runs.setdefault((r.get("date", "?")[:10], current_command(r.get("command", "?")), r.get("cpu_model", "?"), r.get("torch_threads", 0)),
                         []).append(float(r.get("load", np.nan)))  # fmt: skip
     lines = [
         "# Texture quality: the texture vs the points' own colours vs Poisson",
@@ -432,24 +446,24 @@ def main(argv: list[str] | None = None) -> int:
     cmd = shown_command("python -m benchmarks.bench_texture", argv)
     skipped: dict[str, str] = {}
     cases = [] if args.report else [(s, c, g) for g in args.geometry for c in args.conditions for s in args.shapes]
+    if args.report:  # say which asked-for shapes cannot have rows, as a run would
+        skipped = {n: why for n in args.shapes if not any(r["shape"] == n for r in current)
+                   for gt, why in [_colored_gt(n)] if gt is None}
     for name, condition, geometry in tqdm(cases, desc="cases", disable=None):
         todo = [m for m in args.methods if not (geometry == "own" and m == POISSON)]
         todo = [m for m in todo if (preset.name, geometry, condition, name, m, args.seed,
                                     comparable(settings_key(m, preset, geometry), m)) not in done]  # fmt: skip
         if not todo:
             continue
-        gt = load_gt(name)
+        gt, why = _colored_gt(name)
         if gt is None:
-            skipped[name] = f"no file in {DATA_MESHES.get(name, name)!r} under $DHSP_DATA"
-            continue
-        if gt.visual.kind not in ("texture", "vertex", "face"):
-            skipped[name] = "the mesh has no colours"
+            skipped[name] = why
             continue
         new = run_case(name, gt, condition, geometry, todo, preset, args)
-        stamp = {"preset": preset.name, "seed": args.seed, "date": _dt.date.today().isoformat(), "command": cmd,
-                 "load": os.getloadavg()[0], "views": args.views, "size": args.size, **machine_info()}  # fmt: skip
+        made = {"preset": preset.name, "seed": args.seed, **stamp(cmd), "load": os.getloadavg()[0],
+                "views": args.views, "size": args.size}
         for r in new:
-            r = {**r, **stamp, "settings": settings_key(r["method"], preset, geometry)}
+            r = {**r, **made, "settings": settings_key(r["method"], preset, geometry)}
             if r["method"] in TEXTURES:
                 r["texture_config"] = json.loads(r["settings"])["texture"]
             current.append(r)

@@ -12,56 +12,23 @@ it again.
 
 from __future__ import annotations
 
-import fcntl
-import json
-import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.records import ROOT, append_record, read_records, shown_command
 from dhsp_lite.config import Preset
 from dhsp_lite.executors import Executor, open_executor
 from dhsp_lite.io import atomic_path
 from dhsp_lite.methods import METHODS, ScoreConfig, cpu_model, run_case
-from dhsp_lite.pipeline import json_default
 
 #: The results file of the repository (``docs/results/quality.jsonl`` beside this folder).
-DEFAULT_RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "quality.jsonl"
+DEFAULT_RESULTS = ROOT / "docs" / "results" / "quality.jsonl"
 
 
 # ----------------------------------------------------------------------------- results file
-
-
-def append_record(path: Path, record: dict) -> None:
-    """Append one JSON line to ``path`` under an exclusive lock (safe across worker processes)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    line = json.dumps(record, default=json_default, allow_nan=True) + "\n"
-    with open(path, "a", encoding="utf-8") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            fh.write(line)
-            fh.flush()
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
-def read_records(path: Path) -> list[dict]:
-    """All records of a JSON-lines results file (a torn last line is ignored)."""
-    path = Path(path)
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        line = line.strip()
-        if not line:
-            continue
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return out
 
 
 def done_keys(
@@ -84,27 +51,6 @@ def done_keys(
 
 
 # ----------------------------------------------------------------------------- the grid
-
-
-def shown_path(path: str | Path) -> str | None:
-    """``path`` as the docs may show it: relative to the repository, or under ``~``; None elsewhere."""
-    path, root, home = Path(path).resolve(), DEFAULT_RESULTS.parents[2], Path.home()
-    if path.is_relative_to(root):
-        return path.relative_to(root).as_posix() or "."
-    if path.is_relative_to(home):
-        return "~/" + path.relative_to(home).as_posix()
-    return None
-
-
-def shown_arg(arg: str) -> str:
-    """A command-line argument as records show it: an absolute path in the repository or the home
-    folder through :func:`shown_path` (no machine's absolute path), anything else as it is."""
-    return (shown_path(arg) or arg) if arg.startswith("/") else arg
-
-
-def shown_command(prog: str, argv: Sequence[str] | None = None) -> str:
-    """``prog`` and its arguments (``sys.argv[1:]`` when None) as records and docs show them (:func:`shown_arg`)."""
-    return " ".join([prog, *(shown_arg(a) for a in (sys.argv[1:] if argv is None else argv))])
 
 
 def plan_cases(grids: list[tuple[list[str], list[str]]]) -> list[tuple[str, str]]:

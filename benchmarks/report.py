@@ -13,10 +13,10 @@ import statistics
 from collections import Counter
 from pathlib import Path
 
-from benchmarks.quality import read_records, shown_path
+from benchmarks.records import current_command, read_records, shown_path
 from dhsp_lite.conditions import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS, get_condition
 from dhsp_lite.methods import GEOMETRY_METHODS as RUN_GEOMETRY_METHODS
-from dhsp_lite.methods import METHOD_LABELS, TEXTURE_METHODS, VARIANT_MAX_MOVE, VARIANT_METHODS
+from dhsp_lite.methods import METHOD_LABELS, TEXTURE_METHODS
 from dhsp_lite.tables import fmt, markdown_table, nanmean, write_keeping_notes
 
 GEOMETRY_COLUMNS = (("f1", "F@1 % ↑"), ("f05", "F@0.5 % ↑"), ("cd", "CD ↓"), ("nc", "NC ↑"), ("emd", "EMD ↓"))
@@ -235,45 +235,6 @@ def _findings(res: Results, conditions) -> list[str]:
             wins = sum(1 for x in d if x > 0)
             parts.append(f"{_label(peer)}: better on {wins}/{len(both)} shapes, mean ΔF@1 {nanmean(d):+.1f}")
         lines.append(f"- **{c}** (hybrid vs …) " + "; ".join(parts) + ".")
-    return lines
-
-
-def _same_machine(res: Results, shape: str, condition: str, methods) -> bool:
-    """Whether the case has every method, all made on one named CPU model."""
-    recs = [res.by_key.get((shape, condition, m)) for m in methods]
-    models = {r.get("cpu_model") for r in recs if r is not None}
-    return None not in recs and len(models) == 1 and None not in models
-
-
-def _variant_section(res: Results, conditions) -> list[str]:
-    """The hybrid variants against ``hybrid`` and ``3d_only``, on the cases that have all three."""
-    lines = []
-    for variant in VARIANT_METHODS:
-        summary, per_shape = [], []
-        for c in conditions:
-            shapes = [s for s in res.shapes(c) if _same_machine(res, s, c, ("3d_only", "hybrid", variant))]
-            if not shapes:
-                continue
-            f = {m: [res.get(s, c, m, "f1") for s in shapes] for m in ("3d_only", "hybrid", variant)}
-            beats = [sum(1 for a, b in zip(f[variant], f[m], strict=True) if a > b) for m in ("hybrid", "3d_only")]
-            summary.append([c, len(shapes), *[nanmean(f[m]) for m in ("3d_only", "hybrid", variant)],
-                            *[res.mean(shapes, c, m, "cd") for m in ("3d_only", "hybrid", variant)],
-                            f"{beats[0]}/{len(shapes)}", f"{beats[1]}/{len(shapes)}"])
-            per_shape += [[s, c, *[f[m][i] for m in ("3d_only", "hybrid", variant)]] for i, s in enumerate(shapes)]
-        if not summary:
-            continue
-        name = _label(variant)
-        lines += [f"## Variant: {name}", "",
-                  f"`{variant}` is the hybrid with `Prior2DConfig.max_move = {VARIANT_MAX_MOVE:g}` (`--max-move "
-                  f"{VARIANT_MAX_MOVE:g}`): reading the dense map back, an atlas copy of a vertex more than "
-                  f"{VARIANT_MAX_MOVE:g} mean edge length from it is left out of the seam mean (geometry only, "
-                  "same stage-0 state, seeds and budgets as `hybrid` and `3d_only`). Means over the shapes "
-                  "that have all three, made on one CPU model (results differ across machines).", "",
-                  markdown_table(["condition", "shapes", "F@1 3D only", "F@1 hybrid", f"F@1 {variant}",
-                                  "CD 3D only", "CD hybrid", f"CD {variant}", "ahead of hybrid",
-                                  "ahead of 3D only"], summary),
-                  "F@1 % per case:", "",
-                  markdown_table(["shape", "condition", "3D only", "hybrid", variant], per_shape, 2)]
     return lines
 
 
@@ -524,9 +485,7 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
     plots = out / "results"
     first = res.records[0] if res.records else records[0]
     dates = sorted(r.get("date", "") for r in records)
-    # the harness was ``python -m dhsp_lite.bench`` before it left the package: show today's command
-    commands = list(dict.fromkeys(r.get("command", "?").replace("python -m dhsp_lite.bench", "python -m benchmarks")
-                                  for r in records))
+    commands = list(dict.fromkeys(current_command(r.get("command", "?")) for r in records))
     lines = [
         "# dhsp-lite: quality benchmark",
         "",
@@ -613,7 +572,6 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
             if c != "clean":
                 lines += [f"F@1 % per shape, {c}:", "", _per_shape(res, shapes, c, methods, "f1")]
     lines += _ablation_section(all_records, res, preset, seed)
-    lines += _variant_section(res, conds_present)
     seeds = _seed_table(every_seed)
     if seeds:
         lines += ["## Seed spread", "",

@@ -19,11 +19,11 @@ Methods (keys of the results):
 - ``p2m_s``: ``3d_only`` + one HC-Laplacian pass; ``3d_taubin``: + Taubin (10 passes);
   ``3d_knn``: vertices moved to the mean of their 30 nearest input points;
 - ``hybrid``: the 3D prior + K hybrid iterations, textured by the DIP texture stage;
-- ``hybrid_vc``: the hybrid mesh coloured by the vertex-colour network (texture baseline);
-- ``hybrid_mm1``: the hybrid with ``Prior2DConfig.max_move = 1`` (a seam copy of a vertex reading the
-  dense map more than one mean edge length away is left out), geometry only. A variant, not a peer:
-  it is kept out of the main tables (:data:`VARIANT_METHODS`) and compared with ``hybrid`` and
-  ``3d_only`` in a section of its own.
+- ``hybrid_vc``: the hybrid mesh coloured by the vertex-colour network (texture baseline).
+
+A change of one setting of a method (an ablation, e.g. ``prior2d.max_move=off``) is not a method of
+its own: it is the same methods run at a changed preset (``--set`` of the harness, records kept
+under the preset name ``default[prior2d.max_move=off]``).
 
 Each scored method becomes one record (a flat dict: the case, the method, its metrics, wall
 times and the machine): the benchmark harness (``python -m benchmarks quality``) keeps them in a
@@ -57,16 +57,12 @@ from dhsp_lite.pipeline import library_versions
 #: Every method, in table order.
 METHODS: tuple[str, ...] = (
     "hull", "start", "poisson", "apss", "rimls", "3d_only", "p2m_s", "3d_taubin", "3d_knn", "hybrid", "hybrid_knn",
-    "hybrid_vc", "hybrid_mm1",
+    "hybrid_vc",
 )
-#: Variants of the hybrid, reported apart from the main tables.
-VARIANT_METHODS: tuple[str, ...] = ("hybrid_mm1",)
-#: ``max_move`` of the ``hybrid_mm1`` variant, in mean edge lengths.
-VARIANT_MAX_MOVE = 1.0
 #: Methods whose texture is scored (hybrid: DIP texture; hybrid_vc: vertex-colour network; poisson: vertex colours).
 TEXTURE_METHODS: tuple[str, ...] = ("hybrid", "hybrid_vc", "poisson")
 #: Methods scored on geometry (hybrid_vc has the hybrid's geometry).
-GEOMETRY_METHODS: tuple[str, ...] = tuple(m for m in METHODS if m != "hybrid_vc" and m not in VARIANT_METHODS)
+GEOMETRY_METHODS: tuple[str, ...] = tuple(m for m in METHODS if m != "hybrid_vc")
 #: Human-readable names for the tables.
 METHOD_LABELS: dict[str, str] = {
     "hull": "convex hull (the paper's start)",
@@ -81,7 +77,6 @@ METHOD_LABELS: dict[str, str] = {
     "hybrid": "hybrid (dhsp-lite)",
     "hybrid_knn": "hybrid + kNN mean",
     "hybrid_vc": "hybrid mesh + vertex-colour net",
-    "hybrid_mm1": "hybrid, max_move=1",
 }
 
 
@@ -134,8 +129,15 @@ def cpu_capability() -> str:
         return "unknown"
 
 
+#: The keys of :func:`machine_info`.
+MACHINE_FIELDS: tuple[str, ...] = (
+    "platform", "processor", "cpu_model", "cpu_capability", "cpu_count", "torch_threads", "torch", "python", "libraries",
+)
+
+
 def machine_info() -> dict:
-    """Platform, CPU model and count, torch threads and library versions, stored with every result."""
+    """Platform, CPU model and count, torch threads and library versions, stored with every result
+    (:data:`MACHINE_FIELDS`)."""
     return {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
@@ -165,7 +167,7 @@ def _scores(
 def _pipeline_states(
     pc: PointCloud, preset: Preset, seed: int, branches: Iterable[str], progress: bool, texture: bool = True
 ):
-    """Stage 0 once, then each wanted branch (``3d_only``, ``hybrid``, ``hybrid_mm1``) from a copy of its state."""
+    """Stage 0 once, then each wanted branch (``3d_only``, ``hybrid``) from a copy of its state."""
     from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_stages
 
     textured = texture and pc.colors is not None
@@ -175,11 +177,7 @@ def _pipeline_states(
     points, colors, norm = prepare_input(pc, preset.n_points, seed)
     state = run_stages(State(points=points, colors=colors), hyb, until=1, progress=progress)
     out = {"norm": norm, "prior3d_seconds": state.log[0]["seconds"]}
-    limited = RunSettings(
-        preset=dataclasses.replace(preset, prior2d=dataclasses.replace(preset.prior2d, max_move=VARIANT_MAX_MOVE)),
-        device="cpu", seed=seed, prior2d=True, texture=False,
-    )
-    for name, settings in (("3d_only", only), ("hybrid", hyb), ("hybrid_mm1", limited)):
+    for name, settings in (("3d_only", only), ("hybrid", hyb)):
         if name in branches:
             out[name] = run_stages(copy.deepcopy(state), settings, first=1, progress=progress)
     return out
@@ -379,17 +377,14 @@ def _pipeline_methods(case: _Case, methods: Sequence[str]) -> None:
     """The 3D prior once, then the 3D-only branch (and its smoothed variants) and the hybrid branches."""
     want_3d = any(m in methods for m in ("3d_only", "p2m_s", "3d_taubin", "3d_knn"))
     want_h = any(m in methods for m in ("hybrid", "hybrid_knn", "hybrid_vc"))
-    want_mm = "hybrid_mm1" in methods
-    if not (want_3d or want_h or want_mm):
+    if not (want_3d or want_h):
         return
-    wanted = [name for name, want in (("3d_only", want_3d), ("hybrid", want_h), ("hybrid_mm1", want_mm)) if want]
+    wanted = [name for name, want in (("3d_only", want_3d), ("hybrid", want_h)) if want]
     branches = _pipeline_states(case.pc, case.preset, case.seed, wanted, case.progress, case.texture)
     if want_3d:
         _three_d_methods(case, methods, branches)
     if want_h:
         _hybrid_methods(case, methods, branches)
-    if want_mm:
-        case.safely("hybrid_mm1", _limited_hybrid, branches)
 
 
 def _three_d_methods(case: _Case, methods: Sequence[str], branches: dict) -> None:
@@ -460,15 +455,3 @@ def _hybrid_methods(case: _Case, methods: Sequence[str], branches: dict) -> None
         case.emit("hybrid_vc", float("nan"), {}, skipped="no colours in the input or no texture in the GT")
     elif "hybrid_vc" in methods:
         case.safely("hybrid_vc", vertex_colors)
-
-
-def _limited_hybrid(case: _Case, branches: dict) -> None:
-    from dhsp_lite.pipeline import result_mesh
-
-    state = branches["hybrid_mm1"]
-    mesh = result_mesh(state, branches["norm"])
-    iters = [s for s in state.log if s["stage"].startswith("hybrid")]
-    case.emit("hybrid_mm1", branches["prior3d_seconds"] + _stage_seconds(state, "hybrid"), case.scores(mesh), mesh,
-              faces=len(state.faces), prior3d_seconds=branches["prior3d_seconds"], max_move=VARIANT_MAX_MOVE,
-              moves_undone=[int(s.get("moves_undone", 0)) for s in iters],
-              copies_dropped=[int(s.get("copies_dropped", 0)) for s in iters])

@@ -11,13 +11,14 @@ import pytest
 import trimesh
 
 from benchmarks.__main__ import main as bench_main
-from benchmarks.quality import done_keys, read_records, run_quality
+from benchmarks.quality import done_keys, run_quality
+from benchmarks.records import read_records
 from benchmarks.report import write_report
 from dhsp_lite.methods import ScoreConfig
 from dhsp_lite.sweep import tiny_preset
 from dhsp_lite.tables import NOTES_MARKER, Table, fmt, markdown_table, write_keeping_notes, write_section
 
-METHODS = ("hull", "start", "poisson", "3d_only", "p2m_s", "3d_knn", "hybrid", "hybrid_knn", "hybrid_vc", "hybrid_mm1")
+METHODS = ("hull", "start", "poisson", "3d_only", "p2m_s", "3d_knn", "hybrid", "hybrid_knn", "hybrid_vc")
 TINY_SCORE = ScoreConfig(n_samples=50_000, emd_samples=100, render_size=32, n_views=2, niqe_size=None)
 
 
@@ -62,11 +63,8 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
     for m in ("hybrid", "hybrid_vc", "poisson"):
         assert 0.5 < by_method[m]["iou"] <= 1.0 and math.isfinite(by_method[m]["psnr"])
     assert "f1" not in by_method["hybrid_vc"]
-    # the max_move variant: geometry only, one undone-move count per hybrid iteration
-    mm = by_method["hybrid_mm1"]
-    assert 0.0 <= mm["f1"] <= 100.0 and mm["max_move"] == 1.0 and "psnr" not in mm
-    assert len(mm["moves_undone"]) == len(mm["copies_dropped"]) == tiny_preset().prior2d.iterations
-    assert mm["prior3d_seconds"] == by_method["hybrid"]["prior3d_seconds"]  # one shared stage 0
+    # one stage 0 shared by both branches
+    assert by_method["3d_only"]["prior3d_seconds"] == by_method["hybrid"]["prior3d_seconds"]
 
 
 def test_kept_meshes_score_as_their_records(tmp_path: Path) -> None:
@@ -134,7 +132,7 @@ def test_resume_is_per_seed(tmp_path: Path) -> None:
     assert done_keys(path, "tiny", 0, cpu="CPU Y") == set()
 
 
-def test_report_variant_section_and_seed_spread(tmp_path: Path) -> None:
+def test_report_seed_spread_keeps_machines_apart(tmp_path: Path) -> None:
     results = tmp_path / "results" / "quality.jsonl"
     results.parent.mkdir()
     _synthetic(results)
@@ -145,9 +143,6 @@ def test_report_variant_section_and_seed_spread(tmp_path: Path) -> None:
     results.write_text("".join(json.dumps(r) + "\n" for r in base))
     extra = []
     for r in base:
-        if r["method"] == "hybrid" and r["condition"] in ("clean", "pts1k") and "error" not in r:
-            # the variant: +3 over the hybrid on shape a, -1 on shape b
-            extra.append({**r, "method": "hybrid_mm1", "f1": r["f1"] + (3.0 if r["shape"] == "a" else -1.0)})
         if r["shape"] == "a" and r["condition"] == "clean" and r["method"] in ("3d_only", "hybrid"):
             extra.append({**r, "seed": 1, "f1": r["f1"] - 4.0})  # a second seed, 4 points lower
             extra.append({**r, "seed": 2, "f1": 0.0, "cpu_model": "CPU Y"})  # another machine: not mixed in
@@ -155,16 +150,8 @@ def test_report_variant_section_and_seed_spread(tmp_path: Path) -> None:
         fh.write("\n" + "".join(json.dumps(r) + "\n" for r in extra))
     text = write_report(results, tmp_path).read_text()
     main = text.split("## Main table")[1].split("\n## ")[0]
-    assert "max_move" not in main  # the variant stays out of the main table
     row = next(line for line in main.splitlines() if line.startswith("| hybrid"))
     assert row.split("|")[2].strip() == "75.00"  # seed 0 only: (85 + 65) / 2
-    section = text.split("## Variant: hybrid, max_move=1")[1].split("\n## ")[0]
-    clean = next(line for line in section.splitlines() if line.startswith("| clean |"))
-    cells = [c.strip() for c in clean.split("|")[1:-1]]
-    # 3D only (80 + 60) / 2 = 70, hybrid 75, variant (88 + 64) / 2 = 76; ahead of hybrid on a only
-    assert cells[1:5] == ["2", "70.00", "75.00", "76.00"] and cells[8:] == ["1/2", "2/2"]
-    assert "| noise1 |" not in section  # no variant there
-    assert "| c |" not in section  # its 3D-only record was made on another CPU model
     spread = text.split("## Seed spread")[1].split("\n## ")[0]
     hyb = next(line for line in spread.splitlines() if "| hybrid (dhsp-lite) |" in line)
     cells = [c.strip() for c in hyb.split("|")[1:-1]]
@@ -277,9 +264,9 @@ def test_cli_passes_seed_and_same_machine(monkeypatch, tmp_path):
         return 0
 
     monkeypatch.setattr(quality, "run_quality", fake_run_quality)
-    argv = ["quality", "--grid", "sphere/pts1k", "--methods", "hybrid_mm1", "--seed", "2", "--out", str(tmp_path)]
+    argv = ["quality", "--grid", "sphere/pts1k", "--methods", "hybrid_knn", "--seed", "2", "--out", str(tmp_path)]
     assert bench_main([*argv, "--same-machine"]) == 0
-    assert seen["same_machine"] is True and seen["seed"] == 2 and seen["methods"] == ["hybrid_mm1"]
+    assert seen["same_machine"] is True and seen["seed"] == 2 and seen["methods"] == ["hybrid_knn"]
     assert seen["cases"] == [("sphere", "pts1k")]
     assert bench_main(argv) == 0 and seen["same_machine"] is False and seen["texture"] is True
     assert bench_main([*argv, "--no-texture"]) == 0 and seen["texture"] is False
@@ -464,14 +451,3 @@ def test_final_passes_score_kept_meshes_and_resume(tmp_path: Path) -> None:
     assert "| pts1k | 3d_only | 1 |" in (tmp_path / "FP.md").read_text()
     with pytest.raises(ValueError, match="unknown pass"):
         make_pass("median3")
-
-
-def test_recorded_commands_name_no_machine_path() -> None:
-    from benchmarks.quality import DEFAULT_RESULTS, shown_arg
-
-    root = DEFAULT_RESULTS.parents[2]
-    assert shown_arg(str(root / "docs")) == "docs" and shown_arg("--jobs") == "--jobs"
-    assert shown_arg(str(Path.home() / ".cache" / "m")) == "~/.cache/m"
-    from benchmarks.quality import shown_command
-
-    assert shown_command("python -m x", ["--out", str(root / "docs"), "-j", "2"]) == "python -m x --out docs -j 2"

@@ -22,7 +22,8 @@ import torch
 import trimesh
 
 from benchmarks.__main__ import main as bench_main
-from benchmarks.quality import done_keys, read_records, run_quality
+from benchmarks.quality import done_keys, run_quality
+from benchmarks.records import read_records
 from dhsp_lite.executors import (
     DASK_INSTALL_HINT,
     InlineExecutor,
