@@ -31,6 +31,8 @@ Usage::
     python -m benchmarks.bench_texture --threads 1                     # default preset, GT geometry
     python -m benchmarks.bench_texture --threads 1 --preset ci --geometry gt own
     python -m benchmarks.bench_texture --quick --out -                 # ci-sized smoke run, prints only
+    python -m benchmarks.bench_texture --geometry own --conditions clean --mesh-dir ~/.cache/dhsp-lite/meshes
+        # own geometry from the quality grid's kept hybrid meshes (--keep-meshes): no refit
 
 Every result is one JSON line in ``docs/results/texture_colourings.jsonl`` (date, command, load
 average, CPU model, library versions), written as soon as it is measured; a rerun skips what is
@@ -63,6 +65,7 @@ from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.export import textured_mesh
 from dhsp_lite.io import PointCloud
 from dhsp_lite.peers import screened_poisson
+from dhsp_lite.pipeline import prepare_input
 from dhsp_lite.remesh import decimate, decimate_any
 from dhsp_lite.render import color_error, texture_metrics
 from dhsp_lite.shared_data import data_dir
@@ -115,12 +118,31 @@ def own_mesh(cloud: PointCloud, preset: Preset, seed: int) -> tuple[np.ndarray, 
         frame, their colours (N, 3), and the normalisation (``invert`` maps back to the input's
         coordinates).
     """
-    from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_stages
+    from dhsp_lite.pipeline import RunSettings, State, run_stages
 
     settings = RunSettings(preset=preset, device="cpu", seed=seed, texture=False)
     points, colors, norm = prepare_input(cloud, preset.n_points, seed)
     state = run_stages(State(points=points, colors=colors), settings, progress=False)
     return np.ascontiguousarray(state.vertices), np.ascontiguousarray(state.faces), points, colors, norm
+
+
+def kept_mesh(mesh_dir: Path, preset: Preset, seed: int, shape: str, condition: str) -> trimesh.Trimesh | None:
+    """The quality grid's kept ``hybrid`` mesh of this case (``--keep-meshes``), seams welded; None if absent.
+
+    The grid fits the same input (same ``make_input`` seed) with the same preset and stage seeds, so
+    its hybrid mesh is the pipeline's own mesh without fitting it again. A textured mesh repeats a
+    vertex on every chart it borders: welding by position gives back the mesh's vertices (in another
+    order, so its atlas is made anew, as the pipeline's texture stage makes it) and its faces in order.
+    """
+    from benchmarks.quality import mesh_path
+
+    path = mesh_path(mesh_dir, preset.name, seed, shape, condition, "hybrid")
+    if not path.exists():
+        return None
+    with np.load(path) as npz:
+        mesh = trimesh.Trimesh(npz["vertices"], npz["faces"], process=False)
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    return mesh
 
 
 def method_config(method: str, preset: Preset):
@@ -214,13 +236,19 @@ def run_case(
         return []
     rows: list[dict] = []
     t0 = time.perf_counter()
+    kept = None if geometry == "gt" or args.mesh_dir is None else kept_mesh(
+        args.mesh_dir.expanduser(), preset, args.seed, name, condition)
     if geometry == "gt":
         v, f = paint_mesh(gt, preset.prior3d.stage_faces[-1])
         points, colors, invert = cloud.points, cloud.colors, (lambda x: x)  # noqa: E731
+    elif kept is not None:
+        points, colors, norm = prepare_input(cloud, preset.n_points, args.seed)
+        v, f, invert = norm.apply(np.asarray(kept.vertices)), np.asarray(kept.faces), norm.invert
     else:
         v, f, points, colors, norm = own_mesh(cloud, preset, args.seed)
         invert = norm.invert
-    mesh_seconds = time.perf_counter() - t0
+    mesh_seconds = None if geometry == "gt" or kept is not None else time.perf_counter() - t0
+    source = {} if geometry == "gt" else {"mesh": "kept" if kept is not None else "fitted"}
     for method in methods:
         t0 = time.perf_counter()
         extra: dict = {}
@@ -239,8 +267,7 @@ def run_case(
         seconds = time.perf_counter() - t0
         m = score(mesh, gt, args)
         rows.append({"shape": name, "condition": condition, "geometry": geometry, "method": method,
-                     "seconds": seconds, "mesh_seconds": mesh_seconds if geometry == "own" else None,
-                     **m, **extra})  # fmt: skip
+                     "seconds": seconds, "mesh_seconds": mesh_seconds, **source, **m, **extra})  # fmt: skip
         tqdm.write(f"  {name:10s} {condition:8s} {geometry:3s} {method:30s} colour err {m['color_mae']:.4f}  "
                    f"PSNR {m['psnr']:6.2f}  SSIM {m['ssim']:.3f}  {seconds:6.1f} s")  # fmt: skip
     return rows
@@ -421,6 +448,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="docs/TEXTURE_RESULTS.md", help="'-' prints only (and keeps no rows)")
     parser.add_argument("--rows", default=str(ROWS), help="JSON-lines file of all rows (resumed from)")
     parser.add_argument("--report", action="store_true", help="only rebuild the markdown from the rows")
+    parser.add_argument("--mesh-dir", type=Path, default=None,
+                        help="own geometry: take the quality grid's kept hybrid mesh of a case from this "
+                             "--keep-meshes folder when it is there (e.g. ~/.cache/dhsp-lite/meshes) instead "
+                             "of fitting it again")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -451,3 +451,20 @@ def test_final_passes_score_kept_meshes_and_resume(tmp_path: Path) -> None:
     assert "| pts1k | 3d_only | 1 |" in (tmp_path / "FP.md").read_text()
     with pytest.raises(ValueError, match="unknown pass"):
         make_pass("median3")
+
+
+def test_texture_bench_takes_the_grids_kept_hybrid_mesh(tmp_path: Path) -> None:
+    """bench_texture --mesh-dir: the grid's kept (textured, seam-split) hybrid mesh, welded, is the
+    mesh the texture bench would fit itself for own geometry: same faces, same positions."""
+    from benchmarks.bench_texture import kept_mesh, own_mesh
+    from dhsp_lite.conditions import get_condition, load_gt, make_input
+
+    preset, meshes = tiny_preset(), tmp_path / "meshes"
+    run_quality(preset, [("sphere", "pts1k")], ("hybrid",), results=tmp_path / "q.jsonl", score=TINY_SCORE,
+                log=lambda m: None, mesh_dir=meshes)
+    assert kept_mesh(meshes, preset, 1, "sphere", "pts1k") is None  # another seed: not kept
+    kept = kept_mesh(meshes, preset, 0, "sphere", "pts1k")
+    cloud = make_input(load_gt("sphere"), get_condition("pts1k"), max_points=preset.n_points, seed=0)
+    v, f, _, _, norm = own_mesh(cloud, preset, 0)
+    assert len(kept.vertices) == len(v) and len(kept.faces) == len(f)
+    np.testing.assert_allclose(np.asarray(kept.vertices)[kept.faces], norm.invert(v)[f], atol=1e-9)
