@@ -400,8 +400,9 @@ def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
         "whether the texture's PSNR is above both the nearest-point colours' and Poisson's.",
         "",
         "- `gt` geometry: texture, plain DIP and nearest-point colours paint the ground-truth mesh (decimated "
-        "to the preset's final face count); `own`: the pipeline's own mesh of the same preset. Poisson "
-        "(depth 8, k = 10) always builds its own mesh.",
+        "to the preset's final face count); `own`: the pipeline's own mesh of the same preset (fitted by "
+        "this benchmark, or the quality grid's kept hybrid mesh of the same input with `--mesh-dir`: the same "
+        "mesh). Poisson (depth 8, k = 10) always builds its own mesh.",
         "- conditions: `pts5k` 5k clean points, `clean` 25k, `color10` 25k with colour noise σ 0.1; at most "
         "the preset's point count (`ci`: 5k, so its `color10` has 5k points).",
         "- runs (date, command, CPU, torch threads, highest load average seen):",
