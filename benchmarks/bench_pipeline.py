@@ -84,7 +84,7 @@ def _revision(code: Path) -> str:
     return rev + ("+" if dirty else "")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["ci", "default"])
     parser.add_argument("--threads", nargs="+", type=int, default=[1], help="torch threads of each run")
@@ -93,7 +93,7 @@ def main() -> None:
     parser.add_argument("--shape", default="blob")
     parser.add_argument("--big", type=int, default=1_000_000, help="points of the large-input case (0: skip)")
     parser.add_argument("--out", default=str(ROOT / "docs" / "BENCH_PIPELINE.md"))
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if any(t < 1 for t in args.threads):
         parser.error("--threads must be >= 1")
     codes = [("after", ROOT)]
@@ -150,7 +150,7 @@ def main() -> None:
                  f"2D-prior arithmetic" for p, f in ((p, paper_fraction(p)) for p in args.presets)]
     # the command as run, with the earlier checkout named by its commit instead of this machine's path
     shown_args = [f"CHECKOUT_OF_{revisions['before']}" if args.before and a == args.before else shown_arg(a)
-                  for a in sys.argv[1:]]
+                  for a in (sys.argv[1:] if argv is None else argv)]
     machine = (f"{cpu_model()}, {os.cpu_count()} cores, torch {torch.__version__}; the load column is the "
                "highest 1-minute load average seen around the run (other jobs: the times are upper bounds)")
     text = "\n".join([

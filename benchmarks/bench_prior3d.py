@@ -192,7 +192,7 @@ def _write(path: Path, name: str, body: str) -> None:
     write_section(path, name, body, title="# 3D-prior benchmarks")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     """Parse arguments, run every size in a subprocess, print and write the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--faces", type=int, nargs="+", default=list(EARLIER_REFERENCE))
@@ -220,7 +220,7 @@ def main() -> None:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--_child", type=str, default=None, help=argparse.SUPPRESS)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     if args._child is not None:
         n_faces, threads = (int(x) for x in args._child.split(","))
@@ -241,7 +241,7 @@ def main() -> None:
     load_before = os.getloadavg()
     from benchmarks.records import shown_command  # imported here: the timed child processes skip it
 
-    cmdline = shown_command("python -m benchmarks.bench_prior3d")
+    cmdline = shown_command("python -m benchmarks.bench_prior3d", argv)
     if args.quality:
         rows = []
         for preset in args.quality:

@@ -71,3 +71,15 @@ def test_old_command_spellings_read_as_today() -> None:
     assert current_command("python -m dhsp_lite.bench quality --jobs 2") == "python -m benchmarks quality --jobs 2"
     assert current_command("python benchmarks/bench_texture.py --threads 1") == "python -m benchmarks.bench_texture --threads 1"
     assert current_command("python -m benchmarks.bench_dip") == "python -m benchmarks.bench_dip"
+
+
+@pytest.mark.parametrize("script", sorted(p.stem for p in (ROOT / "benchmarks").glob("bench_*.py")))
+def test_every_benchmark_script_imports_and_answers_help(script: str, capsys) -> None:
+    """A moved helper or a renamed field breaks a script long before anyone reruns it: each one must
+    at least import and parse ``--help``."""
+    import importlib
+
+    module = importlib.import_module(f"benchmarks.{script}")
+    with pytest.raises(SystemExit) as exit_info:
+        module.main(["--help"])
+    assert exit_info.value.code == 0 and "usage" in capsys.readouterr().out
