@@ -82,8 +82,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--steps", type=int, default=15, help="timed steps per network and mode (first 2 skipped)")
     p.add_argument("--out", default="docs/BENCH_COMPILE.md", help="'-': print only")
+    p.add_argument("--warm-cache", action="store_true",
+                   help="let inductor use its on-disk caches (a second run on one machine); default: "
+                        "caches off, the compile a fresh machine pays")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    import torch._inductor.config as inductor_config
+
+    inductor_config.force_disable_caches = not args.warm_cache
     preset = load_preset(args.preset)
     rows = []
     model, loss_of = prior3d_net(preset)
@@ -104,7 +110,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{cpu_model()} ({cpu_capability()}), {os.cpu_count()} cores, {args.threads} torch thread(s), torch "
         f"{torch.__version__}, preset `{preset.name}`; 1-minute load average at the end "
         f"{os.getloadavg()[0]:.1f} (other jobs slow both columns alike). Median of {args.steps - 2} steps; "
-        "the compile time is the compiled net's first step less an eager step.", "", table, ""])
+        "the compile time is the compiled net's first step less an eager step, "
+        + ("inductor's on-disk caches on (warm if an earlier run compiled the same net)." if args.warm_cache
+           else "inductor's caches off (what a fresh machine pays)."), "", table, ""])
     print(text)
     if args.out != "-":
         write_keeping_notes(args.out, text)
