@@ -83,3 +83,11 @@ def test_every_benchmark_script_imports_and_answers_help(script: str, capsys) ->
     with pytest.raises(SystemExit) as exit_info:
         module.main(["--help"])
     assert exit_info.value.code == 0 and "usage" in capsys.readouterr().out
+
+
+def test_no_committed_record_names_a_machine_path() -> None:
+    """Records are read on other machines: a command names paths relative to the repository or ``~``."""
+    for path in sorted((ROOT / "docs" / "results").glob("*.jsonl")):
+        for i, rec in enumerate(read_records(path)):
+            absolute = [a for a in str(rec.get("command", "")).split() if a.startswith("/")]
+            assert not absolute, f"{path.name} record {i}: command names {absolute}"
