@@ -439,8 +439,8 @@ def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: 
                 per_case += [[f"`{change}`", s, c, a, b] for (s, c), a, b in zip(cases, mine, theirs, strict=True)]
     if not rows:
         return []
-    return ["## Ablations: each departure from the paper undone", "",
-            f"Each row is the `{preset}` preset with one setting changed back (`python -m benchmarks quality "
+    return ["## Ablations: the default with one setting changed", "",
+            f"Each row is the `{preset}` preset with one setting changed (a departure from the paper undone, or a variant such as fewer steps; `python -m benchmarks quality "
             "--set STAGE.FIELD=VALUE`, records under the preset name `"
             f"{preset}[STAGE.FIELD=VALUE]`), against `{preset}` itself on the same cases and seed: mean F@1 % of "
             f"both and on how many cases `{preset}` is ahead.", "",
