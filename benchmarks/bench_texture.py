@@ -61,7 +61,7 @@ from dhsp_lite.atlas import make_atlas
 from dhsp_lite.bake import texel_density
 from dhsp_lite.conditions import DATA_MESHES, get_condition, make_input
 from dhsp_lite.conditions import load_gt as cases_load_gt
-from dhsp_lite.config import Preset, load_preset
+from dhsp_lite.config import Preset, load_preset, with_changes
 from dhsp_lite.export import textured_mesh
 from dhsp_lite.io import PointCloud
 from dhsp_lite.peers import screened_poisson
@@ -136,7 +136,8 @@ def kept_mesh(mesh_dir: Path, preset: Preset, seed: int, shape: str, condition: 
     """
     from benchmarks.quality import mesh_path
 
-    path = mesh_path(mesh_dir, preset.name, seed, shape, condition, "hybrid")
+    # a texture-only change (``--set texture.*``) paints the unchanged preset's mesh
+    path = mesh_path(mesh_dir, preset.name.split("[", 1)[0], seed, shape, condition, "hybrid")
     if not path.exists():
         return None
     with np.load(path) as npz:
@@ -161,6 +162,14 @@ UNREAD: dict[str, tuple[str, ...]] = {
     PLAIN: ("bake_neighbors", "bake_bandwidth", "residual_scale", "residual_support", "holdout", "patience"),
     BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support"),
 }
+
+
+def preset_named(name: str) -> Preset:
+    """The preset a row's name stands for: ``ci``, ``default``, or one with changes, e.g.
+    ``default[texture.resolution=384]`` (the name :func:`dhsp_lite.config.with_changes` gives)."""
+    base, _, rest = name.partition("[")
+    changes = dict(item.split("=", 1) for item in rest.rstrip("]").split(";") if item)
+    return with_changes(load_preset(base), changes)
 
 
 def _colored_gt(name: str) -> tuple[trimesh.Trimesh | None, str]:
@@ -288,11 +297,24 @@ def _latest(rows: list[dict]) -> dict[tuple, dict]:
     return out
 
 
+def _poisson_row(rows: dict[tuple, dict], preset: str, condition: str, shape: str) -> dict | None:
+    """Poisson's row of a case: it always builds its own mesh and reads no texture setting, so the row
+    of either geometry, and of the unchanged preset (``default`` for ``default[texture...]``), serves."""
+    for name in dict.fromkeys((preset, preset.split("[", 1)[0])):
+        for geometry in ("own", "gt"):
+            row = rows.get((name, geometry, condition, shape, POISSON))
+            if row is not None:
+                return row
+    return None
+
+
 def case_table(rows: dict[tuple, dict], preset: str, geometry: str, condition: str) -> list[str]:
     """Markdown lines of one (preset, geometry, condition) block: per shape, every colouring."""
     shapes = list(dict.fromkeys(k[3] for k in rows if k[:3] == (preset, geometry, condition)))
     if not shapes:
         return []
+    rows = {**rows, **{(preset, geometry, condition, s, POISSON): r for s in shapes
+                       if (r := _poisson_row(rows, preset, condition, s)) is not None}}
     methods = [m for m in METHODS if any((preset, geometry, condition, s, m) in rows for s in shapes)]
     head = "| shape | " + " | ".join(f"{m}: err ↓ / PSNR ↑ / SSIM ↑" for m in methods)
     lines = [head + " | texture err ÷ nearest | texture PSNR best? |",
@@ -363,7 +385,7 @@ def target_lines(rows: dict[tuple, dict]) -> list[str]:
         for s in shapes:
             tex = rows.get((preset, geometry, condition, s, TEXTURE))
             near = rows.get((preset, geometry, condition, s, NEAREST))
-            poi = rows.get((preset, geometry, condition, s, POISSON)) or rows.get((preset, "gt", condition, s, POISSON))
+            poi = _poisson_row(rows, preset, condition, s)
             if tex is None or near is None:
                 continue
             cells["near"].append(tex["color_mae"] <= 0.8 * near["color_mae"])
@@ -449,6 +471,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="docs/TEXTURE_RESULTS.md", help="'-' prints only (and keeps no rows)")
     parser.add_argument("--rows", default=str(ROWS), help="JSON-lines file of all rows (resumed from)")
     parser.add_argument("--report", action="store_true", help="only rebuild the markdown from the rows")
+    parser.add_argument("--set", action="append", default=[], metavar="texture.FIELD=VALUE",
+                        help="one changed texture setting (repeatable), e.g. texture.resolution=384; rows are "
+                             "kept under the preset name 'default[texture.resolution=384]'")
     parser.add_argument("--mesh-dir", type=Path, default=None,
                         help="own geometry: take the quality grid's kept hybrid mesh of a case from this "
                              "--keep-meshes folder when it is there (e.g. ~/.cache/dhsp-lite/meshes) instead "
@@ -459,6 +484,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.preset, args.shapes, args.conditions, args.size, args.views = "ci", ["star", "kc_spot"], ["pts5k"], 128, 4
     preset = load_preset(args.preset)
+    changes = dict(item.split("=", 1) for item in args.set if "=" in item)
+    if len(changes) != len(args.set) or any(not k.startswith("texture.") for k in changes):
+        parser.error(f"--set takes texture.FIELD=VALUE (the mesh must stay the preset's), got {args.set}")
+    preset = with_changes(preset, changes)
     if args.conditions is None:
         args.conditions = ["pts5k", "color10"] if preset.n_points <= 5000 else list(CONDITIONS)
     keep = args.out != "-"
@@ -466,7 +495,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = read_records(rows_path) if keep else []
     done = {(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"],
              comparable(r["settings"], r["method"])) for r in rows if "settings" in r}  # fmt: skip
-    presets = {name: load_preset(name) for name in ("ci", "default")}
+    presets = {name: preset_named(name) for name in {"ci", "default", preset.name, *(r.get("preset") for r in rows)}
+               if name and name.split("[", 1)[0] in ("ci", "default")}
     # only rows made with today's settings of their preset count (older ones stay in the file); of
     # several, the newest
     current_by_key = {}
