@@ -61,7 +61,7 @@ from dhsp_lite.atlas import make_atlas
 from dhsp_lite.bake import texel_density
 from dhsp_lite.conditions import DATA_MESHES, get_condition, make_input
 from dhsp_lite.conditions import load_gt as cases_load_gt
-from dhsp_lite.config import Preset, load_preset, with_changes
+from dhsp_lite.config import Preset, load_preset, preset_from_name, split_preset_name, with_changes
 from dhsp_lite.export import textured_mesh
 from dhsp_lite.io import PointCloud
 from dhsp_lite.peers import screened_poisson
@@ -137,7 +137,7 @@ def kept_mesh(mesh_dir: Path, preset: Preset, seed: int, shape: str, condition: 
     from benchmarks.quality import mesh_path
 
     # a texture-only change (``--set texture.*``) paints the unchanged preset's mesh
-    path = mesh_path(mesh_dir, preset.name.split("[", 1)[0], seed, shape, condition, "hybrid")
+    path = mesh_path(mesh_dir, split_preset_name(preset.name)[0], seed, shape, condition, "hybrid")
     if not path.exists():
         return None
     with np.load(path) as npz:
@@ -162,14 +162,6 @@ UNREAD: dict[str, tuple[str, ...]] = {
     PLAIN: ("bake_neighbors", "bake_bandwidth", "residual_scale", "residual_support", "holdout", "patience"),
     BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support"),
 }
-
-
-def preset_named(name: str) -> Preset:
-    """The preset a row's name stands for: ``ci``, ``default``, or one with changes, e.g.
-    ``default[texture.resolution=384]`` (the name :func:`dhsp_lite.config.with_changes` gives)."""
-    base, _, rest = name.partition("[")
-    changes = dict(item.split("=", 1) for item in rest.rstrip("]").split(";") if item)
-    return with_changes(load_preset(base), changes)
 
 
 def _colored_gt(name: str) -> tuple[trimesh.Trimesh | None, str]:
@@ -300,7 +292,7 @@ def _latest(rows: list[dict]) -> dict[tuple, dict]:
 def _poisson_row(rows: dict[tuple, dict], preset: str, condition: str, shape: str) -> dict | None:
     """Poisson's row of a case: it always builds its own mesh and reads no texture setting, so the row
     of either geometry, and of the unchanged preset (``default`` for ``default[texture...]``), serves."""
-    for name in dict.fromkeys((preset, preset.split("[", 1)[0])):
+    for name in dict.fromkeys((preset, split_preset_name(preset)[0])):
         for geometry in ("own", "gt"):
             row = rows.get((name, geometry, condition, shape, POISSON))
             if row is not None:
@@ -495,8 +487,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = read_records(rows_path) if keep else []
     done = {(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"],
              comparable(r["settings"], r["method"])) for r in rows if "settings" in r}  # fmt: skip
-    presets = {name: preset_named(name) for name in {"ci", "default", preset.name, *(r.get("preset") for r in rows)}
-               if name and name.split("[", 1)[0] in ("ci", "default")}
+    presets = {name: preset_from_name(name) for name in {"ci", "default", preset.name, *(r.get("preset") for r in rows)}
+               if name and split_preset_name(name)[0] in ("ci", "default")}
     # only rows made with today's settings of their preset count (older ones stay in the file); of
     # several, the newest
     current_by_key = {}

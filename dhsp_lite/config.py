@@ -463,6 +463,27 @@ def with_changes(preset: Preset, changes: dict[str, object]) -> Preset:
     return replace(preset, name=f"{preset.name}[{';'.join(labels)}]", **stages, **top)
 
 
+def split_preset_name(name: str) -> tuple[str, dict[str, str]]:
+    """The preset and the changes a name made by :func:`with_changes` stands for.
+
+    Example: ``"default[prior3d.init=hull;prior2d.max_move=none]"`` gives ``("default",
+    {"prior3d.init": "hull", "prior2d.max_move": "none"})``; a plain name gives no changes.
+    """
+    base, _, rest = name.partition("[")
+    return base, dict(item.split("=", 1) for item in rest.removesuffix("]").split(";") if item)
+
+
+def preset_from_name(name: str) -> Preset:
+    """The preset a (possibly changed) preset name stands for: ``load_preset`` of its base with its
+    changes (:func:`split_preset_name`), so ``preset_from_name(with_changes(p, c).name)`` is that preset.
+
+    Raises:
+        ValueError: an unknown base preset or setting.
+    """
+    base, changes = split_preset_name(name)
+    return with_changes(load_preset(base), changes)
+
+
 def _setting(cfg, where: str, path: list[str]):
     """The current value at ``path`` (field names) below the config ``cfg``, checked to be a setting."""
     for name in path:

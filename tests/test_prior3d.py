@@ -355,6 +355,20 @@ def test_with_changes_is_one_line_per_ablation() -> None:
         with_changes(d, {"prior2d.max_move": "-1"})
 
 
+def test_a_changed_presets_name_gives_the_preset_back() -> None:
+    """Records keep a preset by its name only; a benchmark rebuilds the preset from it."""
+    from dhsp_lite.config import preset_from_name, split_preset_name, with_changes
+
+    d = load_preset("default")
+    changed = with_changes(d, {"prior3d.stage_steps": "200,100", "prior3d.lr": 2e-3, "prior2d.max_move": "off",
+                               "texture.dip.steps": "0", "n_points": 5000})
+    assert split_preset_name(changed.name)[0] == "default"
+    assert preset_from_name(changed.name) == changed and preset_from_name("ci") == load_preset("ci")
+    assert split_preset_name("ci") == ("ci", {})
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset_from_name("fast[prior3d.lr=1]")
+
+
 def test_with_changes_reaches_the_dip_of_each_2d_stage() -> None:
     from dhsp_lite.config import DIPConfig, TextureConfig, with_changes
 
