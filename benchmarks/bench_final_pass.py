@@ -40,7 +40,7 @@ import numpy as np
 import trimesh
 
 from benchmarks.quality import mesh_path
-from benchmarks.records import append_record, read_records, shown_command, stamp
+from benchmarks.records import ROOT, append_record, read_records, shown_command, stamp
 from dhsp_lite.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.methods import ScoreConfig, score_config_for
@@ -48,7 +48,6 @@ from dhsp_lite.metrics import geometry_metrics
 from dhsp_lite.smoothing import knn_mean
 from dhsp_lite.tables import fmt, markdown_table, write_keeping_notes
 
-ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"
 DOC = ROOT / "docs" / "FINAL_PASS.md"
 #: Input points per mesh vertex below which the gated passes leave the mesh unchanged.

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from benchmarks.records import append_record, read_records, shown_command, stamp
+from benchmarks.records import ROOT, append_record, read_records, shown_command, stamp
 from dhsp_lite.conditions import get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset, set_seed
 from dhsp_lite.hybrid import hybrid_iteration
@@ -42,7 +42,6 @@ from dhsp_lite.metrics import geometry_metrics
 from dhsp_lite.pipeline import RunSettings, State, prepare_input, result_mesh, run_stages, stage_seed
 from dhsp_lite.tables import fmt, markdown_table, write_keeping_notes
 
-ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "docs" / "results" / "hybrid_variants.jsonl"
 DOC = ROOT / "docs" / "HYBRID_VARIANTS.md"
 

@@ -26,14 +26,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.records import shown_arg
+from benchmarks.records import ROOT, shown_arg
 from data_gen import make_shape, sample_colored_points, write_example
 from dhsp_lite.config import load_preset
 from dhsp_lite.io import write_point_cloud
 from dhsp_lite.methods import cpu_model
 from dhsp_lite.tables import write_keeping_notes
 
-ROOT = Path(__file__).resolve().parents[1]
 # the child reports its own peak resident memory (KiB) as the last line of stderr
 _CHILD = (
     "import resource, sys; from dhsp_lite.cli import main; rc = main(sys.argv[1:]); "

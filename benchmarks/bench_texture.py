@@ -73,7 +73,6 @@ from dhsp_lite.tables import write_keeping_notes
 from dhsp_lite.texture import fit_texture
 from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
 
-ROOT = Path(__file__).resolve().parents[1]
 ROWS = Path("docs/results/texture_colourings.jsonl")
 #: Shared meshes scored beside the data_gen shapes (ut_fandisk has no colours: skipped).
 SHARED_MESHES = ("kc_spot", "kc_bob", "o3d_sword", "ut_fandisk")
@@ -261,6 +260,8 @@ def run_case(
             extra = {k: round(x, 3) for k, x in texel_density(atlas, len(points)).items()}
             extra["final_loss"] = info["history"][-1] if info["history"] else None
             extra["best_step"], extra["bandwidth"] = info.get("best_step"), info.get("bandwidth")
+            if info.get("validation"):  # the auto start: which fit was kept, and both held-out errors
+                extra["start"], extra["validation"] = info["start"], info["validation"]
         elif method == NEAREST:
             mesh = vertex_colored_mesh(invert(v), f, nearest_point_colors(v, points, colors))
         else:

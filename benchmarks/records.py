@@ -23,7 +23,6 @@ yet (e.g. ``cpu_capability``); :func:`read_records` reads them all.
 
 from __future__ import annotations
 
-import datetime
 import fcntl
 import json
 import re
@@ -31,7 +30,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from dhsp_lite.methods import MACHINE_FIELDS, machine_info
+from dhsp_lite.methods import MACHINE_FIELDS
+from dhsp_lite.methods import stamp as methods_stamp
 from dhsp_lite.pipeline import json_default
 
 #: The repository root (``benchmarks/`` is one of its folders).
@@ -74,7 +74,7 @@ def current_command(command: str) -> str:
 
 def stamp(command: str) -> dict:
     """The stamp of a record made now by ``command`` on this machine (:data:`STAMP_FIELDS`)."""
-    return {"date": datetime.datetime.now().isoformat(timespec="seconds"), "command": command, **machine_info()}
+    return methods_stamp(command)
 
 
 def check_record(record: dict) -> None:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from benchmarks.records import current_command, read_records, shown_path
 from dhsp_lite.conditions import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS, get_condition
+from dhsp_lite.config import split_preset_name
 from dhsp_lite.methods import GEOMETRY_METHODS as RUN_GEOMETRY_METHODS
 from dhsp_lite.methods import METHOD_LABELS, TEXTURE_METHODS
 from dhsp_lite.tables import fmt, markdown_table, nanmean, write_keeping_notes
@@ -420,7 +421,8 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
 
 def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: int) -> list[str]:
     """Each ``<preset>[stage.field=value]`` preset (one departure undone) against the preset itself."""
-    names = sorted({r["preset"] for r in all_records if str(r.get("preset", "")).startswith(f"{preset}[")})
+    names = sorted({r["preset"] for r in all_records
+                    if split_preset_name(str(r.get("preset", "")))[0] == preset and "[" in str(r.get("preset", ""))})
     rows, per_case = [], []
     for name in names:
         abl = Results([r for r in all_records if r.get("preset") == name and r.get("seed", 0) == seed])

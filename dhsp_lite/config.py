@@ -21,7 +21,7 @@ PRESET_NAMES = ("ci", "default", "paper")
 #: Start meshes of the 3D prior (``Prior3DConfig.init``).
 INIT_KINDS: tuple[str, ...] = ("hull", "wrap")
 #: Starts of the texture fit (``TextureConfig.start``).
-TEXTURE_STARTS: tuple[str, ...] = ("plain", "baked")
+TEXTURE_STARTS: tuple[str, ...] = ("plain", "baked", "auto")
 
 
 @dataclass(frozen=True)
@@ -210,7 +210,10 @@ class TextureConfig:
         start: ``"plain"`` (the paper: the DIP paints the texture from noise, sigmoid output)
             or ``"baked"`` (the points' colors are baked into the atlas first,
             :func:`dhsp_lite.bake.bake_texture`, and the DIP learns a bounded correction
-            ``residual_scale * tanh(net)`` on top, zero at step 0).
+            ``residual_scale * tanh(net)`` on top, zero at step 0), or ``"auto"``: both are fitted
+            to the same training points and the one with the smaller error at the held-out points
+            is kept (needs ``holdout > 0``; the plain fit is kept at its best check, as the
+            correction is). The bake wins on clean colours, the plain DIP on noisy ones.
         residual_scale: largest change the correction can make to a baked color (``"baked"``).
         bake_neighbors: input points averaged per texel by the bake.
         bake_bandwidth: Gaussian width of the bake's weights in mean point spacings
@@ -245,8 +248,12 @@ class TextureConfig:
             raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
         if self.start not in TEXTURE_STARTS:
             raise ValueError(f"unknown texture start {self.start!r}: choose from {', '.join(TEXTURE_STARTS)}")
-        if self.start == "baked" and self.dip.bf16:
-            raise ValueError("dip.bf16 applies to the plain texture start only; the baked start's correction runs in float32")
+        if self.start in ("baked", "auto") and self.dip.bf16:
+            raise ValueError(
+                f"dip.bf16 applies to the plain texture start only; the {self.start} start's correction runs in float32"
+            )
+        if self.start == "auto" and not self.holdout > 0:
+            raise ValueError("the auto texture start picks between its fits by held-out points: it needs holdout > 0")
         if not self.residual_scale > 0:
             raise ValueError(f"residual_scale must be > 0, got {self.residual_scale}")
         if self.bake_neighbors < 1:

@@ -135,6 +135,15 @@ MACHINE_FIELDS: tuple[str, ...] = (
 )
 
 
+def stamp(command: str | None = None) -> dict:
+    """When, how and where a record is made now: ``date`` (ISO, seconds), ``command`` when given,
+    and :func:`machine_info` (:data:`MACHINE_FIELDS`)."""
+    out: dict = {"date": datetime.datetime.now().isoformat(timespec="seconds")}
+    if command is not None:
+        out["command"] = command
+    return {**out, **machine_info()}
+
+
 def machine_info() -> dict:
     """Platform, CPU model and count, torch threads and library versions, stored with every result
     (:data:`MACHINE_FIELDS`)."""
@@ -242,9 +251,8 @@ def run_case(
         "n_points": len(pc),
         "noise": cond.noise,
         "color_noise": cond.color_noise,
-        "date": datetime.datetime.now().isoformat(timespec="seconds"),
         "scoring": dataclasses.asdict(score),
-        **machine_info(),
+        **stamp(),
         **(extra or {}),
     }
     case = _Case(pc, gt, preset, seed, score, progress, texture, base, meshes if meshes is not None else {}, on_record)

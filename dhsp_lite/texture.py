@@ -14,6 +14,11 @@ Two starts (``TextureConfig.start``):
   (:func:`dhsp_lite.bake.bake_texture`), and a DIP learns a bounded correction
   on top, ``texture = baked + residual_scale * tanh(net(z))``, with the
   network's last layer zero-initialised so that step 0 *is* the baked texture.
+* ``"auto"``: both of the above, fitted to the same points; the one that predicts
+  the held-out points' colours better is kept. A bake is a local average and keeps
+  sharp colour edges of clean scans; under colour noise the plain DIP, which fits
+  the image's structure before its noise, denoises far better than any local
+  average, and a correction on top of the bake cannot remove the bake's noise.
 """
 
 from __future__ import annotations
@@ -244,7 +249,8 @@ def fit_texture(
     (:func:`dhsp_lite.bake.bake_texture`, gutter filled) and the DIP fits a
     bounded correction on top (:func:`fit_residual_dip`), faded with
     ``cfg.residual_support`` where no projected point lies near a texel:
-    with ``steps = 0`` the result is the baked texture itself.
+    with ``steps = 0`` the result is the baked texture itself. With ``"auto"`` both are
+    fitted to the points not held out and the one with the smaller held-out error is kept.
 
     Args:
         mesh_vertices: (V, 3) mesh vertices.
@@ -263,8 +269,9 @@ def fit_texture(
             ``distance`` (N,) point-to-surface distances, ``mask`` (H, W)
             chart mask, ``raw`` (H, W, 3) DIP output before the gutter fill,
             ``baked`` (H, W, 3) the start image, ``bandwidth`` the bake's kernel width
-            in point spacings and ``best_step`` the step of the returned correction
-            (``"baked"`` only, else None).
+            in point spacings, ``best_step`` the step of the returned fit (``"baked"`` /
+            ``"auto"``, else None), ``start`` the start whose fit was kept and ``validation``
+            (``"auto"``) the held-out mean absolute error of each start's kept fit.
 
     Raises:
         ValueError: for mismatched inputs or an atlas at another resolution.
@@ -283,7 +290,9 @@ def fit_texture(
     uv_t = torch.as_tensor(uv, dtype=torch.float32)
     colors_t = torch.as_tensor(colors, dtype=torch.float32)
     baked = bandwidth = None
-    if cfg.start == "baked":
+    validation: dict[str, float] = {}
+    start_used = cfg.start
+    if cfg.start in ("baked", "auto"):
         held = np.zeros(len(points), dtype=bool)
         n_held = int(round(cfg.holdout * len(points)))
         if cfg.dip.steps > 0 and 0 < n_held < len(points):
@@ -313,6 +322,13 @@ def fit_texture(
         # The correction found against the training bake, added to the bake of all points.
         correction = result.image - torch.as_tensor(start).permute(2, 0, 1)
         result.image = torch.as_tensor(baked).permute(2, 0, 1) + correction
+        start_used = "baked"
+        if cfg.start == "auto" and held.any():
+            validation["baked"] = result.validation[result.best_step]
+            plain, validation["plain"], plain_step = _fit_plain_held(uv_t, colors_t, held, cfg, seed, device, progress)
+            if validation["plain"] < validation["baked"]:
+                result, mask, start_used = plain, chart_mask(atlas), "plain"
+                result.best_step = plain_step
     else:
         mask = chart_mask(atlas)
         result = fit_dip_config(uv_t, colors_t, cfg, output="sigmoid", seed=seed, device=device, progress=progress)
@@ -327,5 +343,50 @@ def fit_texture(
         "baked": baked,
         "bandwidth": bandwidth,
         "best_step": getattr(result, "best_step", None),
+        "start": start_used,
+        "validation": validation,
     }
     return texture, info
+
+
+def _fit_plain_held(
+    uv: torch.Tensor,
+    colors: torch.Tensor,
+    held: np.ndarray,
+    cfg: TextureConfig,
+    seed: int,
+    device: str | torch.device,
+    progress: bool,
+) -> tuple[ResidualDIPResult, float, int]:
+    """The paper's plain DIP fitted to the points not held out, kept at its best held-out check.
+
+    Args:
+        uv: (N, 2) point uvs.
+        colors: (N, 3) point colors.
+        held: (N,) bool, the held-out points (some, not all).
+        cfg: texture settings (``dip`` sizes, steps and learning rate).
+        seed: seed of the DIP.
+        device: torch device.
+        progress: show a progress bar.
+
+    Returns:
+        The result (``image`` the best check's, (3, H, W)), its held-out mean absolute error and
+        its step (checks every :data:`CHECK_EVERY` steps and at the last one).
+    """
+    held_t = torch.as_tensor(held)
+    checks = sorted({*range(CHECK_EVERY, cfg.dip.steps + 1, CHECK_EVERY), cfg.dip.steps} - {0})
+    result = fit_dip_config(
+        uv[~held_t], colors[~held_t], cfg, output="sigmoid", seed=seed, device=device, progress=progress,
+        snapshot_steps=checks,
+    )
+    held_uv, held_colors = uv[held_t].to(result.image.device), colors[held_t].to(result.image.device)
+    errors = {
+        step: float(torch.mean(torch.abs(sample_map(img, held_uv) - held_colors)))
+        for step, img in result.snapshots.items()
+    }
+    best = min(errors, key=lambda step: (errors[step], step))
+    out = ResidualDIPResult(
+        image=result.snapshots[best], history=result.history, snapshots=result.snapshots, net=result.net,
+        noise=result.noise, best_step=best, validation=errors,
+    )
+    return out, errors[best], best

@@ -199,3 +199,26 @@ def test_patience_stops_the_correction_and_keeps_its_best_check() -> None:
     torch.testing.assert_close(stopped.image, full.image)
     with pytest.raises(ValueError, match="patience"):
         TextureConfig(patience=0)
+
+
+def test_auto_start_keeps_the_bake_on_sharp_colours_and_the_plain_dip_on_noise() -> None:
+    mesh = trimesh.creation.icosphere(2)
+    points, _ = trimesh.sample.sample_surface(mesh, 2000, seed=0)
+    cfg = TextureConfig(resolution=64, dip=DIPConfig(channels=8, depth=4, steps=60, lr=5e-3), start="auto",
+                        bake_neighbors=1, bake_bandwidth=0.0, holdout=0.2)  # fmt: skip
+    atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
+    # Sharp, clean colours: the bake (here the nearest point's colour) predicts unseen points better.
+    sharp = np.where(points[:, :1] > 0, 0.8, 0.2) * np.ones((1, 3))
+    image, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, sharp, cfg, progress=False)
+    assert info["start"] == "baked" and info["validation"]["baked"] < info["validation"]["plain"]
+    baked_only, _ = fit_texture(mesh.vertices, mesh.faces, atlas, points, sharp, replace(cfg, start="baked"), progress=False)
+    np.testing.assert_array_equal(image, baked_only)  # the auto start changed nothing but the choice
+    # One flat colour under strong noise: a nearest-point bake keeps every point's noise, the plain DIP averages it.
+    noisy = np.clip(0.5 + 0.2 * np.random.default_rng(0).standard_normal(points.shape), 0, 1)
+    image, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, noisy, cfg, progress=False)
+    assert info["start"] == "plain" and info["validation"]["plain"] < 0.9 * info["validation"]["baked"]
+    baked_only, _ = fit_texture(mesh.vertices, mesh.faces, atlas, points, noisy, replace(cfg, start="baked"), progress=False)
+    inside = info["mask"]
+    assert np.abs(image[inside] - 0.5).mean() < 0.5 * np.abs(baked_only[inside] - 0.5).mean()
+    with pytest.raises(ValueError, match="holdout"):
+        TextureConfig(start="auto", holdout=0.0)
