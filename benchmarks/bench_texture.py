@@ -3,9 +3,10 @@
 Colourings, per (preset, geometry, condition, shape):
 
 * ``texture``: the preset's texture stage (``TextureConfig``: the baked start with a DIP
-  correction at ``ci`` / ``default``), on the mesh's own xatlas atlas (``make_atlas``);
+  correction at ``ci``, the ``auto`` start at ``default``: that, or the plain DIP when it predicts
+  held-out points better), on the mesh's own xatlas atlas (``make_atlas``);
 * ``plain DIP``: the same settings with ``start="plain"`` (the paper's DIP from noise): the ablation;
-* ``bake only``: the same settings with ``steps=0``: the baked start without the DIP correction;
+* ``bake only``: the same settings with ``start="baked"`` and ``steps=0``: the bake without the DIP;
 * ``nearest-point vertex colours``: every vertex of the same mesh takes the colour of its nearest
   input point, interpolated over the faces (``nearest_point_colors``): the baseline;
 * ``Poisson vertex colours``: screened Poisson (``peers.screened_poisson``, depth 8, k = 10 normals)
@@ -149,8 +150,9 @@ def method_config(method: str, preset: Preset):
     """The ``TextureConfig`` a texture method runs with (the preset's, or its plain / 0-step variant)."""
     if method == PLAIN:
         return dataclasses.replace(preset.texture, start="plain")
-    if method == BAKE:
-        return dataclasses.replace(preset.texture, dip=dataclasses.replace(preset.texture.dip, steps=0))
+    if method == BAKE:  # the auto start with no steps is the bake too: named as such, one resume key for both
+        start = "baked" if preset.texture.start == "auto" else preset.texture.start
+        return dataclasses.replace(preset.texture, start=start, dip=dataclasses.replace(preset.texture.dip, steps=0))
     return preset.texture
 
 

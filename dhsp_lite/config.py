@@ -213,7 +213,8 @@ class TextureConfig:
             ``residual_scale * tanh(net)`` on top, zero at step 0), or ``"auto"``: both are fitted
             to the same training points and the one with the smaller error at the held-out points
             is kept (needs ``holdout > 0``; the plain fit is kept at its best check, as the
-            correction is). The bake wins on clean colours, the plain DIP on noisy ones.
+            correction is). The bake wins on clean, dense colours, the plain DIP on noisy ones
+            and on some sparse ones (``docs/TEXTURE_RESULTS.md``).
         residual_scale: largest change the correction can make to a baked color (``"baked"``).
         bake_neighbors: input points averaged per texel by the bake.
         bake_bandwidth: Gaussian width of the bake's weights in mean point spacings
@@ -292,7 +293,11 @@ def _presets() -> dict[str, Preset]:
     # docs/RESULTS.md): the 3D prior starts from an alpha wrap, which keeps holes and cavities, and
     # (default) its Chamfer scales the samples-to-points term down for clouds sparser than the
     # samples; the 2D step leaves out the seam copies of a vertex that read the dense map more than
-    # one mean edge length away. The dataclass defaults are the paper's.
+    # one mean edge length away; the texture starts from a bake of the points' colours with a DIP
+    # correction (default: "auto", that or the paper's plain DIP, whichever predicts held-out points
+    # better; ci keeps the bake: its 40 plain steps beat the bake on 2 of 10 shapes even with colour
+    # noise, docs/TEXTURE_RESULTS.md, and would cost ci seconds it does not have).
+    # The dataclass defaults are the paper's.
     # chamfer_balance only at default: at ci's 500 faces a 1k-point cloud has more points than the
     # mesh has vertices, nothing to dent, and the balanced fit measured worse (blob, star).
     robust3d = {"init": "wrap"}
@@ -330,7 +335,7 @@ def _presets() -> dict[str, Preset]:
             prior3d=Prior3DConfig(chamfer_balance=1.0, **robust3d),
             prior2d=Prior2DConfig(resolution=128, **robust2d),
             texture=TextureConfig(
-                dip=DIPConfig(steps=120, lr=5e-3), start="baked", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
+                dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
                 holdout=0.1, patience=40,
             ),
         ),

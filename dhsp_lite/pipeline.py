@@ -212,7 +212,11 @@ def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool
                               device=pick_device(settings.device), progress=progress)
     state.atlas_vmapping, state.atlas_faces, state.atlas_uv = atlas.vmapping, atlas.faces, atlas.uv
     state.texture = image
-    return {"losses": info["history"], "resolution": cfg.resolution}
+    record = {"losses": info["history"], "resolution": cfg.resolution, "start": info["start"],
+              "best_step": info["best_step"], "bake_bandwidth": info["bandwidth"]}
+    if info["validation"]:  # the auto start: each fit's held-out colour error
+        record["held_out_error"] = info["validation"]
+    return record
 
 
 def build_stages(settings: RunSettings, progress: bool = True) -> list[Stage]:

@@ -15,7 +15,7 @@ Two starts (``TextureConfig.start``):
   on top, ``texture = baked + residual_scale * tanh(net(z))``, with the
   network's last layer zero-initialised so that step 0 *is* the baked texture.
 * ``"auto"``: both of the above, fitted to the same points; the one that predicts
-  the held-out points' colours better is kept. A bake is a local average and keeps
+  the held-out points' colours better is kept (the plain DIP's steps are the price). A bake is a local average and keeps
   sharp colour edges of clean scans; under colour noise the plain DIP, which fits
   the image's structure before its noise, denoises far better than any local
   average, and a correction on top of the bake cannot remove the bake's noise.
