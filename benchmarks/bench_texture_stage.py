@@ -1,0 +1,75 @@
+"""Time of the texture stage alone, per texture start and thread count, on one kept mesh.
+
+The pipeline's texture stage (atlas, bake, fits) on the quality grid's kept ``hybrid`` mesh of one
+case (``python -m benchmarks quality ... --keep-meshes DIR``), so that no geometry is refitted:
+the ``baked`` start (the bake and its DIP correction) against ``auto`` (that and the paper's plain
+DIP, the better on held-out points kept), one and two torch threads. Prints a markdown table; run
+it on an otherwise idle machine.
+
+Usage::
+
+    python -m benchmarks.bench_texture_stage --mesh-dir ~/.cache/dhsp-lite/meshes --shape blob
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from benchmarks.bench_texture import kept_mesh
+from dhsp_lite.atlas import make_atlas
+from dhsp_lite.conditions import get_condition, load_gt, make_input
+from dhsp_lite.config import TEXTURE_STARTS, load_preset
+from dhsp_lite.methods import cpu_model
+from dhsp_lite.pipeline import prepare_input
+from dhsp_lite.tables import markdown_table
+from dhsp_lite.texture import fit_texture
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Time the texture stage of each start and thread count; print the table."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--mesh-dir", required=True, help="the quality grid's --keep-meshes folder")
+    p.add_argument("--shape", default="blob")
+    p.add_argument("--condition", default="clean")
+    p.add_argument("--preset", default="default")
+    p.add_argument("--starts", nargs="+", default=["baked", "auto"], choices=TEXTURE_STARTS)
+    p.add_argument("--threads", nargs="+", type=int, default=[1, 2])
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    preset = load_preset(args.preset)
+    gt = load_gt(args.shape)
+    if gt is None:
+        raise SystemExit(f"shape {args.shape!r} not found (shared meshes: set DHSP_DATA)")
+    kept = kept_mesh(Path(args.mesh_dir).expanduser(), preset, args.seed, args.shape, args.condition)
+    if kept is None:
+        raise SystemExit(f"no kept hybrid mesh of {args.shape}/{args.condition} at {args.preset} in {args.mesh_dir}")
+    cloud = make_input(gt, get_condition(args.condition), max_points=preset.n_points, seed=args.seed)
+    points, colors, norm = prepare_input(cloud, preset.n_points, args.seed)
+    vertices, faces = norm.apply(np.asarray(kept.vertices)), np.asarray(kept.faces)
+    rows = []
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        for start in args.starts:
+            cfg = dataclasses.replace(preset.texture, start=start)
+            if start == "auto" and not cfg.holdout > 0:
+                cfg = dataclasses.replace(cfg, holdout=0.1)
+            t0 = time.perf_counter()
+            atlas = make_atlas(vertices, faces, cfg.resolution, cfg.padding)
+            _, info = fit_texture(vertices, faces, atlas, points, colors, cfg, seed=args.seed, progress=False)
+            seconds = time.perf_counter() - t0
+            held = ", ".join(f"{k} {v:.4f}" for k, v in info["validation"].items()) or "–"
+            rows.append([str(threads), start, f"{seconds:.1f}", info["start"], str(info["best_step"]), held])
+            print(f"threads {threads} start {start}: {seconds:.1f} s", flush=True)
+    print(f"\n{args.preset}, {args.shape}/{args.condition}, {len(points)} points, {cpu_model()}\n")
+    print(markdown_table(["threads", "start", "texture stage s", "kept", "step", "held-out error"], rows))
+
+
+if __name__ == "__main__":
+    main()
