@@ -421,8 +421,8 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
 
 def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: int) -> list[str]:
     """Each ``<preset>[stage.field=value]`` preset (one departure undone) against the preset itself."""
-    names = sorted({r["preset"] for r in all_records
-                    if split_preset_name(str(r.get("preset", "")))[0] == preset and "[" in str(r.get("preset", ""))})
+    names = sorted({name for r in all_records
+                    if (name := str(r.get("preset", ""))) != preset and split_preset_name(name)[0] == preset})
     rows, per_case = [], []
     for name in names:
         abl = Results([r for r in all_records if r.get("preset") == name and r.get("seed", 0) == seed])

@@ -94,6 +94,11 @@ def fill_gutter(image: np.ndarray, mask: np.ndarray, pixels: int | None = None) 
     return out
 
 
+def _held_error(image: torch.Tensor, uv: torch.Tensor, values: torch.Tensor) -> float:
+    """Mean absolute error of the (C, H, W) ``image`` read at the (M, 2) held-out ``uv`` against their (M, C) ``values``."""
+    return float(torch.mean(torch.abs(sample_map(image, uv) - values)))
+
+
 def fit_residual_dip(
     uv: torch.Tensor,
     values: torch.Tensor,
@@ -192,13 +197,10 @@ def fit_residual_dip(
             held_uv, held_values = uv[held], values[held]
             train_uv, train_values = uv[~held], values[~held]
 
-    def held_error(img: torch.Tensor) -> float:
-        return float(torch.mean(torch.abs(sample_map(img, held_uv) - held_values)))
-
     wanted = {int(s) for s in snapshot_steps}
     snapshots: dict[int, torch.Tensor] = {0: base.clone()} if 0 in wanted else {}
     history: list[float] = []
-    validation: dict[int, float] = {0: held_error(base)} if held_uv is not None else {}
+    validation: dict[int, float] = {0: _held_error(base, held_uv, held_values)} if held_uv is not None else {}
     best_step, best_image = 0, base.clone()
     net.train()
     for step in tqdm(range(1, dip.steps + 1), disable=not progress, desc="texture", leave=False):
@@ -215,7 +217,7 @@ def fit_residual_dip(
             if step in wanted:
                 snapshots[step] = img
             if check:
-                validation[step] = held_error(img)
+                validation[step] = _held_error(img, held_uv, held_values)
                 if validation[step] < validation[best_step]:
                     best_step, best_image = step, img
                 elif cfg.patience is not None and step - best_step >= cfg.patience:
@@ -380,10 +382,7 @@ def _fit_plain_held(
         snapshot_steps=checks,
     )
     held_uv, held_colors = uv[held_t].to(result.image.device), colors[held_t].to(result.image.device)
-    errors = {
-        step: float(torch.mean(torch.abs(sample_map(img, held_uv) - held_colors)))
-        for step, img in result.snapshots.items()
-    }
+    errors = {step: _held_error(img, held_uv, held_colors) for step, img in result.snapshots.items()}
     best = min(errors, key=lambda step: (errors[step], step))
     out = ResidualDIPResult(
         image=result.snapshots[best], history=result.history, snapshots=result.snapshots, net=result.net,
