@@ -10,6 +10,9 @@ a copy over ``--max-mb`` is reported. Files are written atomically.
 
     python notebooks/execute.py                         # every notebook at DHSP_PRESET (default: default)
     python notebooks/execute.py --preset ci 05 07       # two notebooks at ci
+
+Copies at ``ci`` go to ``docs/notebooks/``, copies at another preset to ``docs/notebooks/<preset>/``
+(so a ``default`` run never overwrites the ``ci`` copies); ``--out`` picks another folder.
     python notebooks/execute.py --html                  # also an HTML file beside each copy
     python notebooks/execute.py --widgets               # keep the 3D views' state (interactive in HTML, MBs)
 
@@ -106,11 +109,18 @@ def execute(path: Path, out_dir: Path, preset: str, timeout: int, max_width: int
     return seconds, target
 
 
+def default_out_dir(preset: str) -> Path:
+    """Where the copies at ``preset`` go: ``docs/notebooks/`` at ``ci``, ``docs/notebooks/<preset>/`` otherwise."""
+    base = ROOT / "docs" / "notebooks"
+    return base if preset == "ci" else base / preset
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("which", nargs="*", help="notebook numbers or names (default: all)")
     parser.add_argument("--preset", default=os.environ.get("DHSP_PRESET", "default"), choices=("ci", "default", "paper"))
-    parser.add_argument("--out", default=str(ROOT / "docs" / "notebooks"))
+    parser.add_argument("--out", default=None,
+                        help="folder of the copies (default: docs/notebooks/ at ci, docs/notebooks/<preset>/ otherwise)")
     parser.add_argument("--timeout", type=int, default=7200, help="seconds per cell")
     parser.add_argument("--max-width", type=int, default=900, help="pixels; wider PNG outputs are downscaled")
     parser.add_argument("--max-mb", type=float, default=5.0, help="warn when a copy is larger")
@@ -130,11 +140,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.threads < 1:
             parser.error("--threads must be >= 1")
         os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(args.threads)  # the kernels inherit it
+    out_dir = Path(args.out) if args.out else default_out_dir(args.preset)
     failed = 0
     for path in notebooks:
         print(f"{path.name} at {args.preset} ...", flush=True)
         try:
-            seconds, target = execute(path, Path(args.out), args.preset, args.timeout, args.max_width, args.html,
+            seconds, target = execute(path, out_dir, args.preset, args.timeout, args.max_width, args.html,
                                       args.widgets)
         except CellExecutionError as exc:
             failed += 1
