@@ -16,8 +16,8 @@ import sys
 import warnings
 from pathlib import Path
 
-from dhsp_lite.conditions import CONDITIONS, available_shapes
 from dhsp_lite.config import INIT_KINDS
+from dhsp_lite.evaluation.conditions import CONDITIONS, available_shapes
 
 #: The docs folder of the repository (results/ and RESULTS.md).
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "quality":
         from benchmarks.quality import plan_cases, run_quality
         from dhsp_lite.config import load_preset, with_changes
-        from dhsp_lite.methods import METHODS
+        from dhsp_lite.evaluation.methods import METHODS
 
         warnings.filterwarnings("ignore")
         shapes_all, conds_all = available_shapes(), list(CONDITIONS)

@@ -29,11 +29,11 @@ import trimesh
 
 from benchmarks.records import shown_command
 from dhsp_lite.config import Preset, load_preset
-from dhsp_lite.dip import SkipNet
-from dhsp_lite.methods import cpu_capability, cpu_model
-from dhsp_lite.prior3d import MeshPriorModel
-from dhsp_lite.remesh import decimate
-from dhsp_lite.tables import markdown_table, write_keeping_notes
+from dhsp_lite.evaluation.methods import cpu_capability, cpu_model
+from dhsp_lite.evaluation.tables import markdown_table, write_keeping_notes
+from dhsp_lite.prior2d.dip import SkipNet
+from dhsp_lite.prior3d.fit import MeshPriorModel
+from dhsp_lite.prior3d.remesh import decimate
 
 
 def time_steps(loss_fn: Callable[[], torch.Tensor], params, steps: int) -> list[float]:

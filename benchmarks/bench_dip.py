@@ -36,12 +36,12 @@ import trimesh
 
 from benchmarks.flops import efficiency, gemm_gflops, step_gflop
 from benchmarks.records import shown_command
-from dhsp_lite.atlas import make_atlas, pixels_per_triangle, subdivide_with_atlas
-from dhsp_lite.dip import SkipNet, make_input_noise
-from dhsp_lite.methods import cpu_capability, cpu_model
+from dhsp_lite.evaluation.methods import cpu_capability, cpu_model
+from dhsp_lite.evaluation.tables import write_keeping_notes
+from dhsp_lite.prior2d.atlas import make_atlas, pixels_per_triangle, subdivide_with_atlas
+from dhsp_lite.prior2d.dip import SkipNet, make_input_noise
+from dhsp_lite.prior2d.uvmap import map_to_subdivided_mesh, map_to_vertices, mesh_to_map, sample_map
 from dhsp_lite.shared_data import shared_file
-from dhsp_lite.tables import write_keeping_notes
-from dhsp_lite.uvmap import map_to_subdivided_mesh, map_to_vertices, mesh_to_map, sample_map
 
 
 def time_dip(
@@ -82,7 +82,7 @@ def dip_gflop(resolution: int, width: int, depth: int, n_points: int) -> float:
 
 
 def _decimate(mesh: trimesh.Trimesh, n_faces: int) -> trimesh.Trimesh:
-    from dhsp_lite.remesh import decimate_any
+    from dhsp_lite.prior3d.remesh import decimate_any
 
     return trimesh.Trimesh(*decimate_any(mesh.vertices, mesh.faces, n_faces, planar=True), process=True)
 

@@ -38,10 +38,10 @@ import torch
 
 from benchmarks.quality import run_quality
 from benchmarks.records import read_records, shown_command
+from dhsp_lite.evaluation.methods import ScoreConfig, cpu_model
+from dhsp_lite.evaluation.tables import write_keeping_notes
 from dhsp_lite.executors import Executor, make_executor
-from dhsp_lite.methods import ScoreConfig, cpu_model
 from dhsp_lite.sweep import tiny_preset
-from dhsp_lite.tables import write_keeping_notes
 
 METHODS = ("hull", "start", "3d_only", "p2m_s", "hybrid", "hybrid_vc")
 SCORE = ScoreConfig(n_samples=20_000, emd_samples=100, render_size=32, n_views=2, niqe_size=None)

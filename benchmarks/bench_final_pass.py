@@ -2,9 +2,9 @@
 
 The quality grid run with ``--keep-meshes DIR`` leaves every method's mesh of every case under
 ``DIR/<preset>/seed<N>/``. This script takes the kept meshes of some base methods (``3d_only``,
-``hybrid``), remakes each case's input from its seed (:func:`dhsp_lite.conditions.make_input`, the
+``hybrid``), remakes each case's input from its seed (:func:`dhsp_lite.evaluation.conditions.make_input`, the
 same points the fit saw), applies each final pass, and scores the result as the grid does
-(:func:`dhsp_lite.methods.score_config_for`). The base itself is scored again too: it must give
+(:func:`dhsp_lite.evaluation.methods.score_config_for`). The base itself is scored again too: it must give
 its grid record's F@1 (a check that the kept mesh and the remade input are the ones of the grid).
 
 Passes (``--passes``):
@@ -41,12 +41,12 @@ import trimesh
 
 from benchmarks.quality import mesh_path
 from benchmarks.records import ROOT, append_record, read_records, shown_command, stamp
-from dhsp_lite.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset
-from dhsp_lite.methods import ScoreConfig, score_config_for
-from dhsp_lite.metrics import geometry_metrics
-from dhsp_lite.smoothing import knn_mean
-from dhsp_lite.tables import fmt, markdown_table, write_keeping_notes
+from dhsp_lite.evaluation.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
+from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
+from dhsp_lite.evaluation.metrics import geometry_metrics
+from dhsp_lite.evaluation.smoothing import knn_mean
+from dhsp_lite.evaluation.tables import fmt, markdown_table, write_keeping_notes
 
 RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"
 DOC = ROOT / "docs" / "FINAL_PASS.md"
@@ -112,7 +112,7 @@ def score_passes(
         bases: kept methods the passes start from.
         passes: pass names (:func:`make_pass`); ``none`` (the base itself) is always scored.
         results: JSON-lines file (appended to, resumed from).
-        score: scoring sizes (None: :func:`dhsp_lite.methods.score_config_for` the preset).
+        score: scoring sizes (None: :func:`dhsp_lite.evaluation.methods.score_config_for` the preset).
         grid_results: the grid's records: the base re-scored must give its record's F@1 (None: no check).
         log: where progress lines go.
         command: the command line the records carry.

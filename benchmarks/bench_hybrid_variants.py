@@ -1,6 +1,6 @@
 """Compare 2D-prior settings of the hybrid loop from one shared 3D-prior start.
 
-For each case (shape/condition of :mod:`dhsp_lite.conditions`) the 3D prior
+For each case (shape/condition of :mod:`dhsp_lite.evaluation.conditions`) the 3D prior
 (stage 0 of the pipeline, the ``default`` preset unless ``--preset``) runs once;
 then every variant runs the ``iterations`` 3D <-> 2D alternations from a copy of
 that state, exactly as the pipeline's ``hybrid1..K`` stages (same stage seeds).
@@ -35,12 +35,12 @@ import torch
 from tqdm.auto import tqdm
 
 from benchmarks.records import ROOT, append_record, read_records, shown_command, stamp
-from dhsp_lite.conditions import get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset, set_seed
-from dhsp_lite.hybrid import hybrid_iteration
-from dhsp_lite.metrics import geometry_metrics
+from dhsp_lite.evaluation.conditions import get_condition, load_gt, make_input
+from dhsp_lite.evaluation.metrics import geometry_metrics
+from dhsp_lite.evaluation.tables import fmt, markdown_table, write_keeping_notes
 from dhsp_lite.pipeline import RunSettings, State, prepare_input, result_mesh, run_stages, stage_seed
-from dhsp_lite.tables import fmt, markdown_table, write_keeping_notes
+from dhsp_lite.prior2d.hybrid import hybrid_iteration
 
 RECORDS = ROOT / "docs" / "results" / "hybrid_variants.jsonl"
 DOC = ROOT / "docs" / "HYBRID_VARIANTS.md"

@@ -29,9 +29,9 @@ import torch
 from benchmarks.records import ROOT, shown_arg
 from data_gen import make_shape, sample_colored_points, write_example
 from dhsp_lite.config import load_preset
+from dhsp_lite.evaluation.methods import cpu_model
+from dhsp_lite.evaluation.tables import write_keeping_notes
 from dhsp_lite.io import write_point_cloud
-from dhsp_lite.methods import cpu_model
-from dhsp_lite.tables import write_keeping_notes
 
 # the child reports its own peak resident memory (KiB) as the last line of stderr
 _CHILD = (

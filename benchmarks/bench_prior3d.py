@@ -35,7 +35,7 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "BENCH_PRIOR3D.md"
 
 
 def _cpu_name() -> str:
-    from dhsp_lite.methods import cpu_model  # imported here: the timed child processes skip it
+    from dhsp_lite.evaluation.methods import cpu_model  # imported here: the timed child processes skip it
 
     return cpu_model()
 
@@ -60,11 +60,11 @@ def run_one(
     from scipy.spatial import cKDTree
 
     from dhsp_lite.config import Prior3DConfig
-    from dhsp_lite.losses import chamfer_kdtree, edge_loss
-    from dhsp_lite.meshnet import build_edge_topology
-    from dhsp_lite.prior3d import MeshPriorModel
-    from dhsp_lite.remesh import decimate
-    from dhsp_lite.sampling import sample_surface_points
+    from dhsp_lite.prior3d.fit import MeshPriorModel
+    from dhsp_lite.prior3d.losses import chamfer_kdtree, edge_loss
+    from dhsp_lite.prior3d.meshnet import build_edge_topology
+    from dhsp_lite.prior3d.remesh import decimate
+    from dhsp_lite.prior3d.sampling import sample_surface_points
 
     torch.set_num_threads(threads)
     sphere = trimesh.creation.icosphere(subdivisions=6)  # 81920 faces
@@ -109,7 +109,7 @@ def run_one(
             cpu_times.append(time.process_time() - c0)
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     from benchmarks.flops import gemm_gflops, step_gflop
-    from dhsp_lite.methods import cpu_capability
+    from dhsp_lite.evaluation.methods import cpu_capability
 
     def loss_of_one_step() -> torch.Tensor:
         verts = model()
@@ -140,8 +140,8 @@ def quality(preset: str, n_points: int, threads: int, seed: int) -> dict:
     import trimesh
 
     from dhsp_lite.config import load_preset
-    from dhsp_lite.prior3d import fit_prior3d
-    from dhsp_lite.remesh import convex_hull_mesh
+    from dhsp_lite.prior3d.fit import fit_prior3d
+    from dhsp_lite.prior3d.remesh import convex_hull_mesh
 
     torch.set_num_threads(threads)
     gt = trimesh.creation.torus(0.35, 0.15)  # bounding box 1 x 1 x 0.3: already the scoring frame
@@ -153,13 +153,13 @@ def quality(preset: str, n_points: int, threads: int, seed: int) -> dict:
     res = fit_prior3d(points, cfg, seed=seed, progress=False)
     wall = time.perf_counter() - t0
     try:
-        from dhsp_lite.metrics import geometry_metrics
+        from dhsp_lite.evaluation.metrics import geometry_metrics
 
         def score(v: np.ndarray, f: np.ndarray) -> dict:
             m = geometry_metrics(trimesh.Trimesh(v, f, process=False), gt, seed=0)
             return {k: float(m[k]) for k in m}
 
-        scorer = "dhsp_lite.metrics.geometry_metrics"
+        scorer = "dhsp_lite.evaluation.metrics.geometry_metrics"
     except ImportError:  # pragma: no cover
         from scipy.spatial import cKDTree
 
@@ -187,7 +187,7 @@ def quality(preset: str, n_points: int, threads: int, seed: int) -> dict:
 
 
 def _write(path: Path, name: str, body: str) -> None:
-    from dhsp_lite.tables import write_section  # imported here: the timed child processes skip it
+    from dhsp_lite.evaluation.tables import write_section  # imported here: the timed child processes skip it
 
     write_section(path, name, body, title="# 3D-prior benchmarks")
 

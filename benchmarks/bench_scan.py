@@ -32,10 +32,10 @@ from scipy.spatial import cKDTree
 
 from benchmarks.records import ROOT, append_record, shown_command, stamp
 from dhsp_lite.config import load_preset, with_changes
+from dhsp_lite.evaluation.render import Camera, render_albedo
 from dhsp_lite.io import read_mesh, read_point_cloud
 from dhsp_lite.normalize import Normalization
 from dhsp_lite.pipeline import RunSettings, reconstruct
-from dhsp_lite.render import Camera, render_albedo
 from dhsp_lite.shared_data import data_dir, shared_file
 
 

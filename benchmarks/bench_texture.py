@@ -17,12 +17,12 @@ decimated to the preset's final face count when it has over 1.5x that), so the c
 compared. Geometry ``own``: they paint the pipeline's own mesh (``prior3d`` and the 3D <-> 2D
 iterations of the preset, then the texture as the pipeline's texture stage does it).
 
-Scores: ``dhsp_lite.render.texture_metrics`` (16 unlit albedo renders at 256² from the same cameras
+Scores: ``dhsp_lite.evaluation.render.texture_metrics`` (16 unlit albedo renders at 256² from the same cameras
 for the result and the ground truth: PSNR and SSIM on the pixels both cover, silhouette IoU) and
-``dhsp_lite.render.color_error`` (50k samples on the result, each compared with the ground truth's
+``dhsp_lite.evaluation.render.color_error`` (50k samples on the result, each compared with the ground truth's
 colour at its closest surface point: mean absolute channel error, colours in [0, 1]).
 
-Conditions (``dhsp_lite.conditions``): ``pts5k`` (5k clean points), ``clean`` (25k) and
+Conditions (``dhsp_lite.evaluation.conditions``): ``pts5k`` (5k clean points), ``clean`` (25k) and
 ``color10`` (25k, Gaussian colour noise sigma 0.1). Shapes: the data_gen shapes and the shared
 meshes (``$DHSP_DATA``, default ``../shared/data`` next to the repository); a missing mesh or one
 without colours is skipped.
@@ -58,21 +58,21 @@ from tqdm.auto import tqdm
 
 from benchmarks.records import append_record, current_command, read_records, shown_command, stamp
 from data_gen import SHAPES
-from dhsp_lite.atlas import make_atlas
-from dhsp_lite.bake import texel_density
-from dhsp_lite.conditions import DATA_MESHES, get_condition, make_input
-from dhsp_lite.conditions import load_gt as cases_load_gt
 from dhsp_lite.config import Preset, load_preset, preset_from_name, split_preset_name, with_changes
+from dhsp_lite.evaluation.conditions import DATA_MESHES, get_condition, make_input
+from dhsp_lite.evaluation.conditions import load_gt as cases_load_gt
+from dhsp_lite.evaluation.peers import screened_poisson
+from dhsp_lite.evaluation.render import color_error, texture_metrics
+from dhsp_lite.evaluation.tables import write_keeping_notes
 from dhsp_lite.export import textured_mesh
 from dhsp_lite.io import PointCloud
-from dhsp_lite.peers import screened_poisson
 from dhsp_lite.pipeline import prepare_input
-from dhsp_lite.remesh import decimate, decimate_any
-from dhsp_lite.render import color_error, texture_metrics
+from dhsp_lite.prior2d.atlas import make_atlas
+from dhsp_lite.prior3d.remesh import decimate, decimate_any
 from dhsp_lite.shared_data import data_dir
-from dhsp_lite.tables import write_keeping_notes
-from dhsp_lite.texture import fit_texture
-from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
+from dhsp_lite.texture.bake import texel_density
+from dhsp_lite.texture.fit import fit_texture
+from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_mesh
 
 ROWS = Path("docs/results/texture_colourings.jsonl")
 #: Shared meshes scored beside the data_gen shapes (ut_fandisk has no colours: skipped).

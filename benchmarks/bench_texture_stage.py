@@ -23,13 +23,13 @@ import numpy as np
 import torch
 
 from benchmarks.bench_texture import kept_mesh
-from dhsp_lite.atlas import make_atlas
-from dhsp_lite.conditions import get_condition, load_gt, make_input
 from dhsp_lite.config import TEXTURE_STARTS, load_preset
-from dhsp_lite.methods import cpu_model
+from dhsp_lite.evaluation.conditions import get_condition, load_gt, make_input
+from dhsp_lite.evaluation.methods import cpu_model
+from dhsp_lite.evaluation.tables import markdown_table
 from dhsp_lite.pipeline import prepare_input
-from dhsp_lite.tables import markdown_table
-from dhsp_lite.texture import fit_texture
+from dhsp_lite.prior2d.atlas import make_atlas
+from dhsp_lite.texture.fit import fit_texture
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -9,7 +9,7 @@ ceiling is the share of the machine's arithmetic a step uses.
 
 The bf16 rate depends on the CPU more than anything else measured here: on a CPU with AVX-512
 bf16 torch multiplies bf16 matrices faster than float32, on one with AVX2 only it emulates them
-and runs tens of times slower. :func:`dhsp_lite.methods.cpu_capability` names what torch found.
+and runs tens of times slower. :func:`dhsp_lite.evaluation.methods.cpu_capability` names what torch found.
 """
 
 from __future__ import annotations

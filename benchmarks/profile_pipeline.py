@@ -29,9 +29,9 @@ import torch
 from benchmarks.records import ROOT
 from data_gen import make_shape, sample_colored_points
 from dhsp_lite.config import Preset, load_preset
+from dhsp_lite.evaluation.tables import write_keeping_notes
 from dhsp_lite.io import PointCloud
 from dhsp_lite.pipeline import RunSettings, reconstruct_points
-from dhsp_lite.tables import write_keeping_notes
 
 #: (group, substrings of "file:function") — first match wins; order matters.
 GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (

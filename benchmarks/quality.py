@@ -1,7 +1,7 @@
 """The quality benchmark: every method on every (shape, condition) case, one JSON line per result.
 
 :func:`run_quality` runs the cases of a grid (:func:`plan_cases`) with
-:func:`dhsp_lite.methods.run_case` and appends each record (under a file lock) to a JSON-lines file
+:func:`dhsp_lite.evaluation.methods.run_case` and appends each record (under a file lock) to a JSON-lines file
 as soon as it is scored; a rerun skips the (shape, condition, method) triples already there
 (:func:`done_keys`). Where the cases run is an executor (:mod:`dhsp_lite.executors`): this process,
 a local process pool (whose workers append as they score) or a Dask cluster (each case is one task
@@ -20,9 +20,9 @@ import numpy as np
 
 from benchmarks.records import ROOT, append_record, read_records, shown_command
 from dhsp_lite.config import Preset
+from dhsp_lite.evaluation.methods import METHODS, ScoreConfig, cpu_model, run_case
 from dhsp_lite.executors import Executor, open_executor
 from dhsp_lite.io import atomic_path
-from dhsp_lite.methods import METHODS, ScoreConfig, cpu_model, run_case
 
 #: The results file of the repository (``docs/results/quality.jsonl`` beside this folder).
 DEFAULT_RESULTS = ROOT / "docs" / "results" / "quality.jsonl"
@@ -78,7 +78,7 @@ def mesh_path(mesh_dir: Path, preset: str, seed: int, shape: str, condition: str
 def save_meshes(meshes: dict, mesh_dir: Path, preset: str, seed: int, shape: str, condition: str) -> list[Path]:
     """Write each method's mesh of a case (``vertices`` (V, 3) float64, ``faces`` (F, 3) int64, GT frame) as NPZ.
 
-    The input and the GT are not written (:func:`dhsp_lite.conditions.make_input` remakes the input
+    The input and the GT are not written (:func:`dhsp_lite.evaluation.conditions.make_input` remakes the input
     from the seed). Each file is written to a temporary name and renamed.
 
     Returns:
@@ -149,9 +149,9 @@ def run_quality(
             this process, also with one torch thread (restored afterwards).
         results: the JSON-lines file (appended to; resumed from).
         seed: seed.
-        score: scoring sizes (None: :func:`~dhsp_lite.methods.score_config_for` the preset).
+        score: scoring sizes (None: :func:`~dhsp_lite.evaluation.methods.score_config_for` the preset).
         log: where progress lines go.
-        same_machine: count as done only the records made on this CPU model (:func:`~dhsp_lite.methods.cpu_model`), so
+        same_machine: count as done only the records made on this CPU model (:func:`~dhsp_lite.evaluation.methods.cpu_model`), so
             that cases first run elsewhere are run again here; the report keeps the newest record.
         texture: run and score the hybrid's texture stage (False: geometry only).
         scheduler: where the cases run (:func:`dhsp_lite.executors.make_executor`): None, this

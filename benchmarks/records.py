@@ -4,13 +4,13 @@ Every benchmark that keeps results (``docs/results/*.jsonl``) writes one flat JS
 result, with the same fields first:
 
 - **the case**: ``shape`` (a data_gen shape, a shared mesh or a shared scan), ``condition`` (a key
-  of :data:`dhsp_lite.conditions.CONDITIONS`, or ``"scan"`` for a real scan as it came), ``preset``
+  of :data:`dhsp_lite.evaluation.conditions.CONDITIONS`, or ``"scan"`` for a real scan as it came), ``preset``
   (with its changes, e.g. ``default[prior2d.max_move=off]``) and ``seed``;
 - **what ran**: ``method`` (a name the file's benchmark defines: a method of
-  :data:`dhsp_lite.methods.METHODS`, a texture colouring, a hybrid variant, a final pass
+  :data:`dhsp_lite.evaluation.methods.METHODS`, a texture colouring, a hybrid variant, a final pass
   ``<base>+<pass>``);
 - **the stamp**: ``date``, ``command`` (as :func:`shown_command` shows it: no machine's absolute
-  path) and the machine (:data:`dhsp_lite.methods.MACHINE_FIELDS`: CPU model and vector
+  path) and the machine (:data:`dhsp_lite.evaluation.methods.MACHINE_FIELDS`: CPU model and vector
   capability, torch threads, library versions, ...);
 - then the benchmark's own measurements (``f1``, ``psnr``, ``seconds``, ...), and ``error`` for a
   method that failed.
@@ -30,8 +30,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from dhsp_lite.methods import MACHINE_FIELDS
-from dhsp_lite.methods import stamp as methods_stamp
+from dhsp_lite.evaluation.methods import MACHINE_FIELDS
+from dhsp_lite.evaluation.methods import stamp as methods_stamp
 from dhsp_lite.pipeline import json_default
 
 #: The repository root (``benchmarks/`` is one of its folders).

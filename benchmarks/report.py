@@ -14,11 +14,11 @@ from collections import Counter
 from pathlib import Path
 
 from benchmarks.records import current_command, read_records, shown_path
-from dhsp_lite.conditions import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS, get_condition
 from dhsp_lite.config import split_preset_name
-from dhsp_lite.methods import GEOMETRY_METHODS as RUN_GEOMETRY_METHODS
-from dhsp_lite.methods import METHOD_LABELS, TEXTURE_METHODS
-from dhsp_lite.tables import fmt, markdown_table, nanmean, write_keeping_notes
+from dhsp_lite.evaluation.conditions import CONDITIONS, NOISE_CONDITIONS, SPARSITY_CONDITIONS, get_condition
+from dhsp_lite.evaluation.methods import GEOMETRY_METHODS as RUN_GEOMETRY_METHODS
+from dhsp_lite.evaluation.methods import METHOD_LABELS, TEXTURE_METHODS
+from dhsp_lite.evaluation.tables import fmt, markdown_table, nanmean, write_keeping_notes
 
 GEOMETRY_COLUMNS = (("f1", "F@1 % ↑"), ("f05", "F@0.5 % ↑"), ("cd", "CD ↓"), ("nc", "NC ↑"), ("emd", "EMD ↓"))
 TEXTURE_COLUMNS = (("psnr", "PSNR ↑"), ("ssim", "SSIM ↑"), ("iou", "IoU ↑"), ("niqe", "NIQE ↓"))

@@ -8,7 +8,7 @@ centre at ``u = (j + 0.5) / W``, ``v = 1 - (i + 0.5) / H`` (row 0 at v = 1).
 Borders (``wrap``): by default (``"edge"``) uv outside [0, 1] wrap around
 (tiled textures such as glTF's BoxTextured, uv up to 6) and the bilinear
 neighbours beyond the outermost pixel centres are clamped to the edge pixels,
-as :func:`dhsp_lite.render.bilinear_lookup` does. ``"repeat"`` is OpenGL's
+as :func:`dhsp_lite.evaluation.render.bilinear_lookup` does. ``"repeat"`` is OpenGL's
 ``REPEAT`` (border neighbours wrap too), ``"clamp"`` is ``CLAMP_TO_EDGE``.
 """
 

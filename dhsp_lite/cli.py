@@ -182,8 +182,8 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    from dhsp_lite.evaluation.metrics import geometry_metrics
     from dhsp_lite.io import read_mesh
-    from dhsp_lite.metrics import geometry_metrics
 
     recon, gt = read_mesh(args.recon), read_mesh(args.gt)
     try:

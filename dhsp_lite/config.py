@@ -31,7 +31,7 @@ class Prior3DConfig:
     Attributes:
         init: start mesh: ``"hull"`` (the paper's convex hull) or ``"wrap"`` (an alpha wrap of
             the points, which keeps holes and cavities wider than ~2 % of the size: see
-            :func:`dhsp_lite.remesh.alpha_wrap_mesh`).
+            :func:`dhsp_lite.prior3d.remesh.alpha_wrap_mesh`).
         init_faces: face count of the start mesh.
         stage_faces: face count of the mesh at each coarse-to-fine stage; the
             first stage uses ``init_faces`` and every later one is a watertight
@@ -45,14 +45,14 @@ class Prior3DConfig:
         edge_weight: weight of the edge-length loss (paper: 0.2).
         chamfer_surface_weight: weight of the Chamfer term that pulls the mesh's samples to
             their nearest points (1: the paper's symmetric Chamfer); see
-            :func:`dhsp_lite.losses.chamfer_kdtree`.
+            :func:`dhsp_lite.prior3d.losses.chamfer_kdtree`.
         chamfer_balance: that weight is further multiplied by ``min(1, N / n_samples) **
             chamfer_balance`` for N input points (0: not at all, as the paper). With fewer points
             than samples, each point attracts several samples and dents the surface toward
             itself; the factor keeps a sparse cloud's total pull on the surface in proportion.
         edge_loss: ``"squared"`` (the paper's mean squared edge length) or ``"uniform"`` (the
             variance of the edge lengths, which evens the triangles without shrinking the
-            surface): see :func:`dhsp_lite.losses.edge_loss`.
+            surface): see :func:`dhsp_lite.prior3d.losses.edge_loss`.
         n_samples: surface points sampled from the mesh at each step.
         max_part_faces: meshes larger than this are fitted in overlapping parts.
         watertight_resolution: octree resolution of the watertight remesh.
@@ -83,7 +83,7 @@ class Prior3DConfig:
     start_smooth: int = 0
 
     def __post_init__(self) -> None:
-        from dhsp_lite.losses import EDGE_LOSSES
+        from dhsp_lite.prior3d.losses import EDGE_LOSSES
 
         if self.start_smooth < 0:
             raise ValueError(f"start_smooth must be >= 0, got {self.start_smooth}")
@@ -209,7 +209,7 @@ class TextureConfig:
         gutter: pixels the charts are dilated into the gutter.
         start: ``"plain"`` (the paper: the DIP paints the texture from noise, sigmoid output)
             or ``"baked"`` (the points' colors are baked into the atlas first,
-            :func:`dhsp_lite.bake.bake_texture`, and the DIP learns a bounded correction
+            :func:`dhsp_lite.texture.bake.bake_texture`, and the DIP learns a bounded correction
             ``residual_scale * tanh(net)`` on top, zero at step 0), or ``"auto"``: both are fitted
             to the same training points and the one with the smaller error at the held-out points
             is kept (needs ``holdout > 0``; the plain fit is kept at its best check, as the
@@ -219,7 +219,7 @@ class TextureConfig:
         bake_neighbors: input points averaged per texel by the bake.
         bake_bandwidth: Gaussian width of the bake's weights in mean point spacings
             (0: the nearest point only; None: chosen per input by leave-one-out prediction of
-            the points' colours, :func:`dhsp_lite.bake.choose_bandwidth`).
+            the points' colours, :func:`dhsp_lite.texture.bake.choose_bandwidth`).
         residual_support: the correction is weighted by ``exp(-d² / 2 (s h)²)``, d the distance
             from a texel's surface point to the nearest projected input point, h the mean
             point spacing and s this value, so that it fades where no point constrains it

@@ -124,7 +124,7 @@ def run_hybrid(
 ) -> tuple[np.ndarray, np.ndarray, list[dict]]:
     """The 3D <-> 2D iterations of the pipeline on a start mesh (stages 1..K), seeded as the CLI seeds them.
 
-    ``preset.prior2d.iterations`` calls of :func:`dhsp_lite.hybrid.hybrid_iteration`, iteration ``k``
+    ``preset.prior2d.iterations`` calls of :func:`dhsp_lite.prior2d.hybrid.hybrid_iteration`, iteration ``k``
     seeded with :func:`stage_seed` ``(seed, k)`` (and :func:`dhsp_lite.config.set_seed` of it), exactly
     as :func:`run_stages` does after the 3D prior: from the same stage-0 mesh and seed this returns
     the mesh ``dhsp-lite reconstruct`` would.
@@ -139,12 +139,12 @@ def run_hybrid(
         device: torch device.
         progress: progress bars.
         callback: called as ``callback(k, output)`` after iteration ``k`` (1-based) with its
-            :class:`~dhsp_lite.hybrid.HybridOutput` (``output.after_2d`` is the mesh after the 2D step).
+            :class:`~dhsp_lite.prior2d.hybrid.HybridOutput` (``output.after_2d`` is the mesh after the 2D step).
 
     Returns:
         The final (vertices (V', 3), faces (F', 3)) and one record per iteration.
     """
-    from dhsp_lite.hybrid import hybrid_iteration
+    from dhsp_lite.prior2d.hybrid import hybrid_iteration
 
     dev = pick_device(device)
     v, f = np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)
@@ -183,7 +183,7 @@ def prepare_input(pc: PointCloud, n_points: int, seed: int) -> tuple[np.ndarray,
 
 def stage_prior3d(state: State, seed: int, settings: RunSettings, progress: bool = True) -> dict:
     """Stage 0: the 3D self-prior fitted to ``state.points`` (sets ``state.vertices`` / ``faces``)."""
-    from dhsp_lite.prior3d import fit_prior3d
+    from dhsp_lite.prior3d.fit import fit_prior3d
 
     result = fit_prior3d(state.points, settings.preset.prior3d, device=pick_device(settings.device), seed=seed,
                          progress=progress)
@@ -193,7 +193,7 @@ def stage_prior3d(state: State, seed: int, settings: RunSettings, progress: bool
 
 def stage_hybrid(state: State, seed: int, settings: RunSettings, k: int, progress: bool = True) -> dict:
     """Stage k (1..K): one 3D <-> 2D iteration (2D step unless ``settings.prior2d`` is off, then the cleanup)."""
-    from dhsp_lite.hybrid import hybrid_iteration
+    from dhsp_lite.prior2d.hybrid import hybrid_iteration
 
     out = hybrid_iteration(state.vertices, state.faces, state.points, settings.preset, prior2d=settings.prior2d,
                            device=pick_device(settings.device), seed=seed, progress=progress)
@@ -203,8 +203,8 @@ def stage_hybrid(state: State, seed: int, settings: RunSettings, k: int, progres
 
 def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool = True) -> dict:
     """The last stage: an atlas of the final mesh and the texture fitted to the points' colours."""
-    from dhsp_lite.atlas import make_atlas
-    from dhsp_lite.texture import fit_texture
+    from dhsp_lite.prior2d.atlas import make_atlas
+    from dhsp_lite.texture.fit import fit_texture
 
     cfg = settings.preset.texture
     atlas = make_atlas(state.vertices, state.faces, cfg.resolution, cfg.padding)
@@ -400,12 +400,12 @@ def reconstruct(
         "resumed_from_stage": first if resume else None,
     }
     if gt is not None:
-        from dhsp_lite.metrics import geometry_metrics
+        from dhsp_lite.evaluation.metrics import geometry_metrics
 
         report["metrics"] = geometry_metrics(mesh, gt)
         if mesh.visual.kind == "texture" and gt.visual.kind == "texture":
-            from dhsp_lite.render import color_error, texture_metrics
-            from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
+            from dhsp_lite.evaluation.render import color_error, texture_metrics
+            from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_mesh
 
             report["texture_metrics"] = {**texture_metrics(mesh, gt), "color_error": color_error(mesh, gt)["mae"]}
             # The baseline a texture must beat on the same mesh: each vertex the colour of its nearest point.

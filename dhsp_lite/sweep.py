@@ -12,8 +12,8 @@ Example::
 A configuration is a :class:`~dhsp_lite.config.Preset` (the full pipeline with it), a
 :class:`~dhsp_lite.pipeline.RunSettings` (e.g. ``prior2d=False``), or a callable
 ``(cloud, seed) -> mesh`` for anything else (a texture by vertex colours, a peer).
-Inputs are sampled as in the benchmark (:mod:`dhsp_lite.conditions`) and scored with the
-benchmark's :class:`~dhsp_lite.methods.ScoreConfig`.
+Inputs are sampled as in the benchmark (:mod:`dhsp_lite.evaluation.conditions`) and scored with the
+benchmark's :class:`~dhsp_lite.evaluation.methods.ScoreConfig`.
 
 By default the runs go one after the other in this process. ``scheduler="local"`` runs them on a
 Dask ``LocalCluster`` of ``workers`` processes started for the call, ``scheduler="tcp://HOST:8786"``
@@ -30,14 +30,14 @@ from collections.abc import Callable, Sequence
 import trimesh
 from tqdm.auto import tqdm
 
-from dhsp_lite.conditions import get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, load_preset
+from dhsp_lite.evaluation.conditions import get_condition, load_gt, make_input
+from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
+from dhsp_lite.evaluation.metrics import geometry_metrics
+from dhsp_lite.evaluation.tables import Table
 from dhsp_lite.executors import Executor, open_executor
 from dhsp_lite.io import PointCloud
-from dhsp_lite.methods import ScoreConfig, score_config_for
-from dhsp_lite.metrics import geometry_metrics
 from dhsp_lite.pipeline import RunSettings, reconstruct_points
-from dhsp_lite.tables import Table
 
 GEOMETRY_KEYS = ("f1", "f05", "cd", "nc", "emd", "precision1", "recall1")
 TEXTURE_KEYS = ("psnr", "ssim", "iou", "niqe")
@@ -111,7 +111,7 @@ def _run_one(
         scores.update(geometry_metrics(mesh, gt, n_samples=score.n_samples, emd_samples=score.emd_samples,
                                        seed=seed))
     if want_tex:
-        from dhsp_lite.render import texture_metrics
+        from dhsp_lite.evaluation.render import texture_metrics
 
         scores.update(texture_metrics(mesh, gt, size=score.render_size, n_views=score.n_views,
                                       niqe_size=score.niqe_size))
@@ -135,14 +135,14 @@ def run_sweep(
 
     Args:
         configs: label -> configuration (see the module docstring).
-        shapes: data_gen shapes or shared meshes (:func:`dhsp_lite.conditions.load_gt`).
-        condition: a key of :data:`dhsp_lite.conditions.CONDITIONS`.
+        shapes: data_gen shapes or shared meshes (:func:`dhsp_lite.evaluation.conditions.load_gt`).
+        condition: a key of :data:`dhsp_lite.evaluation.conditions.CONDITIONS`.
         seed: seed of the input sampling and of the runs.
         metrics: which of ``f1 f05 cd nc emd precision1 recall1`` and ``psnr ssim iou niqe`` to
             report (texture metrics need a textured GT; they cost a render per view).
         n_points: cap on the input size (None: the smallest ``n_points`` of the Preset configs,
             else the condition's own).
-        score: scoring sizes (None: :func:`dhsp_lite.methods.score_config_for` the first
+        score: scoring sizes (None: :func:`dhsp_lite.evaluation.methods.score_config_for` the first
             Preset config, else the full docs/EVALUATION.md sizes).
         progress: a progress bar over the runs.
         scheduler: where the runs go: None, one after the other in this process; ``"local"``, a Dask
@@ -154,7 +154,7 @@ def run_sweep(
         workers: worker processes of ``scheduler="local"``.
 
     Returns:
-        A :class:`~dhsp_lite.tables.Table`, one row per (config, shape) with the metrics
+        A :class:`~dhsp_lite.evaluation.tables.Table`, one row per (config, shape) with the metrics
         and ``seconds``; ``to_markdown()`` gives the per-config means, ``plot(metric)`` a bar chart.
 
     Raises:

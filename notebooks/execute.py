@@ -5,7 +5,7 @@ executed copy of each, run at the preset asked for, so a student can read the pi
 tables before running anything. Each copy records the preset, the date, the CPU and the time each
 notebook took in its metadata and in a first markdown cell. Pictures wider than ``--max-width``
 pixels are downscaled (PNG outputs only; the interactive pythreejs views stay interactive in
-JupyterLab and leave a static picture beside them, see ``dhsp_lite.viewer.static_picture``), and
+JupyterLab and leave a static picture beside them, see ``dhsp_lite.viewing.viewer.static_picture``), and
 a copy over ``--max-mb`` is reported. Files are written atomically.
 
     python notebooks/execute.py                         # every notebook at DHSP_PRESET (default: default)
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import nbformat
 from nbclient import NotebookClient
-from nbclient.exceptions import CellExecutionError
+from nbclient.exceptions import CellExecutionError, DeadKernelError
 
 from dhsp_lite.io import write_bytes_atomic
 
@@ -84,7 +84,7 @@ def execute(path: Path, out_dir: Path, preset: str, timeout: int, max_width: int
     client.execute()
     seconds = time.perf_counter() - t0
     shrink_images(nb, max_width)
-    from dhsp_lite.methods import cpu_model
+    from dhsp_lite.evaluation.methods import cpu_model
 
     cpu = cpu_model()
     stamp = {"preset": preset, "date": _dt.datetime.now().isoformat(timespec="seconds"), "cpu": cpu,
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             seconds, target = execute(path, out_dir, args.preset, args.timeout, args.max_width, args.html,
                                       args.widgets)
-        except CellExecutionError as exc:
+        except (CellExecutionError, DeadKernelError) as exc:  # a dead kernel must not stop the others
             failed += 1
             print(f"  failed, no copy written:\n{str(exc)[-1500:]}", file=sys.stderr)
             continue

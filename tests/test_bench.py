@@ -14,9 +14,16 @@ from benchmarks.__main__ import main as bench_main
 from benchmarks.quality import done_keys, run_quality
 from benchmarks.records import read_records
 from benchmarks.report import write_report
-from dhsp_lite.methods import ScoreConfig
+from dhsp_lite.evaluation.methods import ScoreConfig
+from dhsp_lite.evaluation.tables import (
+    NOTES_MARKER,
+    Table,
+    fmt,
+    markdown_table,
+    write_keeping_notes,
+    write_section,
+)
 from dhsp_lite.sweep import tiny_preset
-from dhsp_lite.tables import NOTES_MARKER, Table, fmt, markdown_table, write_keeping_notes, write_section
 
 METHODS = ("hull", "start", "poisson", "3d_only", "p2m_s", "3d_knn", "hybrid", "hybrid_knn", "hybrid_vc")
 TINY_SCORE = ScoreConfig(n_samples=50_000, emd_samples=100, render_size=32, n_views=2, niqe_size=None)
@@ -72,8 +79,8 @@ def test_kept_meshes_score_as_their_records(tmp_path: Path) -> None:
     import trimesh
 
     from benchmarks.quality import mesh_path
-    from dhsp_lite.conditions import load_gt
-    from dhsp_lite.metrics import geometry_metrics
+    from dhsp_lite.evaluation.conditions import load_gt
+    from dhsp_lite.evaluation.metrics import geometry_metrics
 
     results, meshes = tmp_path / "results" / "quality.jsonl", tmp_path / "meshes"
     preset = tiny_preset()
@@ -89,7 +96,7 @@ def test_kept_meshes_score_as_their_records(tmp_path: Path) -> None:
 
 
 def test_start_method_follows_the_preset_init(tmp_path: Path) -> None:
-    from dhsp_lite.methods import run_case
+    from dhsp_lite.evaluation.methods import run_case
 
     wrap = tiny_preset()
     assert wrap.prior3d.init == "wrap"
@@ -457,7 +464,7 @@ def test_texture_bench_takes_the_grids_kept_hybrid_mesh(tmp_path: Path) -> None:
     """bench_texture --mesh-dir: the grid's kept (textured, seam-split) hybrid mesh, welded, is the
     mesh the texture bench would fit itself for own geometry: same faces, same positions."""
     from benchmarks.bench_texture import kept_mesh, own_mesh
-    from dhsp_lite.conditions import get_condition, load_gt, make_input
+    from dhsp_lite.evaluation.conditions import get_condition, load_gt, make_input
 
     preset, meshes = tiny_preset(), tmp_path / "meshes"
     run_quality(preset, [("sphere", "pts1k")], ("hybrid",), results=tmp_path / "q.jsonl", score=TINY_SCORE,

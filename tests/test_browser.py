@@ -1,6 +1,6 @@
 """The pythreejs viewer really draws the texture: JupyterLab + headless Chromium (WebGL via SwiftShader).
 
-A notebook is written with one output, a :func:`dhsp_lite.viewer.view_mesh` of a plane whose
+A notebook is written with one output, a :func:`dhsp_lite.viewing.viewer.view_mesh` of a plane whose
 texture is four pure quadrants (red, green, blue, yellow), and the widget state embedded in its
 metadata (``ipywidgets.embed.embed_data``), so no kernel has to run the cell. JupyterLab (served on
 127.0.0.1 with a token, JavaScript from the installed lab extensions, nothing from a CDN) opens it
@@ -80,7 +80,7 @@ def _write_notebook(path: Path, data_dir: Path) -> None:
     from ipywidgets.embed import embed_data
     from nbformat.sign import NotebookNotary
 
-    from dhsp_lite.viewer import view_mesh
+    from dhsp_lite.viewing.viewer import view_mesh
 
     view = view_mesh(_quadrant_plane(), width=420, height=420)
     data = embed_data(views=[view])

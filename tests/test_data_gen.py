@@ -212,7 +212,7 @@ def test_bilinear_lookup_hand_values() -> None:
 
 def test_default_lookup_matches_renderer() -> None:
     """The input colours and the evaluation renders must read textures the same way."""
-    from dhsp_lite import render  # our own module: a broken import must fail, not skip
+    from dhsp_lite.evaluation import render  # our own module: a broken import must fail, not skip
     rng = np.random.default_rng(0)
     img = rng.random((5, 7, 3))
     uv = rng.uniform(-1.5, 2.5, size=(500, 2))
@@ -387,7 +387,7 @@ def test_splat_culls_back_faces() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from dhsp_lite.plotting import splat, view_basis
+    from dhsp_lite.viewing.plotting import splat, view_basis
 
     right, up, toward = view_basis(30.0, -45.0)
     np.testing.assert_allclose(np.cross(right, up), toward, atol=1e-12)  # right-handed screen frame

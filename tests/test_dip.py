@@ -1,4 +1,4 @@
-"""Tests of dhsp_lite.dip: the skip network and the sparse-map DIP fit."""
+"""Tests of dhsp_lite.prior2d.dip: the skip network and the sparse-map DIP fit."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from dhsp_lite.config import DIPConfig, TextureConfig
-from dhsp_lite.dip import SkipNet, fit_dip, fit_dip_config, make_input_noise
-from dhsp_lite.uvmap import sample_map
+from dhsp_lite.prior2d.dip import SkipNet, fit_dip, fit_dip_config, make_input_noise
+from dhsp_lite.prior2d.uvmap import sample_map
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

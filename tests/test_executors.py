@@ -24,6 +24,7 @@ import trimesh
 from benchmarks.__main__ import main as bench_main
 from benchmarks.quality import done_keys, run_quality
 from benchmarks.records import read_records
+from dhsp_lite.evaluation.methods import ScoreConfig, cpu_model
 from dhsp_lite.executors import (
     DASK_INSTALL_HINT,
     InlineExecutor,
@@ -31,7 +32,6 @@ from dhsp_lite.executors import (
     import_distributed,
     make_executor,
 )
-from dhsp_lite.methods import ScoreConfig, cpu_model
 from dhsp_lite.sweep import tiny_preset
 
 #: The pipeline methods (torch arithmetic, where threads could change the digits) and the start meshes.

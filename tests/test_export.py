@@ -11,14 +11,14 @@ from scipy.spatial import cKDTree
 
 from data_gen import make_shape, sample_colored_points
 from data_gen.sample import texture_colors
-from dhsp_lite.atlas import chart_mask, make_atlas
 from dhsp_lite.config import load_preset
+from dhsp_lite.evaluation.render import bilinear_lookup
 from dhsp_lite.export import export_mesh, textured_mesh
 from dhsp_lite.io import PointCloud, read_mesh
 from dhsp_lite.pipeline import RunSettings, reconstruct_points
-from dhsp_lite.render import bilinear_lookup
-from dhsp_lite.texture import fill_gutter
-from dhsp_lite.uvmap import points_uv, project_points
+from dhsp_lite.prior2d.atlas import chart_mask, make_atlas
+from dhsp_lite.prior2d.uvmap import points_uv, project_points
+from dhsp_lite.texture.fit import fill_gutter
 
 RES = 64
 

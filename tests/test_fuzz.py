@@ -28,8 +28,8 @@ from plyfile import PlyData, PlyElement
 
 from data_gen.__main__ import main as data_gen_main
 from data_gen.sample import sample_colored_points, write_mesh_obj
-from dhsp_lite import metrics
 from dhsp_lite.cli import main as cli_main
+from dhsp_lite.evaluation import metrics
 from dhsp_lite.io import InputError, PointCloud, read_mesh, read_point_cloud, write_point_cloud
 
 SEED = 18

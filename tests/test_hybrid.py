@@ -1,4 +1,4 @@
-"""Tests of dhsp_lite.hybrid: reading the dense map back with a limit on how far a copy may jump."""
+"""Tests of dhsp_lite.prior2d.hybrid: reading the dense map back with a limit on how far a copy may jump."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import pytest
 import torch
 import trimesh
 
-from dhsp_lite.atlas import make_atlas, uv_to_pixel
 from dhsp_lite.config import load_preset
-from dhsp_lite.hybrid import map_to_vertices_limited, refine_2d
-from dhsp_lite.uvmap import map_to_vertices, mesh_to_map
+from dhsp_lite.prior2d.atlas import make_atlas, uv_to_pixel
+from dhsp_lite.prior2d.hybrid import map_to_vertices_limited, refine_2d
+from dhsp_lite.prior2d.uvmap import map_to_vertices, mesh_to_map
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -1,4 +1,4 @@
-"""Tests of the edge topology, MeshConv and PriorNet (dhsp_lite.meshnet)."""
+"""Tests of the edge topology, MeshConv and PriorNet (dhsp_lite.prior3d.meshnet)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 import torch
 import trimesh
 
-from dhsp_lite.meshnet import (
+from dhsp_lite.prior3d.meshnet import (
     MeshConv,
     MeshResBlock,
     PriorNet,

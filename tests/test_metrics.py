@@ -20,7 +20,7 @@ import trimesh
 from PIL import Image
 from scipy.ndimage import gaussian_filter
 
-from dhsp_lite.metrics import (
+from dhsp_lite.evaluation.metrics import (
     chamfer_distance,
     earth_movers_distance,
     fscore,
@@ -33,7 +33,7 @@ from dhsp_lite.metrics import (
     sample_with_normals,
     ssim,
 )
-from dhsp_lite.niqe import MIN_SIZE, niqe, pristine_model
+from dhsp_lite.evaluation.niqe import MIN_SIZE, niqe, pristine_model
 
 N = 100_000
 
@@ -208,7 +208,7 @@ def test_ssim_matches_skimage():
     rng = np.random.default_rng(1)
     a = gaussian_filter(rng.random((64, 64)), 1.5)
     b = np.clip(a + rng.normal(0, 0.05, a.shape), 0, 1)
-    from dhsp_lite.metrics import ssim_map
+    from dhsp_lite.evaluation.metrics import ssim_map
 
     ref = skm.structural_similarity(
         a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1.0

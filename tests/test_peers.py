@@ -11,9 +11,8 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from dhsp_lite.io import PointCloud
-from dhsp_lite.metrics import geometry_metrics, sample_with_normals
-from dhsp_lite.peers import (
+from dhsp_lite.evaluation.metrics import geometry_metrics, sample_with_normals
+from dhsp_lite.evaluation.peers import (
     POISSON_SETTINGS,
     estimate_normals,
     mc_apss,
@@ -21,7 +20,8 @@ from dhsp_lite.peers import (
     screened_poisson,
     trim_low_density,
 )
-from dhsp_lite.smoothing import hc_laplacian, knn_mean, taubin
+from dhsp_lite.evaluation.smoothing import hc_laplacian, knn_mean, taubin
+from dhsp_lite.io import PointCloud
 
 SPHERE = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
 
@@ -103,7 +103,7 @@ def test_mls_marching_cubes(method):
 
 
 def test_finite_mesh_drops_nan_vertices_and_their_faces():
-    from dhsp_lite.peers import _finite_mesh
+    from dhsp_lite.evaluation.peers import _finite_mesh
 
     sphere = trimesh.creation.icosphere(subdivisions=2)
     v = sphere.vertices.copy()

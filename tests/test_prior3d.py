@@ -12,10 +12,10 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from dhsp_lite.config import load_preset, with_init
-from dhsp_lite.losses import chamfer_kdtree, edge_loss
-from dhsp_lite.meshnet import build_edge_topology
-from dhsp_lite.prior3d import MeshPriorModel, cosine_lr, fit_prior3d, fit_stage, split_into_parts
-from dhsp_lite.remesh import (
+from dhsp_lite.prior3d.fit import MeshPriorModel, cosine_lr, fit_prior3d, fit_stage, split_into_parts
+from dhsp_lite.prior3d.losses import chamfer_kdtree, edge_loss
+from dhsp_lite.prior3d.meshnet import build_edge_topology
+from dhsp_lite.prior3d.remesh import (
     alpha_wrap_mesh,
     convex_hull_mesh,
     decimate,
@@ -24,10 +24,10 @@ from dhsp_lite.remesh import (
     is_closed_manifold,
     watertight_remesh,
 )
-from dhsp_lite.sampling import sample_surface_points
+from dhsp_lite.prior3d.sampling import sample_surface_points
 
 try:  # the project's metric (docs/EVALUATION.md); a local copy if it is not there
-    from dhsp_lite.metrics import fscore
+    from dhsp_lite.evaluation.metrics import fscore
 except ImportError:  # pragma: no cover
 
     def fscore(recon_pts: np.ndarray, gt_pts: np.ndarray, tau: float = 0.01) -> float:
@@ -157,7 +157,7 @@ def test_cosine_lr_decays_to_the_final_fraction() -> None:
 
 def test_surface_term_weight_balances_sparse_clouds() -> None:
     from dhsp_lite.config import Prior3DConfig
-    from dhsp_lite.prior3d import surface_term_weight
+    from dhsp_lite.prior3d.fit import surface_term_weight
 
     paper = Prior3DConfig(n_samples=10_000)
     assert surface_term_weight(paper, 1000) == 1.0  # the paper's symmetric Chamfer at any density
@@ -434,7 +434,7 @@ def test_fit_from_alpha_wrap_reconstructs_a_torus() -> None:
 
 
 def test_decimate_any_reduces_an_open_mesh_without_repairing_it() -> None:
-    from dhsp_lite.remesh import decimate_any
+    from dhsp_lite.prior3d.remesh import decimate_any
 
     sphere = trimesh.creation.icosphere(subdivisions=4)
     keep = sphere.face_normals[:, 2] < 0.5  # cap cut off: an open mesh, which decimate() refuses

@@ -17,7 +17,7 @@ from benchmarks.records import (
     shown_command,
     stamp,
 )
-from dhsp_lite.methods import MACHINE_FIELDS, machine_info
+from dhsp_lite.evaluation.methods import MACHINE_FIELDS, machine_info
 
 
 def _record(**changes) -> dict:

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from PIL import Image
 
-from dhsp_lite.render import (
+from dhsp_lite.evaluation.render import (
     Camera,
     bilinear_lookup,
     camera_distance,

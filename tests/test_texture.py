@@ -1,4 +1,4 @@
-"""Tests of dhsp_lite.texture: gutter dilation and the texture fit."""
+"""Tests of dhsp_lite.texture.fit: gutter dilation and the texture fit."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from dhsp_lite.atlas import make_atlas
-from dhsp_lite.bake import bake_texture
 from dhsp_lite.config import DIPConfig, TextureConfig, load_preset
-from dhsp_lite.texture import fill_gutter, fit_residual_dip, fit_texture
-from dhsp_lite.uvmap import points_uv, project_points, sample_map
+from dhsp_lite.prior2d.atlas import make_atlas
+from dhsp_lite.prior2d.uvmap import points_uv, project_points, sample_map
+from dhsp_lite.texture.bake import bake_texture
+from dhsp_lite.texture.fit import fill_gutter, fit_residual_dip, fit_texture
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -161,10 +161,10 @@ def test_texture_config_checks_and_the_paper_preset() -> None:
 def test_ci_texture_beats_the_nearest_point_colours_on_a_data_gen_shape() -> None:
     """At the ``ci`` preset as it is, on the star's own (decimated) geometry and 5k points."""
     from data_gen import make_shape, sample_colored_points
+    from dhsp_lite.evaluation.render import color_error
     from dhsp_lite.export import textured_mesh
-    from dhsp_lite.remesh import decimate
-    from dhsp_lite.render import color_error
-    from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
+    from dhsp_lite.prior3d.remesh import decimate
+    from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_mesh
 
     preset = load_preset("ci")
     cfg = preset.texture

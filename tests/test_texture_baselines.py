@@ -10,10 +10,10 @@ import trimesh
 from PIL import Image
 from scipy.spatial import cKDTree
 
-from dhsp_lite.atlas import make_atlas, rasterize_atlas
-from dhsp_lite.bake import bake_texture, texel_density
-from dhsp_lite.render import color_error, sample_surface_points, surface_colors
-from dhsp_lite.vertex_color import nearest_point_colors, vertex_colored_mesh
+from dhsp_lite.evaluation.render import color_error, sample_surface_points, surface_colors
+from dhsp_lite.prior2d.atlas import make_atlas, rasterize_atlas
+from dhsp_lite.texture.bake import bake_texture, texel_density
+from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_mesh
 
 
 def _square(n: int = 8) -> tuple[np.ndarray, np.ndarray]:
@@ -135,7 +135,7 @@ def test_bake_keeps_the_two_sides_of_a_thin_wall_apart() -> None:
 
 
 def test_choose_bandwidth_narrow_for_sharp_clean_colours_wide_for_noise() -> None:
-    from dhsp_lite.bake import BANDWIDTHS, choose_bandwidth
+    from dhsp_lite.texture.bake import BANDWIDTHS, choose_bandwidth
 
     rng = np.random.default_rng(4)
     points = np.concatenate([rng.random((3000, 2)), np.zeros((3000, 1))], axis=1)

@@ -9,7 +9,7 @@ import trimesh
 
 from data_gen import make_shape, sample_colored_points
 from dhsp_lite.config import load_preset
-from dhsp_lite.metrics import geometry_metrics
+from dhsp_lite.evaluation.metrics import geometry_metrics
 from dhsp_lite.pipeline import RunSettings, reconstruct_points
 
 

@@ -1,4 +1,4 @@
-"""Tests of dhsp_lite.atlas and dhsp_lite.uvmap: atlas layout, rasterisation, projection, sparse / dense UV maps."""
+"""Tests of dhsp_lite.prior2d.atlas and dhsp_lite.prior2d.uvmap: atlas layout, rasterisation, projection, sparse / dense UV maps."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 import torch
 import trimesh
 
-from dhsp_lite.atlas import (
+from dhsp_lite.prior2d.atlas import (
     Atlas,
     chart_mask,
     face_id_image,
@@ -18,7 +18,7 @@ from dhsp_lite.atlas import (
     resolution_for,
     subdivide_with_atlas,
 )
-from dhsp_lite.uvmap import (
+from dhsp_lite.prior2d.uvmap import (
     SparseMap,
     map_to_subdivided_mesh,
     map_to_vertices,

@@ -1,4 +1,4 @@
-"""Tests of dhsp_lite.vertex_color: the MeshCNN vertex-color baseline."""
+"""Tests of dhsp_lite.texture.vertex_color: the MeshCNN vertex-color baseline."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from dhsp_lite.vertex_color import fit_vertex_colors, vertex_colored_mesh
+from dhsp_lite.texture.vertex_color import fit_vertex_colors, vertex_colored_mesh
 
 
 def _color(p: np.ndarray) -> np.ndarray:

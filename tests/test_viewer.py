@@ -12,7 +12,7 @@ import pythreejs as p3  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from data_gen import make_shape, sample_colored_points  # noqa: E402
-from dhsp_lite.viewer import make_camera, view_mesh, view_point_cloud, view_side_by_side  # noqa: E402
+from dhsp_lite.viewing.viewer import make_camera, view_mesh, view_point_cloud, view_side_by_side  # noqa: E402
 
 
 def _renderer(box) -> p3.Renderer:
@@ -96,7 +96,7 @@ def test_static_picture_shows_the_mesh_in_its_colours_and_the_points() -> None:
 
     from PIL import Image
 
-    from dhsp_lite.viewer import static_picture
+    from dhsp_lite.viewing.viewer import static_picture
 
     mesh = make_shape("blob")
     pc = sample_colored_points(mesh, 2000, seed=0)

@@ -1,6 +1,6 @@
 """UV maps on an atlas: sparse maps of the input points, dense maps read and written per vertex.
 
-Conventions (uv, image rows, pixel coordinates) are those of :mod:`dhsp_lite.atlas`.
+Conventions (uv, image rows, pixel coordinates) are those of :mod:`dhsp_lite.prior2d.atlas`.
 
 * :func:`project_points` / :func:`points_uv` -- nearest surface point of each
   input point and its sub-pixel uv (the sparse map, :class:`SparseMap`).
@@ -22,8 +22,14 @@ import torch
 import torch.nn.functional as F
 from scipy import ndimage
 
-from dhsp_lite.atlas import Atlas, rasterize_atlas, subdivide_with_atlas, triangle_barycentrics, uv_to_pixel
 from dhsp_lite.meshcheck import check_mesh
+from dhsp_lite.prior2d.atlas import (
+    Atlas,
+    rasterize_atlas,
+    subdivide_with_atlas,
+    triangle_barycentrics,
+    uv_to_pixel,
+)
 
 __all__ = [
     "SparseMap",

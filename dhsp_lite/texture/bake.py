@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dhsp_lite.atlas import Atlas, rasterize_atlas
-from dhsp_lite.uvmap import project_points
+from dhsp_lite.prior2d.atlas import Atlas, rasterize_atlas
+from dhsp_lite.prior2d.uvmap import project_points
 
 __all__ = ["BANDWIDTHS", "BakedTexture", "bake_texture", "choose_bandwidth", "texel_density"]
 
@@ -127,7 +127,7 @@ def bake_texture(
         neighbors: points averaged per texel (k of the k-d tree query).
         bandwidth: Gaussian width in mean point spacings; 0 takes the nearest point only;
             None chooses it with :func:`choose_bandwidth`.
-        projection: optional result of :func:`dhsp_lite.uvmap.project_points` for these
+        projection: optional result of :func:`dhsp_lite.prior2d.uvmap.project_points` for these
             points (face index, barycentrics, closest points), to avoid computing it twice.
 
     Returns:

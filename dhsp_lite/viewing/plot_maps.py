@@ -13,7 +13,7 @@ import torch
 from matplotlib import colormaps
 from matplotlib.collections import PolyCollection
 
-from .uvmap import Atlas
+from dhsp_lite.prior2d.uvmap import Atlas
 
 __all__ = [
     "MAP_EXTENT",
@@ -133,7 +133,7 @@ def draw_atlas(
     Args:
         ax: matplotlib axes.
         atlas: the atlas.
-        mask: (H, W) bool chart mask (:func:`~dhsp_lite.atlas.chart_mask`) drawn underneath; None: none.
+        mask: (H, W) bool chart mask (:func:`~dhsp_lite.prior2d.atlas.chart_mask`) drawn underneath; None: none.
         linewidth: width of the triangle edges.
         alpha: opacity of the triangles (the mask shows through).
         cmap: qualitative colormap of the charts.
@@ -190,7 +190,7 @@ def show_count(ax, count: np.ndarray, mask: np.ndarray | None = None, title: str
 
     Args:
         ax: matplotlib axes.
-        count: (H, W) int points per pixel (:func:`~dhsp_lite.uvmap.rasterize_sparse`).
+        count: (H, W) int points per pixel (:func:`~dhsp_lite.prior2d.uvmap.rasterize_sparse`).
         mask: (H, W) bool chart mask; None: no grey background.
         title: axes title.
 

@@ -17,8 +17,8 @@ import numpy as np
 import trimesh
 from tqdm.auto import tqdm
 
-from dhsp_lite.metrics import gt_normalization, mask_iou, psnr, ssim_map
-from dhsp_lite.niqe import niqe
+from dhsp_lite.evaluation.metrics import gt_normalization, mask_iou, psnr, ssim_map
+from dhsp_lite.evaluation.niqe import niqe
 
 GRAY = 0.5
 

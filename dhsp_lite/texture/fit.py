@@ -1,7 +1,7 @@
 """Texture from colored points: project to the mesh, fit a DIP, fill the gutter.
 
 The texture is an (H, W, 3) float image in [0, 1] laid out by a
-:class:`~dhsp_lite.atlas.Atlas` (row 0 at v = 1). Inside the charts it is the
+:class:`~dhsp_lite.prior2d.atlas.Atlas` (row 0 at v = 1). Inside the charts it is the
 DIP output; the gutter pixels within ``cfg.gutter`` pixels of a chart copy
 the color of their nearest chart pixel so that bilinear / mip-mapped reads at
 chart borders do not bleed gutter colors.
@@ -11,7 +11,7 @@ Two starts (``TextureConfig.start``):
 * ``"plain"`` (the paper): a sigmoid DIP paints the whole texture from noise,
   fitted to the colors at the points' uvs.
 * ``"baked"``: the points' colors are baked into the atlas first
-  (:func:`dhsp_lite.bake.bake_texture`), and a DIP learns a bounded correction
+  (:func:`dhsp_lite.texture.bake.bake_texture`), and a DIP learns a bounded correction
   on top, ``texture = baked + residual_scale * tanh(net(z))``, with the
   network's last layer zero-initialised so that step 0 *is* the baked texture.
 * ``"auto"``: both of the above, fitted to the same points; the one that predicts
@@ -32,11 +32,11 @@ import torch.nn.functional as F
 from scipy import ndimage
 from tqdm.auto import tqdm
 
-from dhsp_lite.atlas import Atlas, chart_mask
-from dhsp_lite.bake import bake_texture
 from dhsp_lite.config import TextureConfig, pick_device
-from dhsp_lite.dip import DIPResult, SkipNet, fit_dip_config, make_input_noise
-from dhsp_lite.uvmap import points_uv, project_points, sample_map
+from dhsp_lite.prior2d.atlas import Atlas, chart_mask
+from dhsp_lite.prior2d.dip import DIPResult, SkipNet, fit_dip_config, make_input_noise
+from dhsp_lite.prior2d.uvmap import points_uv, project_points, sample_map
+from dhsp_lite.texture.bake import bake_texture
 
 __all__ = ["ResidualDIPResult", "fill_gutter", "fit_residual_dip", "fit_texture"]
 
@@ -46,7 +46,7 @@ CHECK_EVERY = 10
 
 @dataclass
 class ResidualDIPResult(DIPResult):
-    """Outcome of :func:`fit_residual_dip`: a :class:`~dhsp_lite.dip.DIPResult` and its hold-out checks.
+    """Outcome of :func:`fit_residual_dip`: a :class:`~dhsp_lite.prior2d.dip.DIPResult` and its hold-out checks.
 
     Attributes:
         best_step: the step whose image is returned (the last one without a hold-out).
@@ -115,14 +115,14 @@ def fit_residual_dip(
 
     The image is ``base + cfg.residual_scale * support * tanh(net(z + eps))``
     (``support`` defaults to 1): the
-    :class:`~dhsp_lite.dip.SkipNet` (linear output) has its last 1x1 conv
+    :class:`~dhsp_lite.prior2d.dip.SkipNet` (linear output) has its last 1x1 conv
     zero-initialised, so the image at step 0 equals ``base`` exactly, and no
     step can move a color by more than ``residual_scale``. The loss is the
     mean squared error between the bilinear read of the image at ``uv`` and
     ``values``; z is the fixed input noise of ``cfg.dip`` (``input_noise``, ``input_scale``)
     perturbed every step by fresh noise of std ``cfg.dip.perturb_std``. The returned image is the
     output for the clean z with batch-norm in train mode (the convention of
-    :func:`dhsp_lite.dip.fit_dip`).
+    :func:`dhsp_lite.prior2d.dip.fit_dip`).
 
     With ``held`` (a mask of points left out of the loss), every
     :data:`CHECK_EVERY` steps and at the last one the mean absolute error at
@@ -248,7 +248,7 @@ def fit_texture(
     ``cfg.gutter`` pixels beyond the chart mask. With ``cfg.start == "plain"``
     the DIP has a sigmoid output and starts from noise (the paper); with
     ``"baked"`` the colors are first baked into the atlas
-    (:func:`dhsp_lite.bake.bake_texture`, gutter filled) and the DIP fits a
+    (:func:`dhsp_lite.texture.bake.bake_texture`, gutter filled) and the DIP fits a
     bounded correction on top (:func:`fit_residual_dip`), faded with
     ``cfg.residual_support`` where no projected point lies near a texel:
     with ``steps = 0`` the result is the baked texture itself. With ``"auto"`` both are

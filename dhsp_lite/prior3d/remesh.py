@@ -1,7 +1,7 @@
 """Meshes for the 3D self-prior: hull or alpha-wrap init, watertight remesh, decimation.
 
 Every function returns a closed 2-manifold triangle mesh (each edge on exactly
-two faces, checked with :func:`dhsp_lite.meshnet.build_edge_topology`) or
+two faces, checked with :func:`dhsp_lite.prior3d.meshnet.build_edge_topology`) or
 raises ``RuntimeError`` after its repair attempts fail. Libraries: trimesh
 (convex hull), pymeshlab (isotropic remeshing, quadric edge-collapse
 decimation, repairs, CGAL's alpha wrapping) and point-cloud-utils (``make_mesh_watertight``, the
@@ -16,10 +16,9 @@ import pymeshlab
 import trimesh
 from scipy.spatial import cKDTree
 
+from dhsp_lite.config import INIT_KINDS
 from dhsp_lite.meshcheck import check_mesh
-
-from .config import INIT_KINDS
-from .meshnet import build_edge_topology
+from dhsp_lite.prior3d.meshnet import build_edge_topology
 
 __all__ = [
     "check_points",

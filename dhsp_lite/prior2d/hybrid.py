@@ -24,12 +24,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from dhsp_lite.atlas import Atlas, make_atlas
 from dhsp_lite.config import Preset, Prior2DConfig, pick_device
-from dhsp_lite.dip import fit_dip_config
-from dhsp_lite.prior3d import fit_stage
-from dhsp_lite.remesh import decimate
-from dhsp_lite.uvmap import (
+from dhsp_lite.prior2d.atlas import Atlas, make_atlas
+from dhsp_lite.prior2d.dip import fit_dip_config
+from dhsp_lite.prior2d.uvmap import (
     map_to_subdivided_mesh,
     map_to_vertices,
     mesh_to_map,
@@ -38,6 +36,8 @@ from dhsp_lite.uvmap import (
     sample_map,
     seam_mean,
 )
+from dhsp_lite.prior3d.fit import fit_stage
+from dhsp_lite.prior3d.remesh import decimate
 
 
 @dataclass
@@ -165,7 +165,7 @@ def map_to_vertices_limited(
 ) -> tuple[np.ndarray, int, int]:
     """Read the dense map at every atlas vertex, ignoring the copies that jump too far.
 
-    Like :func:`dhsp_lite.uvmap.map_to_vertices` (seam copies averaged), but an
+    Like :func:`dhsp_lite.prior2d.uvmap.map_to_vertices` (seam copies averaged), but an
     atlas copy whose reading lies farther than ``max_move`` mean edge lengths
     from the vertex's current position is left out of the mean, and a vertex
     with no copy left keeps its position (the 3D cleanup handles it). On a

@@ -5,7 +5,7 @@ the color of its nearest input point; colors are interpolated over the faces.
 It needs no fitting and is what any texture must beat on the same mesh.
 
 The paper's supplement compares its texture with this baseline: the 3D
-self-prior network (:class:`~dhsp_lite.meshnet.PriorNet`) is fed the final
+self-prior network (:class:`~dhsp_lite.prior3d.meshnet.PriorNet`) is fed the final
 mesh and trained to output one RGB color per vertex (a sigmoid of the
 edge-to-vertex average of its outputs); colors are interpolated linearly over
 each face. The loss compares, for every input point, the color interpolated
@@ -27,8 +27,14 @@ import trimesh
 from tqdm.auto import tqdm
 
 from dhsp_lite.config import pick_device
-from dhsp_lite.meshnet import PriorNet, build_edge_topology, edge_to_vertex, random_edge_input, vertex_degrees
-from dhsp_lite.uvmap import project_points
+from dhsp_lite.prior2d.uvmap import project_points
+from dhsp_lite.prior3d.meshnet import (
+    PriorNet,
+    build_edge_topology,
+    edge_to_vertex,
+    random_edge_input,
+    vertex_degrees,
+)
 
 __all__ = ["fit_vertex_colors", "nearest_point_colors", "vertex_colored_mesh"]
 

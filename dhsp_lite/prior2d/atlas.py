@@ -14,7 +14,7 @@ at pixel centres.
   barycentrics of every pixel centre, computed once per atlas.
 * :func:`subdivide_with_atlas` -- midpoint subdivision of the mesh and its atlas together.
 
-Reading and writing maps on an atlas is :mod:`dhsp_lite.uvmap`.
+Reading and writing maps on an atlas is :mod:`dhsp_lite.prior2d.uvmap`.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ Methods (keys of the results):
 
 - ``hull``: convex hull remeshed to the preset's ``init_faces`` (the paper's start of the 3D prior);
 - ``start``: the preset's own start mesh (``Prior3DConfig.init``: the hull, or an alpha wrap);
-- ``poisson``: screened Poisson, **tuned**: the best of :data:`~dhsp_lite.peers.POISSON_SETTINGS`
+- ``poisson``: screened Poisson, **tuned**: the best of :data:`~dhsp_lite.evaluation.peers.POISSON_SETTINGS`
   by F@1 % on this case (the winning setting is in ``setting``; every setting is also stored as
   ``poisson_k{k}_t{trim}``); its vertex colours are the Poisson texture peer;
 - ``apss``, ``rimls``: marching cubes of APSS / RIMLS (normals with the winning Poisson k);
@@ -48,10 +48,10 @@ from pathlib import Path
 import torch
 import trimesh
 
-from dhsp_lite.conditions import get_condition, load_gt, make_input
 from dhsp_lite.config import Preset, set_seed
+from dhsp_lite.evaluation.conditions import get_condition, load_gt, make_input
+from dhsp_lite.evaluation.metrics import geometry_metrics
 from dhsp_lite.io import PointCloud
-from dhsp_lite.metrics import geometry_metrics
 from dhsp_lite.pipeline import library_versions
 
 #: Every method, in table order.
@@ -167,7 +167,7 @@ def _scores(
     if geometry:
         out.update(geometry_metrics(mesh, gt, n_samples=score.n_samples, emd_samples=score.emd_samples, seed=seed))
     if texture:
-        from dhsp_lite.render import texture_metrics
+        from dhsp_lite.evaluation.render import texture_metrics
 
         out.update(texture_metrics(mesh, gt, size=score.render_size, n_views=score.n_views, niqe_size=score.niqe_size))
     return out
@@ -214,8 +214,8 @@ def run_case(
     """Run and score the methods of one case.
 
     Args:
-        shape: a name from :func:`dhsp_lite.conditions.available_shapes`.
-        condition: a key of :data:`dhsp_lite.conditions.CONDITIONS`.
+        shape: a name from :func:`dhsp_lite.evaluation.conditions.available_shapes`.
+        condition: a key of :data:`dhsp_lite.evaluation.conditions.CONDITIONS`.
         preset: stage sizes of the pipeline methods.
         methods: which of :data:`METHODS` to run.
         seed: seed of the input sampling and of every method.
@@ -309,7 +309,7 @@ class _Case:
             fn(self, *args)
         except Exception as exc:  # one failing method must not lose the others
             self.emit(method, float("nan"), {}, error=f"{type(exc).__name__}: {exc}",
-                      trace=traceback.format_exc(limit=3).replace(f"{Path(__file__).resolve().parents[1]}/", ""))
+                      trace=traceback.format_exc(limit=3).replace(f"{Path(__file__).resolve().parents[2]}/", ""))
 
 
 def _peers(case: _Case, methods: Sequence[str], poisson_settings: Sequence[tuple[int, float]] | None) -> None:
@@ -317,7 +317,7 @@ def _peers(case: _Case, methods: Sequence[str], poisson_settings: Sequence[tuple
 
     Called when any of the three is wanted: the tuning also picks the normals' neighbours the others use.
     """
-    from dhsp_lite.peers import POISSON_SETTINGS, mc_apss, mc_rimls, screened_poisson
+    from dhsp_lite.evaluation.peers import POISSON_SETTINGS, mc_apss, mc_rimls, screened_poisson
 
     trials = []
     for k, trim in poisson_settings or POISSON_SETTINGS:
@@ -352,7 +352,7 @@ def _implicit_peer(case: _Case, name: str, fit: Callable) -> None:
 
 def _start_mesh(case: _Case) -> None:
     from dhsp_lite.normalize import Normalization
-    from dhsp_lite.remesh import initial_mesh
+    from dhsp_lite.prior3d.remesh import initial_mesh
 
     t0 = time.perf_counter()
     norm = Normalization.fit(case.pc.points)
@@ -365,7 +365,7 @@ def _start_mesh(case: _Case) -> None:
 
 def _hull_mesh(case: _Case) -> None:
     from dhsp_lite.normalize import Normalization
-    from dhsp_lite.remesh import convex_hull_mesh
+    from dhsp_lite.prior3d.remesh import convex_hull_mesh
 
     t0 = time.perf_counter()
     norm = Normalization.fit(case.pc.points)
@@ -376,7 +376,7 @@ def _hull_mesh(case: _Case) -> None:
 
 def _knn_pass(case: _Case, mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """The final pass of 3d_knn and hybrid_knn: every vertex to the mean of its 30 nearest points."""
-    from dhsp_lite.smoothing import knn_mean
+    from dhsp_lite.evaluation.smoothing import knn_mean
 
     return knn_mean(mesh, case.pc.points, min(30, len(case.pc)))
 
@@ -396,8 +396,8 @@ def _pipeline_methods(case: _Case, methods: Sequence[str]) -> None:
 
 
 def _three_d_methods(case: _Case, methods: Sequence[str], branches: dict) -> None:
+    from dhsp_lite.evaluation.smoothing import hc_laplacian, taubin
     from dhsp_lite.pipeline import result_mesh
-    from dhsp_lite.smoothing import hc_laplacian, taubin
 
     t_prior = branches["prior3d_seconds"]
     state = branches["3d_only"]
@@ -443,7 +443,7 @@ def _hybrid_methods(case: _Case, methods: Sequence[str], branches: dict) -> None
                   prior3d_seconds=t_prior)
 
     def vertex_colors(case: _Case) -> None:
-        from dhsp_lite.vertex_color import fit_vertex_colors, vertex_colored_mesh
+        from dhsp_lite.texture.vertex_color import fit_vertex_colors, vertex_colored_mesh
 
         t0 = time.perf_counter()
         colors = fit_vertex_colors(

@@ -31,11 +31,17 @@ from scipy.spatial import cKDTree
 from torch import nn
 from tqdm.auto import tqdm
 
-from .config import Prior3DConfig, pick_device
-from .losses import chamfer_kdtree, edge_loss
-from .meshnet import PriorNet, build_edge_topology, edge_to_vertex, random_edge_input, vertex_degrees
-from .remesh import check_points, initial_mesh, watertight_remesh
-from .sampling import sample_surface_points
+from dhsp_lite.config import Prior3DConfig, pick_device
+from dhsp_lite.prior3d.losses import chamfer_kdtree, edge_loss
+from dhsp_lite.prior3d.meshnet import (
+    PriorNet,
+    build_edge_topology,
+    edge_to_vertex,
+    random_edge_input,
+    vertex_degrees,
+)
+from dhsp_lite.prior3d.remesh import check_points, initial_mesh, watertight_remesh
+from dhsp_lite.prior3d.sampling import sample_surface_points
 
 __all__ = [
     "Prior3DResult",
@@ -370,9 +376,9 @@ def fit_prior3d(
 ) -> Prior3DResult:
     """Coarse-to-fine 3D self-prior fit of a mesh to a point cloud.
 
-    Stage 0 starts from ``init`` or :func:`~dhsp_lite.remesh.initial_mesh` of kind
+    Stage 0 starts from ``init`` or :func:`~dhsp_lite.prior3d.remesh.initial_mesh` of kind
     ``cfg.init`` (the convex hull, or an alpha wrap) with ``cfg.init_faces`` faces; stage ``s > 0`` starts from
-    :func:`~dhsp_lite.remesh.watertight_remesh` of the previous result to
+    :func:`~dhsp_lite.prior3d.remesh.watertight_remesh` of the previous result to
     ``cfg.stage_faces[s]`` faces (resolution ``cfg.watertight_resolution``).
     Each stage runs :func:`fit_stage` for ``cfg.stage_steps[s]`` steps with a new
     network (seed ``seed + s``). The points' KD-tree is built once.

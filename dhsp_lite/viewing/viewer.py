@@ -268,9 +268,9 @@ def static_picture(
 ) -> bytes:
     """A PNG of what the interactive views show at start: each item from the viewers' start camera.
 
-    Meshes are ray-cast by the project's renderer (:func:`dhsp_lite.render.render_albedo`, with
+    Meshes are ray-cast by the project's renderer (:func:`dhsp_lite.evaluation.render.render_albedo`, with
     their texture or colours and a headlight); point clouds are splatted from the same direction
-    (:func:`dhsp_lite.plotting.splat`). For executed notebooks and viewers without JavaScript, where a
+    (:func:`dhsp_lite.viewing.plotting.splat`). For executed notebooks and viewers without JavaScript, where a
     pythreejs view is a blank output.
 
     Args:
@@ -289,8 +289,8 @@ def static_picture(
 
     from matplotlib.figure import Figure
 
-    from dhsp_lite.plotting import splat, view_angles
-    from dhsp_lite.render import Camera, render_albedo
+    from dhsp_lite.evaluation.render import Camera, render_albedo
+    from dhsp_lite.viewing.plotting import splat, view_angles
 
     if not items:
         raise ValueError("static_picture needs at least one item")

@@ -1,11 +1,11 @@
 """Static matplotlib pictures of meshes, colored point clouds, edge neighbourhoods and fit histories.
 
-For notebooks and reports where an interactive pythreejs view (``dhsp_lite.viewer``) is not
+For notebooks and reports where an interactive pythreejs view (``dhsp_lite.viewing.viewer``) is not
 wanted or cannot render. Meshes are projected orthographically for a z-up camera at elevation
 ``elev`` / azimuth ``azim`` (degrees) and painted far to near with flat two-sided shading;
 :func:`splat` draws a point cloud with the same camera (back-facing points dropped when normals
 are given), so a mesh and its points drawn with the same angles line up. UV maps are drawn by
-:mod:`dhsp_lite.plot_maps`. Every function draws on axes it is given and returns nothing or a count; none
+:mod:`dhsp_lite.viewing.plot_maps`. Every function draws on axes it is given and returns nothing or a count; none
 calls ``plt.show``.
 """
 
@@ -18,8 +18,7 @@ from matplotlib.collections import LineCollection, PolyCollection
 
 from dhsp_lite.io import PointCloud
 from dhsp_lite.meshcheck import check_mesh
-
-from .meshnet import MeshTopology
+from dhsp_lite.prior3d.meshnet import MeshTopology
 
 __all__ = ["view_basis", "view_angles", "draw_mesh", "splat", "draw_edge_neighbourhood", "plot_history"]
 
@@ -222,7 +221,7 @@ def draw_edge_neighbourhood(
         ax: matplotlib axes (2D).
         vertices: (V, 3) positions.
         faces: (F, 3) vertex indices (the faces ``topology`` was built from).
-        topology: :func:`~dhsp_lite.meshnet.build_edge_topology` of ``faces``.
+        topology: :func:`~dhsp_lite.prior3d.meshnet.build_edge_topology` of ``faces``.
         edge: index of the edge to show.
         title: axes title.
 
@@ -297,7 +296,7 @@ def plot_history(
     Args:
         ax: matplotlib axes.
         history: one dict per step with the ``keys`` (and ``stage``), as in
-            :class:`~dhsp_lite.prior3d.Prior3DResult.history`.
+            :class:`~dhsp_lite.prior3d.fit.Prior3DResult.history`.
         keys: the terms to plot.
         scales: a factor per key (e.g. the edge weight, to plot the weighted term); None: 1.
         log: logarithmic y axis.

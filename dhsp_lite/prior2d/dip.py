@@ -3,7 +3,7 @@
 The network maps a fixed noise image z (input_channels, H, W) to a dense map
 (C, H, W). It is fitted only through the values known at scattered uvs: the
 loss is the mean squared error between the bilinear read of the output at
-each point's uv (:func:`dhsp_lite.uvmap.sample_map`) and the point's value.
+each point's uv (:func:`dhsp_lite.prior2d.uvmap.sample_map`) and the point's value.
 Every step adds fresh noise eps ~ N(0, perturb_std) to z (DIP's input
 regularisation); the returned image is the output for the clean z.
 
@@ -25,7 +25,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from dhsp_lite.config import Prior2DConfig, TextureConfig, pick_device
-from dhsp_lite.uvmap import sample_map
+from dhsp_lite.prior2d.uvmap import sample_map
 
 __all__ = ["DIPResult", "SkipNet", "fit_dip", "fit_dip_config", "make_input_noise"]
 
@@ -210,7 +210,7 @@ def fit_dip(
 
     The map is ``base + output_scale * net(z + eps)`` (``base`` defaults to
     zero). Use ``base`` for a residual fit, e.g. the current mesh's own
-    position map from :func:`dhsp_lite.uvmap.mesh_to_map`: the fit then
+    position map from :func:`dhsp_lite.prior2d.uvmap.mesh_to_map`: the fit then
     starts near the mesh and only learns offsets (with a small
     ``output_scale``, e.g. 0.1, the start is close to the mesh itself). A
     residual map did no harm at ~100 steps in the prototype but overfit
