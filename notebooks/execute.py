@@ -10,15 +10,16 @@ a copy over ``--max-mb`` is reported. Files are written atomically.
 
     python notebooks/execute.py                         # every notebook at DHSP_PRESET (default: default)
     python notebooks/execute.py --preset ci 05 07       # two notebooks at ci
-
-Copies at ``ci`` go to ``docs/notebooks/``, copies at another preset to ``docs/notebooks/<preset>/``
-(so a ``default`` run never overwrites the ``ci`` copies); ``--out`` picks another folder.
     python notebooks/execute.py --html                  # also an HTML file beside each copy
     python notebooks/execute.py --widgets               # keep the 3D views' state (interactive in HTML, MBs)
 
-At ``default`` the whole set takes well over an hour on a 2-core CPU (notebook 02 alone ~10-20
-minutes): start it before a break. Execution stops at the first failing cell of a notebook and
-that notebook's copy is not written (the error is printed); the others go on.
+Copies at ``ci`` go to ``docs/notebooks/``, copies at another preset to ``docs/notebooks/<preset>/``
+(so a ``default`` run never overwrites the ``ci`` copies); ``--out`` picks another folder.
+
+At ``default`` the whole set takes hours on a 2-core CPU (notebook 02 ~10-20 minutes, 04 ~25,
+07's sweeps, each row a whole default run on four shapes, the rest): start it before a long
+break. Execution stops at the first failing cell of a notebook (or a dead kernel) and that
+notebook's copy is not written (the error is printed); the others go on.
 """
 
 from __future__ import annotations
