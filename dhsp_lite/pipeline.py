@@ -314,8 +314,18 @@ def run_stages(
     return state
 
 
-def _start(pc: PointCloud, settings: RunSettings) -> tuple[RunSettings, State, Normalization]:
-    """Settings for this input (no texture without colors), the first state and the normalisation."""
+def start_state(pc: PointCloud, settings: RunSettings) -> tuple[RunSettings, State, Normalization]:
+    """What a run starts from: its settings for this input, the first state and the normalisation.
+
+    Args:
+        pc: the checked input cloud.
+        settings: preset, device, seed and switches.
+
+    Returns:
+        The settings (texture switched off for a cloud without colours), the state before stage 0
+        (points (M, 3) and colours (M, 3) or None, normalised and subsampled as the preset says) and
+        the normalisation back to input coordinates.
+    """
     if settings.texture and not pc.has_colors:
         settings = dataclasses.replace(settings, texture=False)
     set_seed(settings.seed)
@@ -334,7 +344,7 @@ def reconstruct_points(pc: PointCloud, settings: RunSettings, progress: bool = T
     Returns:
         The mesh (textured when the texture stage ran) and the final state.
     """
-    settings, state, norm = _start(pc, settings)
+    settings, state, norm = start_state(pc, settings)
     state = run_stages(state, settings, progress=progress)
     return result_mesh(state, norm), state
 
@@ -370,7 +380,7 @@ def reconstruct(
     t_start = time.perf_counter()
     pc = read_point_cloud(input_path, drop_invalid=settings.drop_invalid)
     gt = read_mesh(gt_path) if gt_path is not None else None
-    settings, state, norm = _start(pc, settings)
+    settings, state, norm = start_state(pc, settings)
     out_dir = Path(out_dir)
     ckpt_dir = out_dir / CHECKPOINT_DIR
     fingerprint = {

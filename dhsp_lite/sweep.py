@@ -27,9 +27,11 @@ import dataclasses
 import time
 from collections.abc import Callable, Sequence
 
+import torch
 import trimesh
 from tqdm.auto import tqdm
 
+from dhsp_lite.cache import cached
 from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.evaluation.conditions import get_condition, load_gt, make_input
 from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
@@ -37,7 +39,7 @@ from dhsp_lite.evaluation.metrics import geometry_metrics
 from dhsp_lite.evaluation.tables import Table
 from dhsp_lite.executors import Executor, open_executor
 from dhsp_lite.io import PointCloud
-from dhsp_lite.pipeline import RunSettings, reconstruct_points
+from dhsp_lite.pipeline import RunSettings, reconstruct_points, result_mesh, run_stages, start_state
 
 GEOMETRY_KEYS = ("f1", "f05", "cd", "nc", "emd", "precision1", "recall1")
 TEXTURE_KEYS = ("psnr", "ssim", "iou", "niqe")
@@ -83,10 +85,45 @@ def tiny_preset() -> Preset:
     )
 
 
-def _reconstruct(config: Config, pc: PointCloud, seed: int, need_texture: bool) -> trimesh.Trimesh:
+def reconstruct_shared(pc: PointCloud, settings: RunSettings) -> trimesh.Trimesh:
+    """:func:`~dhsp_lite.pipeline.reconstruct_points`, each stage's result kept in the cache and shared.
+
+    The state after the 3D prior is kept under what that stage depends on (the points, the seed,
+    ``prior3d``, the device and torch's thread count), the state after the 3D <-> 2D iterations under
+    that plus ``prior2d`` and the 2D switch, the textured state under that plus ``texture``. So the
+    configurations of a sweep that change only the 2D prior fit the 3D prior once, a texture
+    ablation fits the geometry once, and a second run of the same sweep reads every result back
+    (:func:`dhsp_lite.cache.cached`; ``DHSP_CACHE=off`` turns it off). Each stage is seeded by its
+    index (:func:`~dhsp_lite.pipeline.stage_seed`), so a stage started from a kept state gives what
+    the uninterrupted run gives, bit for bit.
+
+    Args:
+        pc: the input cloud.
+        settings: preset, device, seed and switches.
+
+    Returns:
+        The mesh in input coordinates, textured when the texture stage ran.
+    """
+    settings, state, norm = start_state(pc, settings)
+    p = settings.preset
+    key = {"points": state.points, "seed": settings.seed, "device": settings.device,
+           "threads": torch.get_num_threads(), "prior3d": p.prior3d}
+    k = p.prior2d.iterations
+    state = cached("sweep-prior3d", key, lambda: run_stages(state, settings, until=1, progress=False))
+    key |= {"prior2d": p.prior2d, "prior2d_on": settings.prior2d}
+    state = cached("sweep-hybrid", key, lambda: run_stages(state, settings, first=1, until=1 + k, progress=False))
+    if settings.texture:
+        key |= {"colors": state.colors, "texture": p.texture}
+        state = cached("sweep-texture", key, lambda: run_stages(state, settings, first=1 + k, progress=False))
+    return result_mesh(state, norm)
+
+
+def _reconstruct(config: Config, pc: PointCloud, seed: int, need_texture: bool, cache: bool) -> trimesh.Trimesh:
     if isinstance(config, Preset):
         config = RunSettings(preset=config, device="cpu", seed=seed, texture=need_texture)
     if isinstance(config, RunSettings):
+        if cache:
+            return reconstruct_shared(pc, config)
         mesh, _ = reconstruct_points(pc, config, progress=False)
         return mesh
     if callable(config):
@@ -96,7 +133,7 @@ def _reconstruct(config: Config, pc: PointCloud, seed: int, need_texture: bool) 
 
 def _run_one(
     label: str, config: Config, shape: str, condition: str, n_points: int | None, seed: int,
-    metrics: Sequence[str], score: ScoreConfig,
+    metrics: Sequence[str], score: ScoreConfig, cache: bool = False,
 ) -> dict:
     """One (configuration, shape) run, scored: the table row (with its mesh). One task of the sweep."""
     gt = load_gt(shape)
@@ -104,7 +141,7 @@ def _run_one(
     want_geo = any(m in GEOMETRY_KEYS for m in metrics)
     want_tex = any(m in TEXTURE_KEYS for m in metrics)
     t0 = time.perf_counter()
-    mesh = _reconstruct(config, pc, seed, need_texture=want_tex)
+    mesh = _reconstruct(config, pc, seed, need_texture=want_tex, cache=cache)
     seconds = time.perf_counter() - t0
     scores: dict[str, float] = {}
     if want_geo:
@@ -130,6 +167,7 @@ def run_sweep(
     progress: bool = True,
     scheduler: str | Executor | None = None,
     workers: int = 2,
+    cache: bool = False,
 ) -> Table:
     """Run every configuration on every shape under one input condition and score it.
 
@@ -152,6 +190,11 @@ def run_sweep(
             sweeps). With Dask, each run is a task with one torch thread; a callable configuration
             travels by value (cloudpickle), so one defined in a notebook works.
         workers: worker processes of ``scheduler="local"``.
+        cache: keep each run's stages in the cache and share them between configurations that
+            differ only in later stages (:func:`reconstruct_shared`): a 2D-prior ablation fits the
+            3D prior once, and the same sweep run again reads its results back. Only for the runs
+            of this process (``scheduler=None``) and Preset / RunSettings configurations; the
+            results are the same as without.
 
     Returns:
         A :class:`~dhsp_lite.evaluation.tables.Table`, one row per (config, shape) with the metrics
@@ -163,6 +206,8 @@ def run_sweep(
     """
     if not configs or not shapes:
         raise ValueError("run_sweep needs at least one configuration and one shape")
+    if cache and scheduler is not None:
+        raise ValueError("cache=True keeps the stages of this process's runs: use it with scheduler=None")
     bad = [m for m in metrics if m not in GEOMETRY_KEYS + TEXTURE_KEYS]
     if bad:
         raise ValueError(f"unknown metric(s) {bad}: choose from {', '.join(GEOMETRY_KEYS + TEXTURE_KEYS)}")
@@ -179,7 +224,7 @@ def run_sweep(
     rows: list[dict] = [{}] * len(runs)
     bar = tqdm(total=len(runs), desc=f"sweep ({condition})", disable=not progress)
     with open_executor(scheduler, jobs=workers if scheduler is not None else 1, threads=None) as ex:
-        items = [(label, configs[label], shape, condition, n_points, seed, tuple(metrics), score)
+        items = [(label, configs[label], shape, condition, n_points, seed, tuple(metrics), score, cache)
                  for label, shape in runs]
         for i, fut in ex.map_unordered(_run_one, items, [f"sweep-{shape}" for _, shape in runs]):
             rows[i] = fut.result()
