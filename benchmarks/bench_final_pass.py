@@ -15,7 +15,10 @@ Passes (``--passes``):
   surface moves toward the points, the triangles do not slide);
 - ``knn<K>g``: ``knn<K>`` only where the input has at least 4 points per mesh vertex, else the
   mesh unchanged (the 30-neighbour mean of a sparse cloud reaches across the surface and pulls
-  it inside).
+  it inside);
+- ``r<S>``: every vertex toward the mean of the input points within S mean edge lengths, the
+  fraction n / (n + 5) of the way for n points in its ball
+  (:func:`dhsp_lite.evaluation.smoothing.radius_mean`; S may be a decimal, ``r1.5``).
 
 Usage::
 
@@ -45,7 +48,7 @@ from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.evaluation.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
 from dhsp_lite.evaluation.metrics import geometry_metrics
-from dhsp_lite.evaluation.smoothing import knn_mean
+from dhsp_lite.evaluation.smoothing import knn_mean, radius_mean
 from dhsp_lite.evaluation.tables import fmt, markdown_table, write_keeping_notes
 
 RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"
@@ -62,9 +65,12 @@ def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trim
     """
     if name == "none":
         return lambda mesh, points: mesh
+    r = re.fullmatch(r"r(\d+(?:\.\d+)?)", name)
+    if r and float(r.group(1)) > 0:
+        return lambda mesh, points: radius_mean(mesh, points, edges=float(r.group(1)))
     m = re.fullmatch(r"knn(\d+)([ng]?)", name)
     if not m or int(m.group(1)) < 1:
-        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n or knn<K>g")
+        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g or r<S>")
     k, kind = int(m.group(1)), m.group(2)
 
     def apply(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:

@@ -456,8 +456,14 @@ def test_final_passes_score_kept_meshes_and_resume(tmp_path: Path) -> None:
                         grid_results=results, log=lambda m: None) == 0  # resumed
     write_table(read_records(passes), preset.name, str(tmp_path / "FP.md"), "test")
     assert "| pts1k | 3d_only | 1 |" in (tmp_path / "FP.md").read_text()
+    from dhsp_lite.evaluation.smoothing import radius_mean
+
+    ball = make_pass("r1.5")(mesh, cloud)  # the radius mean, its radius in mean edge lengths
+    np.testing.assert_array_equal(ball.vertices, radius_mean(mesh, cloud, edges=1.5).vertices)
     with pytest.raises(ValueError, match="unknown pass"):
         make_pass("median3")
+    with pytest.raises(ValueError, match="unknown pass"):
+        make_pass("r0")
 
 
 def test_texture_bench_takes_the_grids_kept_hybrid_mesh(tmp_path: Path) -> None:

@@ -20,7 +20,7 @@ from dhsp_lite.evaluation.peers import (
     screened_poisson,
     trim_low_density,
 )
-from dhsp_lite.evaluation.smoothing import hc_laplacian, knn_mean, taubin
+from dhsp_lite.evaluation.smoothing import hc_laplacian, knn_mean, radius_mean, taubin
 from dhsp_lite.io import PointCloud
 
 SPHERE = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
@@ -137,8 +137,9 @@ def _radial_error(mesh: trimesh.Trimesh) -> float:
         lambda m: hc_laplacian(m, 1),
         lambda m: taubin(m, 10),
         lambda m: knn_mean(m, _cloud_on_unit_sphere(), k=30),
+        lambda m: radius_mean(m, _cloud_on_unit_sphere(), edges=1.0),
     ],
-    ids=["hc_laplacian", "taubin", "knn_mean"],
+    ids=["hc_laplacian", "taubin", "knn_mean", "radius_mean"],
 )
 def test_smoothing_reduces_noise_and_keeps_input(smooth):
     noisy = _noisy_sphere()
@@ -162,3 +163,17 @@ def test_smoothing_input_checks():
         taubin(mesh, 2, mu=0.5)
     with pytest.raises(ValueError, match="k must"):
         knn_mean(mesh, np.zeros((5, 3)), k=10)
+    with pytest.raises(ValueError, match="edges > 0"):
+        radius_mean(mesh, np.zeros((5, 3)), edges=0.0)
+
+
+def test_radius_mean_leaves_vertices_with_an_empty_ball_and_damps_sparse_ones():
+    mesh = _noisy_sphere()
+    far = np.full((3, 3), 10.0)  # no point near any vertex
+    assert np.array_equal(radius_mean(mesh, far).vertices, mesh.vertices)
+    one = mesh.vertices[:1] + 0.001  # one point beside vertex 0: it moves 1 / (1 + prior) of the way
+    moved = radius_mean(mesh, one, edges=0.5, prior=3.0).vertices
+    assert np.allclose(moved[0], mesh.vertices[0] + 0.25 * 0.001)
+    radius = 0.5 * mesh.edges_unique_length.mean()
+    outside = np.linalg.norm(mesh.vertices - one[0], axis=1) > radius
+    assert outside.sum() > len(mesh.vertices) - 10 and np.array_equal(moved[outside], mesh.vertices[outside])

@@ -92,3 +92,39 @@ def knn_mean(mesh: trimesh.Trimesh, points: np.ndarray, k: int = 30) -> trimesh.
     _, idx = cKDTree(points).query(mesh.vertices, k=k, workers=2)
     idx = idx.reshape(len(mesh.vertices), -1)
     return _with_vertices(mesh, points[idx].mean(axis=1))
+
+
+def radius_mean(mesh: trimesh.Trimesh, points: np.ndarray, edges: float = 1.0, prior: float = 5.0) -> trimesh.Trimesh:
+    """Move each vertex toward the mean of the input points within ``edges`` mean edge lengths.
+
+    The radius follows the mesh, not the cloud: on a sparse cloud a ball holds few points and the
+    vertex moves little, where a fixed k-neighbour mean reaches across the surface. A vertex with
+    ``n`` points in its ball moves the fraction ``n / (n + prior)`` of the way to their mean (none
+    when the ball is empty).
+
+    Args:
+        mesh: the mesh (V vertices).
+        points: the input points (N, 3).
+        edges: ball radius in mean edge lengths of ``mesh`` (> 0).
+        prior: pseudo-count that damps vertices with few points (≥ 0).
+
+    Returns:
+        A copy with vertices (V, 3) moved.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+        raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
+    if not edges > 0 or not prior >= 0:
+        raise ValueError(f"radius_mean needs edges > 0 and prior >= 0, got edges={edges}, prior={prior}")
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    radius = edges * float(mesh.edges_unique_length.mean())
+    balls = cKDTree(points).query_ball_point(vertices, r=radius, workers=2)
+    counts = np.fromiter((len(b) for b in balls), dtype=np.int64, count=len(balls))
+    flat = np.fromiter((i for b in balls for i in b), dtype=np.int64, count=int(counts.sum()))
+    owner = np.repeat(np.arange(len(vertices)), counts)
+    sums = np.zeros_like(vertices)
+    np.add.at(sums, owner, points[flat])
+    has = counts > 0
+    means = np.where(has[:, None], sums / np.maximum(counts, 1)[:, None], vertices)
+    weight = counts / (counts + prior) if prior > 0 else has.astype(np.float64)
+    return _with_vertices(mesh, vertices + weight[:, None] * (means - vertices))
