@@ -18,7 +18,10 @@ Passes (``--passes``):
   it inside);
 - ``r<S>``: every vertex toward the mean of the input points within S mean edge lengths, the
   fraction n / (n + 5) of the way for n points in its ball
-  (:func:`dhsp_lite.evaluation.smoothing.radius_mean`; S may be a decimal, ``r1.5``).
+  (:func:`dhsp_lite.evaluation.smoothing.radius_mean`; S may be a decimal, ``r1.5``);
+- ``r<S>h``: ``r<S>`` only on heavy noise, where the input's
+  :func:`~dhsp_lite.evaluation.smoothing.noise_gauge` is at least 0.75, else the mesh unchanged
+  (the gauge read ≤ 0.69 at 2 % noise and less and ≥ 0.79 at 5 % and 10 % on seven shapes).
 
 Usage::
 
@@ -48,13 +51,15 @@ from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.evaluation.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
 from dhsp_lite.evaluation.metrics import geometry_metrics
-from dhsp_lite.evaluation.smoothing import knn_mean, radius_mean
+from dhsp_lite.evaluation.smoothing import knn_mean, noise_gauge, radius_mean
 from dhsp_lite.evaluation.tables import fmt, markdown_table, write_keeping_notes
 
 RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"
 DOC = ROOT / "docs" / "FINAL_PASS.md"
 #: Input points per mesh vertex below which the gated passes leave the mesh unchanged.
 GATE_POINTS_PER_VERTEX = 4.0
+#: The noise gauge at and above which the ``r<S>h`` passes run.
+HEAVY_NOISE_GAUGE = 0.75
 
 
 def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trimesh]:
@@ -65,12 +70,19 @@ def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trim
     """
     if name == "none":
         return lambda mesh, points: mesh
-    r = re.fullmatch(r"r(\d+(?:\.\d+)?)", name)
+    r = re.fullmatch(r"r(\d+(?:\.\d+)?)(h?)", name)
     if r and float(r.group(1)) > 0:
-        return lambda mesh, points: radius_mean(mesh, points, edges=float(r.group(1)))
+        edges, heavy_only = float(r.group(1)), r.group(2) == "h"
+
+        def ball(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:
+            if heavy_only and not noise_gauge(points) >= HEAVY_NOISE_GAUGE:
+                return mesh
+            return radius_mean(mesh, points, edges=edges)
+
+        return ball
     m = re.fullmatch(r"knn(\d+)([ng]?)", name)
     if not m or int(m.group(1)) < 1:
-        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g or r<S>")
+        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g, r<S> or r<S>h")
     k, kind = int(m.group(1)), m.group(2)
 
     def apply(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:

@@ -460,6 +460,10 @@ def test_final_passes_score_kept_meshes_and_resume(tmp_path: Path) -> None:
 
     ball = make_pass("r1.5")(mesh, cloud)  # the radius mean, its radius in mean edge lengths
     np.testing.assert_array_equal(ball.vertices, radius_mean(mesh, cloud, edges=1.5).vertices)
+    assert make_pass("r1.5h")(mesh, cloud) is mesh  # clean points: not heavy noise, unchanged
+    dense = trimesh.sample.sample_surface(mesh, 20_000, seed=0)[0]
+    noisy = dense + np.random.default_rng(0).normal(0.0, 0.2, dense.shape)  # 10 % of the sphere's side
+    np.testing.assert_array_equal(make_pass("r1.5h")(mesh, noisy).vertices, radius_mean(mesh, noisy, 1.5).vertices)
     with pytest.raises(ValueError, match="unknown pass"):
         make_pass("median3")
     with pytest.raises(ValueError, match="unknown pass"):

@@ -20,7 +20,7 @@ from dhsp_lite.evaluation.peers import (
     screened_poisson,
     trim_low_density,
 )
-from dhsp_lite.evaluation.smoothing import hc_laplacian, knn_mean, radius_mean, taubin
+from dhsp_lite.evaluation.smoothing import hc_laplacian, knn_mean, noise_gauge, radius_mean, taubin
 from dhsp_lite.io import PointCloud
 
 SPHERE = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
@@ -177,3 +177,12 @@ def test_radius_mean_leaves_vertices_with_an_empty_ball_and_damps_sparse_ones():
     radius = 0.5 * mesh.edges_unique_length.mean()
     outside = np.linalg.norm(mesh.vertices - one[0], axis=1) > radius
     assert outside.sum() > len(mesh.vertices) - 10 and np.array_equal(moved[outside], mesh.vertices[outside])
+
+
+def test_noise_gauge_rises_with_the_noise_and_rejects_bad_input():
+    clean = _cloud_on_unit_sphere(sigma=0.0)
+    readings = [noise_gauge(clean + np.random.default_rng(3).normal(0.0, s, clean.shape)) for s in (0.0, 0.02, 0.2)]
+    assert readings[0] < 0.15 < readings[1] < 0.6 < readings[2]  # σ 0, 1 % and 10 % of the sphere's side
+    assert np.isnan(noise_gauge(clean[:5]))  # no ball with 10 points
+    with pytest.raises(ValueError, match="scale > 0"):
+        noise_gauge(clean, scale=0.0)

@@ -128,3 +128,39 @@ def radius_mean(mesh: trimesh.Trimesh, points: np.ndarray, edges: float = 1.0, p
     means = np.where(has[:, None], sums / np.maximum(counts, 1)[:, None], vertices)
     weight = counts / (counts + prior) if prior > 0 else has.astype(np.float64)
     return _with_vertices(mesh, vertices + weight[:, None] * (means - vertices))
+
+
+def noise_gauge(points: np.ndarray, scale: float = 0.06, n_probes: int = 400, seed: int = 0) -> float:
+    """How thick the cloud is at a fixed scale: about 0.1 for clean scans, 0.8 and up for heavy noise.
+
+    The median, over ``n_probes`` points, of √(λ_min / λ_max) of the covariance of the points within
+    ``scale`` × the longest side of the box (balls with fewer than 10 points are skipped). A flat
+    clean patch gives 0 and an isotropic blob of noise about 0.9; thin parts (a table's top seen
+    from both sides in one ball) read high even when clean. Measured on seven shapes
+    (docs/FINAL_PASS.md): ≤ 0.69 at 2 % noise or less, ≥ 0.79 at 5 % and 10 %.
+
+    Args:
+        points: the input points (N, 3).
+        scale: ball radius as a fraction of the longest side.
+        n_probes: points whose balls are measured (all when fewer).
+        seed: which points are probed.
+
+    Returns:
+        The gauge, NaN when no ball holds 10 points (a very sparse cloud).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+        raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
+    if not scale > 0 or n_probes < 1:
+        raise ValueError(f"noise_gauge needs scale > 0 and n_probes >= 1, got scale={scale}, n_probes={n_probes}")
+    extent = float(np.ptp(points, axis=0).max()) or 1.0
+    probes = np.random.default_rng(seed).choice(len(points), min(n_probes, len(points)), replace=False)
+    tree = cKDTree(points)
+    ratios = []
+    for ball in tree.query_ball_point(points[probes], r=scale * extent):
+        if len(ball) < 10:
+            continue
+        local = points[ball] - points[ball].mean(axis=0)
+        eig = np.linalg.eigvalsh(local.T @ local / len(ball))
+        ratios.append(np.sqrt(max(eig[0], 0.0) / eig[2]) if eig[2] > 0 else 0.0)
+    return float(np.median(ratios)) if ratios else float("nan")
