@@ -122,6 +122,8 @@ def _reconstruct(config: Config, pc: PointCloud, seed: int, need_texture: bool, 
     if isinstance(config, Preset):
         config = RunSettings(preset=config, device="cpu", seed=seed, texture=need_texture)
     if isinstance(config, RunSettings):
+        if config.texture and not need_texture:  # no texture metric asked for: skip the stage
+            config = dataclasses.replace(config, texture=False)
         if cache:
             return reconstruct_shared(pc, config)
         mesh, _ = reconstruct_points(pc, config, progress=False)

@@ -75,6 +75,7 @@ def test_a_cached_sweep_is_the_uncached_sweep(tmp_path, monkeypatch):
     for label in configs:
         for metric in ("f1", "cd"):
             assert cached.mean()[label][metric] == plain.mean()[label][metric]
+    assert "texture" not in _kept(tmp_path)  # geometry metrics only: no run fitted a texture
 
 
 def test_cache_needs_this_process():
