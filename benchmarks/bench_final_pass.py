@@ -21,7 +21,10 @@ Passes (``--passes``):
   (:func:`dhsp_lite.evaluation.smoothing.radius_mean`; S may be a decimal, ``r1.5``);
 - ``r<S>h``: ``r<S>`` only on heavy noise, where the input's
   :func:`~dhsp_lite.evaluation.smoothing.noise_gauge` is at least 0.75, else the mesh unchanged
-  (the gauge read ≤ 0.69 at 2 % noise and less and ≥ 0.79 at 5 % and 10 % on seven shapes).
+  (the gauge read ≤ 0.69 at 2 % noise and less and ≥ 0.79 at 5 % and 10 % on seven shapes);
+- ``s<C>`` / ``s<C>h``: the radius mean with a ball of C × the noise estimate
+  :func:`~dhsp_lite.evaluation.smoothing.noise_sigma` (the radius follows the noise, not the mesh),
+  ungated / only on heavy noise.
 
 Usage::
 
@@ -51,7 +54,7 @@ from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.evaluation.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
 from dhsp_lite.evaluation.metrics import geometry_metrics
-from dhsp_lite.evaluation.smoothing import knn_mean, noise_gauge, radius_mean
+from dhsp_lite.evaluation.smoothing import knn_mean, noise_gauge, noise_sigma, radius_mean
 from dhsp_lite.evaluation.tables import fmt, markdown_table, write_keeping_notes
 
 RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"
@@ -70,6 +73,17 @@ def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trim
     """
     if name == "none":
         return lambda mesh, points: mesh
+    sg = re.fullmatch(r"s(\d+(?:\.\d+)?)(h?)", name)
+    if sg and float(sg.group(1)) > 0:
+        factor, heavy = float(sg.group(1)), sg.group(2) == "h"
+
+        def sized(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:
+            if heavy and not noise_gauge(points) >= HEAVY_NOISE_GAUGE:
+                return mesh
+            sigma = noise_sigma(points)
+            return mesh if not sigma > 0 else radius_mean(mesh, points, radius=factor * sigma)
+
+        return sized
     r = re.fullmatch(r"r(\d+(?:\.\d+)?)(h?)", name)
     if r and float(r.group(1)) > 0:
         edges, heavy_only = float(r.group(1)), r.group(2) == "h"
@@ -82,7 +96,7 @@ def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trim
         return ball
     m = re.fullmatch(r"knn(\d+)([ng]?)", name)
     if not m or int(m.group(1)) < 1:
-        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g, r<S> or r<S>h")
+        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g, r<S>[h] or s<C>[h]")
     k, kind = int(m.group(1)), m.group(2)
 
     def apply(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:

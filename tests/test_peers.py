@@ -20,7 +20,14 @@ from dhsp_lite.evaluation.peers import (
     screened_poisson,
     trim_low_density,
 )
-from dhsp_lite.evaluation.smoothing import hc_laplacian, knn_mean, noise_gauge, radius_mean, taubin
+from dhsp_lite.evaluation.smoothing import (
+    hc_laplacian,
+    knn_mean,
+    noise_gauge,
+    noise_sigma,
+    radius_mean,
+    taubin,
+)
 from dhsp_lite.io import PointCloud
 
 SPHERE = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
@@ -186,3 +193,17 @@ def test_noise_gauge_rises_with_the_noise_and_rejects_bad_input():
     assert np.isnan(noise_gauge(clean[:5]))  # no ball with 10 points
     with pytest.raises(ValueError, match="scale > 0"):
         noise_gauge(clean, scale=0.0)
+
+
+def test_noise_sigma_follows_the_noise_and_radius_mean_takes_an_absolute_ball():
+    clean = _cloud_on_unit_sphere(sigma=0.0)
+    for sigma in (0.02, 0.1):  # 1 % and 5 % of the sphere's side
+        estimate = noise_sigma(clean + np.random.default_rng(4).normal(0.0, sigma, clean.shape))
+        assert sigma / 1.5 < estimate < 1.5 * sigma, (sigma, estimate)
+    assert noise_sigma(clean) < 0.005
+    mesh = _noisy_sphere()
+    edge = mesh.edges_unique_length.mean()
+    np.testing.assert_array_equal(radius_mean(mesh, clean, radius=2 * edge).vertices,
+                                  radius_mean(mesh, clean, edges=2.0).vertices)
+    with pytest.raises(ValueError, match="radius > 0"):
+        radius_mean(mesh, clean, radius=-1.0)

@@ -94,7 +94,9 @@ def knn_mean(mesh: trimesh.Trimesh, points: np.ndarray, k: int = 30) -> trimesh.
     return _with_vertices(mesh, points[idx].mean(axis=1))
 
 
-def radius_mean(mesh: trimesh.Trimesh, points: np.ndarray, edges: float = 1.0, prior: float = 5.0) -> trimesh.Trimesh:
+def radius_mean(
+    mesh: trimesh.Trimesh, points: np.ndarray, edges: float = 1.0, prior: float = 5.0, radius: float | None = None
+) -> trimesh.Trimesh:
     """Move each vertex toward the mean of the input points within ``edges`` mean edge lengths.
 
     The radius follows the mesh, not the cloud: on a sparse cloud a ball holds few points and the
@@ -107,6 +109,7 @@ def radius_mean(mesh: trimesh.Trimesh, points: np.ndarray, edges: float = 1.0, p
         points: the input points (N, 3).
         edges: ball radius in mean edge lengths of ``mesh`` (> 0).
         prior: pseudo-count that damps vertices with few points (≥ 0).
+        radius: the ball radius in the points' units instead (> 0; ``edges`` is then unused).
 
     Returns:
         A copy with vertices (V, 3) moved.
@@ -114,10 +117,12 @@ def radius_mean(mesh: trimesh.Trimesh, points: np.ndarray, edges: float = 1.0, p
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
         raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
-    if not edges > 0 or not prior >= 0:
-        raise ValueError(f"radius_mean needs edges > 0 and prior >= 0, got edges={edges}, prior={prior}")
+    if not edges > 0 or not prior >= 0 or (radius is not None and not radius > 0):
+        raise ValueError(f"radius_mean needs edges > 0, radius > 0 and prior >= 0, got edges={edges}, "
+                         f"radius={radius}, prior={prior}")
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    radius = edges * float(mesh.edges_unique_length.mean())
+    if radius is None:
+        radius = edges * float(mesh.edges_unique_length.mean())
     balls = cKDTree(points).query_ball_point(vertices, r=radius, workers=2)
     counts = np.fromiter((len(b) for b in balls), dtype=np.int64, count=len(balls))
     flat = np.fromiter((i for b in balls for i in b), dtype=np.int64, count=int(counts.sum()))
@@ -164,3 +169,42 @@ def noise_gauge(points: np.ndarray, scale: float = 0.06, n_probes: int = 400, se
         eig = np.linalg.eigvalsh(local.T @ local / len(ball))
         ratios.append(np.sqrt(max(eig[0], 0.0) / eig[2]) if eig[2] > 0 else 0.0)
     return float(np.median(ratios)) if ratios else float("nan")
+
+
+def noise_sigma(points: np.ndarray, n_probes: int = 400, seed: int = 0, iterations: int = 8) -> float:
+    """An estimate of the cloud's position noise σ (its units), from the thickness of local plane fits.
+
+    At a ball radius ρ well above the noise, the smallest covariance eigenvalue of the points in a
+    ball is about σ² (plus a curvature term). Starting at ρ = 6 % of the longest side, the estimate
+    is the square root of the median smallest eigenvalue over ``n_probes`` balls, and ρ is set to
+    four times it (at least 3 % of the longest side) until it settles. Measured on seven shapes at
+    σ = 0.5–10 % of the longest side (docs/FINAL_PASS.md) it follows σ within about a factor 1.5;
+    thin parts (two sides of a plate in one ball) read a floor of their thickness.
+
+    Args:
+        points: the input points (N, 3).
+        n_probes: balls measured (centred on that many points, all when fewer).
+        seed: which points are probed.
+        iterations: most radius updates.
+
+    Returns:
+        σ̂ (≥ 0), NaN when no ball holds 10 points (a very sparse cloud).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+        raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
+    extent = float(np.ptp(points, axis=0).max()) or 1.0
+    probes = points[np.random.default_rng(seed).choice(len(points), min(n_probes, len(points)), replace=False)]
+    tree = cKDTree(points)
+    rho, sigma = 0.06 * extent, float("nan")
+    for _ in range(iterations):
+        smallest = [np.linalg.eigvalsh(np.cov(points[ball].T, bias=True))[0]
+                    for ball in tree.query_ball_point(probes, r=rho) if len(ball) >= 10]
+        if not smallest:
+            return float("nan")
+        sigma = float(np.sqrt(max(np.median(smallest), 0.0)))
+        new = max(4.0 * sigma, 0.03 * extent)
+        if abs(new - rho) < 0.002 * extent:
+            break
+        rho = new
+    return sigma
