@@ -61,7 +61,7 @@ RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"
 DOC = ROOT / "docs" / "FINAL_PASS.md"
 #: Input points per mesh vertex below which the gated passes leave the mesh unchanged.
 GATE_POINTS_PER_VERTEX = 4.0
-#: The noise gauge at and above which the ``r<S>h`` passes run.
+#: The noise gauge at and above which the ``r<S>h`` and ``s<C>h`` passes run.
 HEAVY_NOISE_GAUGE = 0.75
 
 
@@ -73,27 +73,19 @@ def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trim
     """
     if name == "none":
         return lambda mesh, points: mesh
-    sg = re.fullmatch(r"s(\d+(?:\.\d+)?)(h?)", name)
-    if sg and float(sg.group(1)) > 0:
-        factor, heavy = float(sg.group(1)), sg.group(2) == "h"
+    ball = re.fullmatch(r"([rs])(\d+(?:\.\d+)?)(h?)", name)
+    if ball and float(ball.group(2)) > 0:
+        by_noise, size, heavy_only = ball.group(1) == "s", float(ball.group(2)), ball.group(3) == "h"
 
-        def sized(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:
-            if heavy and not noise_gauge(points) >= HEAVY_NOISE_GAUGE:
-                return mesh
-            sigma = noise_sigma(points)
-            return mesh if not sigma > 0 else radius_mean(mesh, points, radius=factor * sigma)
-
-        return sized
-    r = re.fullmatch(r"r(\d+(?:\.\d+)?)(h?)", name)
-    if r and float(r.group(1)) > 0:
-        edges, heavy_only = float(r.group(1)), r.group(2) == "h"
-
-        def ball(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:
+        def mean_in_ball(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:
             if heavy_only and not noise_gauge(points) >= HEAVY_NOISE_GAUGE:
                 return mesh
-            return radius_mean(mesh, points, edges=edges)
+            if not by_noise:  # r<S>: S mean edge lengths
+                return radius_mean(mesh, points, edges=size)
+            sigma = noise_sigma(points)  # s<C>: C times the noise estimate
+            return mesh if not sigma > 0 else radius_mean(mesh, points, radius=size * sigma)
 
-        return ball
+        return mean_in_ball
     m = re.fullmatch(r"knn(\d+)([ng]?)", name)
     if not m or int(m.group(1)) < 1:
         raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g, r<S>[h] or s<C>[h]")

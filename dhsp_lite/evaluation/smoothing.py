@@ -23,6 +23,30 @@ def _check_iterations(iterations: int) -> None:
         raise ValueError(f"iterations must be non-negative, got {iterations}")
 
 
+def _cloud(points: np.ndarray) -> np.ndarray:
+    """``points`` as a float (N, 3) array with N ≥ 1, else a ValueError."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+        raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
+    return points
+
+
+class _Balls:
+    """Balls around ``n_probes`` of the points (drawn with ``seed``): the local covariance spectra."""
+
+    def __init__(self, points: np.ndarray, n_probes: int, seed: int) -> None:
+        self.points = points
+        self.extent = float(np.ptp(points, axis=0).max()) or 1.0
+        chosen = np.random.default_rng(seed).choice(len(points), min(n_probes, len(points)), replace=False)
+        self.probes = points[chosen]
+        self.tree = cKDTree(points)
+
+    def spectra(self, radius: float) -> list[np.ndarray]:
+        """Covariance eigenvalues (3,), ascending, of each ball of ``radius`` holding at least 10 points."""
+        return [np.linalg.eigvalsh(np.cov(self.points[ball].T, bias=True))
+                for ball in self.tree.query_ball_point(self.probes, r=radius) if len(ball) >= 10]
+
+
 def hc_laplacian(mesh: trimesh.Trimesh, iterations: int = 1) -> trimesh.Trimesh:
     """HC-Laplacian smoothing (Vollmer et al. 1999), pymeshlab ``apply_coord_hc_laplacian_smoothing``.
 
@@ -114,9 +138,7 @@ def radius_mean(
     Returns:
         A copy with vertices (V, 3) moved.
     """
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
-        raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
+    points = _cloud(points)
     if not edges > 0 or not prior >= 0 or (radius is not None and not radius > 0):
         raise ValueError(f"radius_mean needs edges > 0, radius > 0 and prior >= 0, got edges={edges}, "
                          f"radius={radius}, prior={prior}")
@@ -131,7 +153,7 @@ def radius_mean(
     np.add.at(sums, owner, points[flat])
     has = counts > 0
     means = np.where(has[:, None], sums / np.maximum(counts, 1)[:, None], vertices)
-    weight = counts / (counts + prior) if prior > 0 else has.astype(np.float64)
+    weight = np.divide(counts, counts + prior, out=np.zeros(len(counts)), where=has)  # 0 for an empty ball
     return _with_vertices(mesh, vertices + weight[:, None] * (means - vertices))
 
 
@@ -153,21 +175,11 @@ def noise_gauge(points: np.ndarray, scale: float = 0.06, n_probes: int = 400, se
     Returns:
         The gauge, NaN when no ball holds 10 points (a very sparse cloud).
     """
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
-        raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
+    points = _cloud(points)
     if not scale > 0 or n_probes < 1:
         raise ValueError(f"noise_gauge needs scale > 0 and n_probes >= 1, got scale={scale}, n_probes={n_probes}")
-    extent = float(np.ptp(points, axis=0).max()) or 1.0
-    probes = np.random.default_rng(seed).choice(len(points), min(n_probes, len(points)), replace=False)
-    tree = cKDTree(points)
-    ratios = []
-    for ball in tree.query_ball_point(points[probes], r=scale * extent):
-        if len(ball) < 10:
-            continue
-        local = points[ball] - points[ball].mean(axis=0)
-        eig = np.linalg.eigvalsh(local.T @ local / len(ball))
-        ratios.append(np.sqrt(max(eig[0], 0.0) / eig[2]) if eig[2] > 0 else 0.0)
+    balls = _Balls(points, n_probes, seed)
+    ratios = [np.sqrt(max(eig[0], 0.0) / eig[2]) if eig[2] > 0 else 0.0 for eig in balls.spectra(scale * balls.extent)]
     return float(np.median(ratios)) if ratios else float("nan")
 
 
@@ -190,16 +202,11 @@ def noise_sigma(points: np.ndarray, n_probes: int = 400, seed: int = 0, iteratio
     Returns:
         σ̂ (≥ 0), NaN when no ball holds 10 points (a very sparse cloud).
     """
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
-        raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
-    extent = float(np.ptp(points, axis=0).max()) or 1.0
-    probes = points[np.random.default_rng(seed).choice(len(points), min(n_probes, len(points)), replace=False)]
-    tree = cKDTree(points)
+    balls = _Balls(_cloud(points), n_probes, seed)
+    extent = balls.extent
     rho, sigma = 0.06 * extent, float("nan")
     for _ in range(iterations):
-        smallest = [np.linalg.eigvalsh(np.cov(points[ball].T, bias=True))[0]
-                    for ball in tree.query_ball_point(probes, r=rho) if len(ball) >= 10]
+        smallest = [eig[0] for eig in balls.spectra(rho)]
         if not smallest:
             return float("nan")
         sigma = float(np.sqrt(max(np.median(smallest), 0.0)))
