@@ -20,10 +20,10 @@ Passes (``--passes``):
   fraction n / (n + 5) of the way for n points in its ball
   (:func:`dhsp_lite.evaluation.smoothing.radius_mean`; S may be a decimal, ``r1.5``);
 - ``r<S>h``: ``r<S>`` only on heavy noise, where the input's
-  :func:`~dhsp_lite.evaluation.smoothing.noise_gauge` is at least 0.75, else the mesh unchanged
+  :func:`~dhsp_lite.denoise.noise_gauge` is at least 0.75, else the mesh unchanged
   (the gauge read ≤ 0.69 at 2 % noise and less and ≥ 0.79 at 5 % and 10 % on seven shapes);
 - ``s<C>`` / ``s<C>h``: the radius mean with a ball of C × the noise estimate
-  :func:`~dhsp_lite.evaluation.smoothing.noise_sigma` (the radius follows the noise, not the mesh),
+  :func:`~dhsp_lite.denoise.noise_sigma` (the radius follows the noise, not the mesh),
   ungated / only on heavy noise.
 
 Usage::
@@ -54,7 +54,8 @@ from dhsp_lite.config import Preset, load_preset
 from dhsp_lite.evaluation.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
 from dhsp_lite.evaluation.metrics import geometry_metrics
-from dhsp_lite.evaluation.smoothing import knn_mean, noise_gauge, noise_sigma, radius_mean
+from dhsp_lite.denoise import noise_gauge, noise_sigma
+from dhsp_lite.evaluation.smoothing import knn_mean, radius_mean
 from dhsp_lite.evaluation.tables import fmt, markdown_table, write_keeping_notes
 
 RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"

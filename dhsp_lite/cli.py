@@ -41,6 +41,9 @@ def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> 
     p.add_argument("--max-move", default=None, metavar="N|off",
                    help="2D step: ignore the seam copies of a vertex whose map reading jumps more than N mean "
                         "edge lengths (ci and default: 1; off: no limit, as the paper)")
+    p.add_argument("--denoise", default=None, metavar="G|off",
+                   help="after the last iteration, average the points around each vertex when the cloud's noise "
+                        "gauge is at least G, i.e. on heavy noise only (ci and default: 0.75; off: never, as the paper)")
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")
@@ -110,6 +113,11 @@ def _settings(args: argparse.Namespace):
             preset = with_changes(preset, {"prior2d.max_move": args.max_move})
         except ValueError as exc:
             raise InputError(f"--max-move with preset {preset.name!r}: {exc}") from None
+    if args.denoise is not None:
+        try:
+            preset = with_changes(preset, {"prior2d.denoise_gauge": args.denoise})
+        except ValueError as exc:
+            raise InputError(f"--denoise: {exc}") from None
     return RunSettings(
         preset=preset,
         device=args.device,

@@ -172,6 +172,11 @@ class Prior2DConfig:
             for the 3D cleanup (None: no limit, as the paper). Guards against the
             few seam copies a sparse XYZ map reads far off the surface. Must be
             > 0, and None when ``subdivide`` > 0 (``ValueError`` otherwise).
+        denoise_gauge: after the last iteration, pull each vertex toward the mean of the input
+            points around it when the cloud's noise gauge (:func:`dhsp_lite.denoise.noise_gauge`)
+            is at least this, i.e. on heavy noise only (None: never, as the paper). In (0, 1].
+        denoise_radius: that ball's radius in multiples of the noise σ estimated from the cloud
+            (:func:`dhsp_lite.denoise.noise_sigma`); > 0.
     """
 
     resolution: int = 256
@@ -184,8 +189,15 @@ class Prior2DConfig:
     output_scale: float = 0.1
     zero_head: bool = False
     max_move: float | None = None
+    denoise_gauge: float | None = None
+    denoise_radius: float = 2.0
 
     def __post_init__(self) -> None:
+        gauge = self.denoise_gauge
+        if gauge is not None and not (isinstance(gauge, (int, float)) and 0 < gauge <= 1):
+            raise ValueError(f"denoise_gauge must lie in (0, 1] or be None, got {self.denoise_gauge}")
+        if not self.denoise_radius > 0:
+            raise ValueError(f"denoise_radius must be > 0 (noise sigmas), got {self.denoise_radius}")
         if self.max_move is None:
             return
         if not self.max_move > 0:
@@ -300,6 +312,10 @@ def _presets() -> dict[str, Preset]:
     # The dataclass defaults are the paper's.
     # chamfer_balance only at default: at ci's 500 faces a 1k-point cloud has more points than the
     # mesh has vertices, nothing to dent, and the balanced fit measured worse (blob, star).
+    # denoise_gauge only at default: after the last iteration, on heavy noise only (the cloud's noise
+    # gauge ≥ 0.72: ≤ 0.69 at 2 % noise and less, ≥ 0.74 at 5 % on 14 shapes × 3 seeds at 25k points),
+    # each vertex to the damped mean of the points within 2 σ̂ (docs/FINAL_PASS.md). ci's 5k points
+    # read the gauge lower (fewer points per ball): not calibrated there, so off.
     robust3d = {"init": "wrap"}
     robust2d = {"max_move": 1.0}
     return {
@@ -333,7 +349,7 @@ def _presets() -> dict[str, Preset]:
             name="default",
             n_points=25000,
             prior3d=Prior3DConfig(chamfer_balance=1.0, **robust3d),
-            prior2d=Prior2DConfig(resolution=128, **robust2d),
+            prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, **robust2d),
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
                 holdout=0.1, patience=40,
@@ -523,6 +539,7 @@ DEPARTURES: tuple[str, ...] = (
     "prior3d.init",
     "prior3d.chamfer_balance",
     "prior2d.max_move",
+    "prior2d.denoise_gauge",
     "texture.start",
 )
 

@@ -142,19 +142,24 @@ def run_hybrid(
             :class:`~dhsp_lite.prior2d.hybrid.HybridOutput` (``output.after_2d`` is the mesh after the 2D step).
 
     Returns:
-        The final (vertices (V', 3), faces (F', 3)) and one record per iteration.
+        The final (vertices (V', 3), faces (F', 3)) and one record per iteration (the last one with
+        ``denoise``: the heavy-noise pass of ``preset.prior2d.denoise_gauge``, run after it as the pipeline does).
     """
     from dhsp_lite.prior2d.hybrid import hybrid_iteration
 
     dev = pick_device(device)
     v, f = np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)
     records = []
-    for k in range(1, preset.prior2d.iterations + 1):
+    last = preset.prior2d.iterations
+    for k in range(1, last + 1):
         s = stage_seed(seed, k)
         set_seed(s)
         out = hybrid_iteration(v, f, points, preset, prior2d=prior2d, device=dev, seed=s, progress=progress)
         v, f = out.vertices, out.faces
-        records.append({"iteration": k, **out.record})
+        record = {"iteration": k, **out.record}
+        if k == last:
+            v, record["denoise"] = _final_denoise(v, points, preset)
+        records.append(record)
         if callback is not None:
             callback(k, out)
     return v, f, records
@@ -192,13 +197,27 @@ def stage_prior3d(state: State, seed: int, settings: RunSettings, progress: bool
 
 
 def stage_hybrid(state: State, seed: int, settings: RunSettings, k: int, progress: bool = True) -> dict:
-    """Stage k (1..K): one 3D <-> 2D iteration (2D step unless ``settings.prior2d`` is off, then the cleanup)."""
+    """Stage k (1..K): one 3D <-> 2D iteration (2D step unless ``settings.prior2d`` is off, then the cleanup).
+
+    After the last one, the heavy-noise pass of ``prior2d.denoise_gauge`` (off in the paper).
+    """
     from dhsp_lite.prior2d.hybrid import hybrid_iteration
 
     out = hybrid_iteration(state.vertices, state.faces, state.points, settings.preset, prior2d=settings.prior2d,
                            device=pick_device(settings.device), seed=seed, progress=progress)
     state.vertices, state.faces = out.vertices, out.faces
-    return {"iteration": k, **out.record}
+    record = {"iteration": k, **out.record}
+    if k == settings.preset.prior2d.iterations:
+        state.vertices, record["denoise"] = _final_denoise(state.vertices, state.points, settings.preset)
+    return record
+
+
+def _final_denoise(vertices: np.ndarray, points: np.ndarray, preset: Preset) -> tuple[np.ndarray, dict]:
+    """The heavy-noise pass after the last iteration (:func:`dhsp_lite.denoise.final_denoise`), both branches."""
+    from dhsp_lite.denoise import final_denoise
+
+    cfg = preset.prior2d
+    return final_denoise(vertices, points, cfg.denoise_gauge, cfg.denoise_radius)
 
 
 def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool = True) -> dict:

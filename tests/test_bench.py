@@ -468,7 +468,7 @@ def test_final_passes_score_kept_meshes_and_resume(tmp_path: Path) -> None:
         make_pass("median3")
     with pytest.raises(ValueError, match="unknown pass"):
         make_pass("r0")
-    from dhsp_lite.evaluation.smoothing import noise_sigma
+    from dhsp_lite.denoise import noise_sigma
 
     sized = make_pass("s2")(mesh, noisy)  # a ball of twice the noise estimate
     np.testing.assert_array_equal(sized.vertices, radius_mean(mesh, noisy, radius=2 * noise_sigma(noisy)).vertices)

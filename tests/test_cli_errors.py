@@ -93,6 +93,21 @@ def test_max_move_option_reaches_the_preset() -> None:
         _settings(args)
 
 
+def test_denoise_option_reaches_the_preset() -> None:
+    from dhsp_lite.cli import _settings, build_parser
+    from dhsp_lite.io import InputError
+
+    parse = build_parser().parse_args
+    assert _settings(parse(["reconstruct", "in.ply", "-o", "out", "--preset", "default"])).preset.prior2d.denoise_gauge == 0.72
+    assert _settings(parse(["demo", "--preset", "ci"])).preset.prior2d.denoise_gauge is None  # ci: off
+    assert _settings(parse(["demo", "--preset", "ci", "--denoise", "0.6"])).preset.prior2d.denoise_gauge == 0.6
+    off = _settings(parse(["reconstruct", "in.ply", "-o", "out", "--preset", "default", "--denoise", "off"]))
+    assert off.preset.prior2d.denoise_gauge is None  # the paper: no final pass
+    for bad in ("2", "0", "loud"):
+        with pytest.raises(InputError, match="--denoise"):
+            _settings(parse(["reconstruct", "in.ply", "-o", "out", "--denoise", bad]))
+
+
 # ----------------------------------------------------------------------------- past the first matrix: corrupt files, bad paths
 
 

@@ -23,8 +23,6 @@ from dhsp_lite.evaluation.peers import (
 from dhsp_lite.evaluation.smoothing import (
     hc_laplacian,
     knn_mean,
-    noise_gauge,
-    noise_sigma,
     radius_mean,
     taubin,
 )
@@ -186,21 +184,8 @@ def test_radius_mean_leaves_vertices_with_an_empty_ball_and_damps_sparse_ones():
     assert outside.sum() > len(mesh.vertices) - 10 and np.array_equal(moved[outside], mesh.vertices[outside])
 
 
-def test_noise_gauge_rises_with_the_noise_and_rejects_bad_input():
+def test_radius_mean_takes_an_absolute_ball():
     clean = _cloud_on_unit_sphere(sigma=0.0)
-    readings = [noise_gauge(clean + np.random.default_rng(3).normal(0.0, s, clean.shape)) for s in (0.0, 0.02, 0.2)]
-    assert readings[0] < 0.15 < readings[1] < 0.6 < readings[2]  # σ 0, 1 % and 10 % of the sphere's side
-    assert np.isnan(noise_gauge(clean[:5]))  # no ball with 10 points
-    with pytest.raises(ValueError, match="scale > 0"):
-        noise_gauge(clean, scale=0.0)
-
-
-def test_noise_sigma_follows_the_noise_and_radius_mean_takes_an_absolute_ball():
-    clean = _cloud_on_unit_sphere(sigma=0.0)
-    for sigma in (0.02, 0.1):  # 1 % and 5 % of the sphere's side
-        estimate = noise_sigma(clean + np.random.default_rng(4).normal(0.0, sigma, clean.shape))
-        assert sigma / 1.5 < estimate < 1.5 * sigma, (sigma, estimate)
-    assert noise_sigma(clean) < 0.005
     mesh = _noisy_sphere()
     edge = mesh.edges_unique_length.mean()
     np.testing.assert_array_equal(radius_mean(mesh, clean, radius=2 * edge).vertices,

@@ -398,12 +398,13 @@ def test_paper_choices_undo_one_departure_each() -> None:
     assert paper_choices(paper) == {}
     choices = paper_choices(default)
     assert choices == {"prior3d.init": "hull", "prior3d.chamfer_balance": 0.0, "prior2d.max_move": None,
-                       "texture.start": "plain"}
+                       "prior2d.denoise_gauge": None, "texture.start": "plain"}
     assert list(choices) == [k for k in DEPARTURES if k in choices]
     for key, value in choices.items():  # each ablation is valid and moves exactly its own setting back
         undone = with_changes(default, {key: value})
         assert paper_choices(undone) == {k: v for k, v in choices.items() if k != key}
     assert "prior3d.chamfer_balance" not in paper_choices(load_preset("ci"))  # ci keeps the symmetric Chamfer
+    assert "prior2d.denoise_gauge" not in paper_choices(load_preset("ci"))  # and no heavy-noise pass
 
 
 def test_paper_preset_keeps_the_paper_and_the_defaults_depart_from_it() -> None:
@@ -412,7 +413,7 @@ def test_paper_preset_keeps_the_paper_and_the_defaults_depart_from_it() -> None:
     assert paper.prior3d.edge_loss == "squared" and paper.prior3d.lr_final == 1.0
     assert paper.prior3d.chamfer_surface_weight == 1.0
     assert paper.prior2d.max_move is None and paper.prior2d.subdivide == 2 and not paper.prior2d.residual
-    assert not paper.prior2d.zero_head and not paper.prior2d.dip.bf16
+    assert not paper.prior2d.zero_head and not paper.prior2d.dip.bf16 and paper.prior2d.denoise_gauge is None
     for preset in (default, ci):
         assert preset.prior3d.init == "wrap" and preset.prior2d.max_move == 1.0
 

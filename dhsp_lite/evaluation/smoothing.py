@@ -11,6 +11,8 @@ import pymeshlab
 import trimesh
 from scipy.spatial import cKDTree
 
+from dhsp_lite.denoise import ball_mean
+
 
 def _with_vertices(mesh: trimesh.Trimesh, vertices: np.ndarray) -> trimesh.Trimesh:
     out = mesh.copy()
@@ -21,30 +23,6 @@ def _with_vertices(mesh: trimesh.Trimesh, vertices: np.ndarray) -> trimesh.Trime
 def _check_iterations(iterations: int) -> None:
     if iterations < 0:
         raise ValueError(f"iterations must be non-negative, got {iterations}")
-
-
-def _cloud(points: np.ndarray) -> np.ndarray:
-    """``points`` as a float (N, 3) array with N ≥ 1, else a ValueError."""
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
-        raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
-    return points
-
-
-class _Balls:
-    """Balls around ``n_probes`` of the points (drawn with ``seed``): the local covariance spectra."""
-
-    def __init__(self, points: np.ndarray, n_probes: int, seed: int) -> None:
-        self.points = points
-        self.extent = float(np.ptp(points, axis=0).max()) or 1.0
-        chosen = np.random.default_rng(seed).choice(len(points), min(n_probes, len(points)), replace=False)
-        self.probes = points[chosen]
-        self.tree = cKDTree(points)
-
-    def spectra(self, radius: float) -> list[np.ndarray]:
-        """Covariance eigenvalues (3,), ascending, of each ball of ``radius`` holding at least 10 points."""
-        return [np.linalg.eigvalsh(np.cov(self.points[ball].T, bias=True))
-                for ball in self.tree.query_ball_point(self.probes, r=radius) if len(ball) >= 10]
 
 
 def hc_laplacian(mesh: trimesh.Trimesh, iterations: int = 1) -> trimesh.Trimesh:
@@ -126,7 +104,7 @@ def radius_mean(
     The radius follows the mesh, not the cloud: on a sparse cloud a ball holds few points and the
     vertex moves little, where a fixed k-neighbour mean reaches across the surface. A vertex with
     ``n`` points in its ball moves the fraction ``n / (n + prior)`` of the way to their mean (none
-    when the ball is empty).
+    when the ball is empty): :func:`dhsp_lite.denoise.ball_mean` on a mesh.
 
     Args:
         mesh: the mesh (V vertices).
@@ -138,80 +116,9 @@ def radius_mean(
     Returns:
         A copy with vertices (V, 3) moved.
     """
-    points = _cloud(points)
     if not edges > 0 or not prior >= 0 or (radius is not None and not radius > 0):
         raise ValueError(f"radius_mean needs edges > 0, radius > 0 and prior >= 0, got edges={edges}, "
                          f"radius={radius}, prior={prior}")
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)
     if radius is None:
         radius = edges * float(mesh.edges_unique_length.mean())
-    balls = cKDTree(points).query_ball_point(vertices, r=radius, workers=2)
-    counts = np.fromiter((len(b) for b in balls), dtype=np.int64, count=len(balls))
-    flat = np.fromiter((i for b in balls for i in b), dtype=np.int64, count=int(counts.sum()))
-    owner = np.repeat(np.arange(len(vertices)), counts)
-    sums = np.zeros_like(vertices)
-    np.add.at(sums, owner, points[flat])
-    has = counts > 0
-    means = np.where(has[:, None], sums / np.maximum(counts, 1)[:, None], vertices)
-    weight = np.divide(counts, counts + prior, out=np.zeros(len(counts)), where=has)  # 0 for an empty ball
-    return _with_vertices(mesh, vertices + weight[:, None] * (means - vertices))
-
-
-def noise_gauge(points: np.ndarray, scale: float = 0.06, n_probes: int = 400, seed: int = 0) -> float:
-    """How thick the cloud is at a fixed scale: about 0.1 for clean scans, 0.8 and up for heavy noise.
-
-    The median, over ``n_probes`` points, of √(λ_min / λ_max) of the covariance of the points within
-    ``scale`` × the longest side of the box (balls with fewer than 10 points are skipped). A flat
-    clean patch gives 0 and an isotropic blob of noise about 0.9; thin parts (a table's top seen
-    from both sides in one ball) read high even when clean. Measured on seven shapes
-    (docs/FINAL_PASS.md): ≤ 0.69 at 2 % noise or less, ≥ 0.79 at 5 % and 10 %.
-
-    Args:
-        points: the input points (N, 3).
-        scale: ball radius as a fraction of the longest side.
-        n_probes: points whose balls are measured (all when fewer).
-        seed: which points are probed.
-
-    Returns:
-        The gauge, NaN when no ball holds 10 points (a very sparse cloud).
-    """
-    points = _cloud(points)
-    if not scale > 0 or n_probes < 1:
-        raise ValueError(f"noise_gauge needs scale > 0 and n_probes >= 1, got scale={scale}, n_probes={n_probes}")
-    balls = _Balls(points, n_probes, seed)
-    ratios = [np.sqrt(max(eig[0], 0.0) / eig[2]) if eig[2] > 0 else 0.0 for eig in balls.spectra(scale * balls.extent)]
-    return float(np.median(ratios)) if ratios else float("nan")
-
-
-def noise_sigma(points: np.ndarray, n_probes: int = 400, seed: int = 0, iterations: int = 8) -> float:
-    """An estimate of the cloud's position noise σ (its units), from the thickness of local plane fits.
-
-    At a ball radius ρ well above the noise, the smallest covariance eigenvalue of the points in a
-    ball is about σ² (plus a curvature term). Starting at ρ = 6 % of the longest side, the estimate
-    is the square root of the median smallest eigenvalue over ``n_probes`` balls, and ρ is set to
-    four times it (at least 3 % of the longest side) until it settles. Measured on seven shapes at
-    σ = 0.5–10 % of the longest side (docs/FINAL_PASS.md) it follows σ within about a factor 1.5;
-    thin parts (two sides of a plate in one ball) read a floor of their thickness.
-
-    Args:
-        points: the input points (N, 3).
-        n_probes: balls measured (centred on that many points, all when fewer).
-        seed: which points are probed.
-        iterations: most radius updates.
-
-    Returns:
-        σ̂ (≥ 0), NaN when no ball holds 10 points (a very sparse cloud).
-    """
-    balls = _Balls(_cloud(points), n_probes, seed)
-    extent = balls.extent
-    rho, sigma = 0.06 * extent, float("nan")
-    for _ in range(iterations):
-        smallest = [eig[0] for eig in balls.spectra(rho)]
-        if not smallest:
-            return float("nan")
-        sigma = float(np.sqrt(max(np.median(smallest), 0.0)))
-        new = max(4.0 * sigma, 0.03 * extent)
-        if abs(new - rho) < 0.002 * extent:
-            break
-        rho = new
-    return sigma
+    return _with_vertices(mesh, ball_mean(mesh.vertices, points, radius, prior))

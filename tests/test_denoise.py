@@ -1,0 +1,121 @@
+"""The heavy-noise pass: its noise readings, its ball mean, its gate, and where the pipeline runs it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import trimesh
+
+from dhsp_lite.config import Prior2DConfig, load_preset, with_changes
+from dhsp_lite.denoise import ball_mean, final_denoise, noise_gauge, noise_sigma
+from dhsp_lite.evaluation.metrics import sample_with_normals
+
+
+def _cloud_on_unit_sphere(n: int = 20_000, sigma: float = 0.01, seed: int = 2) -> np.ndarray:
+    pts, _ = sample_with_normals(trimesh.creation.icosphere(subdivisions=4), n, seed)
+    return pts + np.random.default_rng(seed).normal(0.0, sigma, pts.shape)
+
+
+def test_noise_gauge_rises_with_the_noise_and_rejects_bad_input():
+    clean = _cloud_on_unit_sphere(sigma=0.0)
+    readings = [noise_gauge(clean + np.random.default_rng(3).normal(0.0, s, clean.shape)) for s in (0.0, 0.02, 0.2)]
+    assert readings[0] < 0.15 < readings[1] < 0.6 < readings[2]  # σ 0, 1 % and 10 % of the sphere's side
+    assert np.isnan(noise_gauge(clean[:5]))  # no ball with 10 points
+    with pytest.raises(ValueError, match="scale > 0"):
+        noise_gauge(clean, scale=0.0)
+    with pytest.raises(ValueError, match="shape"):
+        noise_gauge(np.zeros((0, 3)))
+
+
+def test_noise_sigma_follows_the_noise():
+    clean = _cloud_on_unit_sphere(sigma=0.0)
+    for sigma in (0.02, 0.1):  # 1 % and 5 % of the sphere's side
+        estimate = noise_sigma(clean + np.random.default_rng(4).normal(0.0, sigma, clean.shape))
+        assert sigma / 1.5 < estimate < 1.5 * sigma, (sigma, estimate)
+    assert noise_sigma(clean) < 0.005
+    scaled = noise_sigma(3.0 * (clean + np.random.default_rng(4).normal(0.0, 0.1, clean.shape)))
+    assert scaled == pytest.approx(3.0 * noise_sigma(clean + np.random.default_rng(4).normal(0.0, 0.1, clean.shape)))
+
+
+def test_ball_mean_damps_sparse_balls_and_checks_its_input():
+    vertices = np.array([[0.0, 0.0, 0.0], [5.0, 5.0, 5.0]])
+    points = np.array([[0.1, 0.0, 0.0], [-0.1, 0.2, 0.0], [0.0, 0.1, 0.0]])  # mean (0, 0.1, 0)
+    moved = ball_mean(vertices, points, radius=0.5, prior=1.0)
+    np.testing.assert_allclose(moved[0], [0.0, 0.075, 0.0])  # 3 / (3 + 1) of the way
+    np.testing.assert_array_equal(moved[1], vertices[1])  # empty ball: stays
+    with pytest.raises(ValueError, match="radius > 0"):
+        ball_mean(vertices, points, radius=0.0)
+    with pytest.raises(ValueError, match="vertices"):
+        ball_mean(vertices[:, :2], points, radius=1.0)
+
+
+def test_final_denoise_runs_on_heavy_noise_only():
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    light = _cloud_on_unit_sphere(sigma=0.02)  # 1 % of the side: the gauge stays low
+    out, rec = final_denoise(mesh.vertices, light, gauge=0.75)
+    assert out is mesh.vertices and rec["denoised"] is False and rec["gauge"] < 0.75
+    off, rec_off = final_denoise(mesh.vertices, light, gauge=None)
+    assert off is mesh.vertices and rec_off == {"denoised": False}
+    heavy = _cloud_on_unit_sphere(sigma=0.2)  # 10 % of the side: the pass runs with a ball of 2 σ̂
+    moved, rec = final_denoise(mesh.vertices, heavy, gauge=0.75)
+    assert rec["denoised"] and rec["gauge"] >= 0.75
+    np.testing.assert_array_equal(moved, ball_mean(mesh.vertices, heavy, 2.0 * rec["sigma"]))
+    noisy = mesh.vertices * (1 + np.random.default_rng(5).normal(0, 0.1, (len(mesh.vertices), 1)))
+    denoised, _ = final_denoise(noisy, heavy, gauge=0.75)
+    radial = lambda v: np.abs(np.linalg.norm(v, axis=1) - 1).mean()  # noqa: E731
+    assert radial(denoised) < 0.7 * radial(noisy)  # 0.080 -> 0.053 (a wide ball also shrinks a sphere a little)
+
+
+def test_denoise_settings_are_checked_and_switchable():
+    with pytest.raises(ValueError, match="denoise_gauge"):
+        Prior2DConfig(denoise_gauge=1.5)
+    with pytest.raises(ValueError, match="denoise_gauge"):
+        Prior2DConfig(denoise_gauge="loud")
+    with pytest.raises(ValueError, match="denoise_radius"):
+        Prior2DConfig(denoise_radius=0.0)
+    assert load_preset("paper").prior2d.denoise_gauge is None
+    default = load_preset("default")
+    off = with_changes(default, {"prior2d.denoise_gauge": "off"})
+    assert off.prior2d.denoise_gauge is None and off.name == "default[prior2d.denoise_gauge=none]"
+    assert dataclasses.replace(off.prior2d, denoise_gauge=default.prior2d.denoise_gauge) == default.prior2d
+
+
+def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() -> None:
+    """Both branches, and run_hybrid as run_stages: the pass runs on the last iteration's mesh.
+
+    1,500 points read the gauge low (0.11 clean, 0.52 at 5 % noise; 0.80 at the default's 25k), so the
+    gate is set at 0.4 here: the test is of the plumbing, docs/FINAL_PASS.md of the threshold.
+    """
+    from data_gen import make_shape, sample_colored_points
+    from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_hybrid, run_stages
+
+    ci = load_preset("ci")
+    r = dataclasses.replace
+    on = r(ci, n_points=1500,
+           prior3d=r(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,), n_samples=1500),
+           prior2d=r(ci.prior2d, dip=r(ci.prior2d.dip, steps=5), iterations=2, cleanup_steps=3, denoise_gauge=0.4))
+    off = r(on, prior2d=r(on.prior2d, denoise_gauge=None))
+    clean = sample_colored_points(make_shape("blob"), 1500, seed=0)
+    noisy = np.asarray(clean.points) + np.random.default_rng(0).normal(0.0, 0.05 * np.ptp(clean.points, axis=0).max(),
+                                                                       clean.points.shape)
+    for pts, heavy in ((np.asarray(clean.points), False), (noisy, True)):
+        points, _, _ = prepare_input(type(clean)(pts), on.n_points, 4)
+        finals = {}
+        for prior2d in (True, False):
+            runs = {name: run_stages(State(points=points, colors=None),
+                                     RunSettings(preset=p, device="cpu", seed=4, texture=False, prior2d=prior2d),
+                                     progress=False) for name, p in (("on", on), ("off", off))}
+            last = runs["on"].log[-1]
+            assert last["stage"] == "hybrid2" and last["denoise"]["denoised"] is heavy
+            assert "denoise" not in runs["on"].log[-2] or runs["on"].log[-2]["stage"] == "prior3d"
+            expected, _ = final_denoise(runs["off"].vertices, points, 0.4)
+            np.testing.assert_array_equal(runs["on"].vertices, expected)  # off + the pass = on
+            assert np.array_equal(runs["on"].vertices, runs["off"].vertices) is not heavy
+            finals[prior2d] = runs["on"].vertices
+        start = run_stages(State(points=points, colors=None), RunSettings(preset=on, device="cpu", seed=4, texture=False),
+                           until=1, progress=False)
+        v, _, records = run_hybrid(start.vertices, start.faces, points, on, seed=4, device="cpu", progress=False)
+        np.testing.assert_array_equal(v, finals[True])  # the notebooks' entry point runs it too
+        assert records[-1]["denoise"]["denoised"] is heavy and "denoise" not in records[0]
