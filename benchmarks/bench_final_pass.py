@@ -33,6 +33,12 @@ Usage::
 
 Records go to ``docs/results/final_pass.jsonl`` (resumed: a (shape, condition, seed, base, pass)
 already there is not scored again), the table to ``docs/FINAL_PASS.md``.
+
+``--gauges`` instead reads the gate of the default's heavy-noise pass on the grid's inputs alone
+(no mesh needed): :func:`~dhsp_lite.denoise.noise_gauge` of every (shape, condition, seed) input,
+the points the pipeline sees, as a table to ``docs/NOISE_GAUGE.md``::
+
+    python -m benchmarks.bench_final_pass --gauges --grid all/all --seed 0 1 2
 """
 
 from __future__ import annotations
@@ -60,6 +66,7 @@ from dhsp_lite.evaluation.tables import fmt, markdown_table, write_keeping_notes
 
 RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"
 DOC = ROOT / "docs" / "FINAL_PASS.md"
+GAUGE_DOC = ROOT / "docs" / "NOISE_GAUGE.md"
 #: Input points per mesh vertex below which the gated passes leave the mesh unchanged.
 GATE_POINTS_PER_VERTEX = 4.0
 #: The noise gauge at and above which the ``r<S>h`` and ``s<C>h`` passes run.
@@ -182,10 +189,40 @@ def score_passes(
     return written
 
 
+def gauge_table(preset: Preset, cases: list[tuple[str, str]], seeds: list[int], log=print) -> str:
+    """Markdown: the noise gauge of each case's input (min–max over ``seeds``), one row per shape.
+
+    The input is the grid's (:func:`~dhsp_lite.evaluation.conditions.make_input` with the preset's
+    ``n_points``) after :func:`dhsp_lite.pipeline.prepare_input`, as the pipeline reads it; a cell
+    is marked ``**`` where the preset's gate (``prior2d.denoise_gauge``) opens.
+    """
+    from dhsp_lite.pipeline import prepare_input
+
+    gate = preset.prior2d.denoise_gauge
+    shapes, conds = list(dict.fromkeys(s for s, _ in cases)), list(dict.fromkeys(c for _, c in cases))
+    cells: dict[tuple[str, str], str] = {}
+    for shape in shapes:
+        gt = load_gt(shape)
+        for cond in conds:
+            if (shape, cond) not in cases:
+                continue
+            readings = []
+            for seed in seeds:
+                pc = make_input(gt, get_condition(cond), max_points=preset.n_points, seed=seed)
+                readings.append(noise_gauge(prepare_input(pc, preset.n_points, seed)[0]))
+            lo, hi = min(readings), max(readings)
+            text = "–" if np.isnan(readings).all() else (f"{lo:.2f}" if len(readings) == 1 else f"{lo:.2f}–{hi:.2f}")
+            opened = gate is not None and any(g >= gate for g in readings)
+            cells[(shape, cond)] = f"**{text}**" if opened else text
+            log(f"{shape}/{cond}: {text}")
+    rows = [[shape, *(cells.get((shape, c), "") for c in conds)] for shape in shapes]
+    return markdown_table(["shape", *conds], rows, 2)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Score the passes on every kept mesh of the grid; write the records and the table."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--mesh-dir", required=True, help="the --keep-meshes folder of the quality grid")
+    p.add_argument("--mesh-dir", help="the --keep-meshes folder of the quality grid (required but with --gauges)")
     p.add_argument("--preset", default="default")
     p.add_argument("--seed", type=int, nargs="+", default=[0])
     p.add_argument("--grid", action="append", default=[], metavar="SHAPES/CONDITIONS", help="e.g. all/noise1")
@@ -193,9 +230,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--passes", default="knn30,knn30n,knn30g,knn10")
     p.add_argument("--results", default=str(RESULTS))
     p.add_argument("--out", default=str(DOC), help="markdown table ('-': print only)")
+    p.add_argument("--gauges", action="store_true",
+                   help="only read the noise gauge of each input (table to docs/NOISE_GAUGE.md); no --mesh-dir")
     args = p.parse_args(argv)
     preset = load_preset(args.preset)
     command = shown_command("python -m benchmarks.bench_final_pass", argv)
+    if args.gauges:
+        cases = [c for g in (args.grid or ["all/all"]) for c in _grid(g)]
+        gate = preset.prior2d.denoise_gauge
+        text = "\n".join([
+            "# The noise gauge of the grid's inputs", "",
+            f"Made by `{command}` (preset `{preset.name}`, {preset.n_points} points). "
+            "`dhsp_lite.denoise.noise_gauge` of each input as the pipeline reads it, min–max over the seeds "
+            f"{', '.join(map(str, args.seed))}; in bold where the preset's heavy-noise pass runs "
+            f"(gauge ≥ {gate}); – : no ball with 10 points (no reading, no pass).", "",
+            gauge_table(preset, cases, args.seed, log=lambda m: print(m, flush=True)), ""])
+        print(text)
+        if args.out != "-":
+            write_keeping_notes(str(GAUGE_DOC) if args.out == str(DOC) else args.out, text)
+        return 0
+    if not args.mesh_dir:
+        p.error("--mesh-dir is required (but with --gauges)")
     try:
         score_passes(preset, Path(args.mesh_dir).expanduser(), [c for g in (args.grid or ["all/noise1"]) for c in _grid(g)],
                      args.seed, args.bases.split(","), [q for q in args.passes.split(",") if q], Path(args.results),

@@ -490,3 +490,17 @@ def test_texture_bench_takes_the_grids_kept_hybrid_mesh(tmp_path: Path) -> None:
     v, f, _, _, norm = own_mesh(cloud, preset, 0)
     assert len(kept.vertices) == len(v) and len(kept.faces) == len(f)
     np.testing.assert_allclose(np.asarray(kept.vertices)[kept.faces], norm.invert(v)[f], atol=1e-9)
+
+
+def test_gauge_table_reads_the_inputs_and_marks_where_the_gate_opens() -> None:
+    from benchmarks.bench_final_pass import gauge_table
+    from dhsp_lite.config import with_changes
+
+    preset = tiny_preset()  # from ci: no heavy-noise pass
+    cases = [("sphere", "clean"), ("sphere", "noise10")]
+    text = gauge_table(preset, cases, [0, 1], log=lambda m: None)
+    assert "| sphere |" in text and "**" not in text
+    clean, noisy = (float(cell.split("–")[0]) for cell in text.splitlines()[-1].strip("| ").split(" | ")[1:])
+    assert clean < 0.2 < noisy  # 1,000 points: a low reading even at 10 % noise, but above the clean one
+    opened = with_changes(preset, {"prior2d.denoise_gauge": 0.2})
+    assert text.count("**") == 0 and gauge_table(opened, cases, [0], log=lambda m: None).count("**") == 2
