@@ -20,11 +20,15 @@ Passes (``--passes``):
   fraction n / (n + 5) of the way for n points in its ball
   (:func:`dhsp_lite.evaluation.smoothing.radius_mean`; S may be a decimal, ``r1.5``);
 - ``r<S>h``: ``r<S>`` only on heavy noise, where the input's
-  :func:`~dhsp_lite.denoise.noise_gauge` is at least 0.75, else the mesh unchanged
-  (the gauge read ≤ 0.69 at 2 % noise and less and ≥ 0.79 at 5 % and 10 % on seven shapes);
+  :func:`~dhsp_lite.denoise.noise_gauge` is at least 0.72, else the mesh unchanged
+  (the gauge read ≤ 0.69 at 2 % noise and less and ≥ 0.747 at 5 % and 10 % on 14 shapes and 3
+  seeds, ``docs/NOISE_GAUGE.md``; records before 2026-12-18 used 0.75, the same on every kept mesh,
+  whose inputs read ≥ 0.79);
 - ``s<C>`` / ``s<C>h``: the radius mean with a ball of C × the noise estimate
   :func:`~dhsp_lite.denoise.noise_sigma` (the radius follows the noise, not the mesh),
-  ungated / only on heavy noise.
+  ungated / only on heavy noise. ``s2h`` is the ``default`` preset's own final pass
+  (``prior2d.denoise_gauge``, :func:`dhsp_lite.denoise.final_denoise`), applied here in the ground
+  truth's frame instead of the unit box: the same up to rounding.
 
 Usage::
 
@@ -69,8 +73,8 @@ DOC = ROOT / "docs" / "FINAL_PASS.md"
 GAUGE_DOC = ROOT / "docs" / "NOISE_GAUGE.md"
 #: Input points per mesh vertex below which the gated passes leave the mesh unchanged.
 GATE_POINTS_PER_VERTEX = 4.0
-#: The noise gauge at and above which the ``r<S>h`` and ``s<C>h`` passes run.
-HEAVY_NOISE_GAUGE = 0.75
+#: The noise gauge at and above which the ``r<S>h`` and ``s<C>h`` passes run (the default's gate).
+HEAVY_NOISE_GAUGE = 0.72
 
 
 def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trimesh]:

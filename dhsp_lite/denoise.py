@@ -144,7 +144,7 @@ def ball_mean(vertices: np.ndarray, points: np.ndarray, radius: float, prior: fl
 
 
 def final_denoise(
-    vertices: np.ndarray, points: np.ndarray, gauge: float | None, radius: float = 2.0, prior: float = 5.0
+    vertices: np.ndarray, points: np.ndarray, gauge: float | None, radius: float = 1.75, prior: float = 5.0
 ) -> tuple[np.ndarray, dict]:
     """The pipeline's last geometry pass: :func:`ball_mean` of ``radius`` × σ̂ on heavy noise only.
 

@@ -58,10 +58,10 @@ def test_final_denoise_runs_on_heavy_noise_only():
     assert out is mesh.vertices and rec["denoised"] is False and rec["gauge"] < 0.75
     off, rec_off = final_denoise(mesh.vertices, light, gauge=None)
     assert off is mesh.vertices and rec_off == {"denoised": False}
-    heavy = _cloud_on_unit_sphere(sigma=0.2)  # 10 % of the side: the pass runs with a ball of 2 σ̂
+    heavy = _cloud_on_unit_sphere(sigma=0.2)  # 10 % of the side: the pass runs with a ball of 1.75 σ̂
     moved, rec = final_denoise(mesh.vertices, heavy, gauge=0.75)
     assert rec["denoised"] and rec["gauge"] >= 0.75
-    np.testing.assert_array_equal(moved, ball_mean(mesh.vertices, heavy, 2.0 * rec["sigma"]))
+    np.testing.assert_array_equal(moved, ball_mean(mesh.vertices, heavy, 1.75 * rec["sigma"]))
     noisy = mesh.vertices * (1 + np.random.default_rng(5).normal(0, 0.1, (len(mesh.vertices), 1)))
     denoised, _ = final_denoise(noisy, heavy, gauge=0.75)
     radial = lambda v: np.abs(np.linalg.norm(v, axis=1) - 1).mean()  # noqa: E731
