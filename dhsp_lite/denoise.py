@@ -6,8 +6,8 @@ vertex doubles the F-score (docs/FINAL_PASS.md). The same average costs a clean 
 scan its detail, so it runs only when the cloud itself says the noise is heavy, with a ball sized
 by the noise it measures:
 
-- :func:`noise_gauge`: how thick the cloud is at a fixed scale (≤ 0.69 at 2 % noise or less on 14
-  shapes, ≥ 0.79 at 5 % and up);
+- :func:`noise_gauge`: how thick the cloud is at a fixed scale (at 25k points, ≤ 0.69 at 2 % noise
+  or less and ≥ 0.747 at 5 % and up, on 14 shapes and 3 seeds: docs/NOISE_GAUGE.md);
 - :func:`noise_sigma`: the noise σ estimated from the thickness of local plane fits;
 - :func:`ball_mean`: each vertex toward the mean of the points within a radius, damped where few;
 - :func:`final_denoise`: the pipeline's pass, ``ball_mean`` with a radius of C × σ̂ when the gauge
@@ -47,14 +47,16 @@ class _Balls:
         return [np.linalg.eigvalsh(np.cov(self.points[ball].T, bias=True))
                 for ball in self.tree.query_ball_point(self.probes, r=radius) if len(ball) >= 10]
 
+
 def noise_gauge(points: np.ndarray, scale: float = 0.06, n_probes: int = 400, seed: int = 0) -> float:
     """How thick the cloud is at a fixed scale: about 0.1 for clean scans, 0.8 and up for heavy noise.
 
     The median, over ``n_probes`` points, of √(λ_min / λ_max) of the covariance of the points within
     ``scale`` × the longest side of the box (balls with fewer than 10 points are skipped). A flat
     clean patch gives 0 and an isotropic blob of noise about 0.9; thin parts (a table's top seen
-    from both sides in one ball) read high even when clean. Measured on seven shapes
-    (docs/FINAL_PASS.md): ≤ 0.69 at 2 % noise or less, ≥ 0.79 at 5 % and 10 %.
+    from both sides in one ball) read high even when clean. Measured on 14 shapes × 3 seeds at 25k
+    points (docs/NOISE_GAUGE.md): ≤ 0.69 at 2 % noise or less, ≥ 0.747 at 5 % and 10 %. Sparser
+    clouds read lower (fewer points per ball): the blob at 5 % noise 0.80 at 25k points, 0.52 at 1.5k.
 
     Args:
         points: the input points (N, 3).
@@ -79,9 +81,11 @@ def noise_sigma(points: np.ndarray, n_probes: int = 400, seed: int = 0, iteratio
     At a ball radius ρ well above the noise, the smallest covariance eigenvalue of the points in a
     ball is about σ² (plus a curvature term). Starting at ρ = 6 % of the longest side, the estimate
     is the square root of the median smallest eigenvalue over ``n_probes`` balls, and ρ is set to
-    four times it (at least 3 % of the longest side) until it settles. Measured on seven shapes at
-    σ = 0.5–10 % of the longest side (docs/FINAL_PASS.md) it follows σ within about a factor 1.5;
-    thin parts (two sides of a plate in one ball) read a floor of their thickness.
+    four times it (at least 3 % of the longest side) until it settles. Measured on 14 shapes at
+    25k points (docs/FINAL_PASS.md): σ̂ / σ = 0.86–1.32 at 2 % noise (the mug 2.1: its thin walls),
+    but at 5 % it overshoots where the surface curves within the grown ball (torus 2.0, kc_bob 2.0,
+    ut_knot 2.8; others 0.92–1.7), and thin parts (two sides of a plate in one ball) read a floor of
+    their thickness.
 
     Args:
         points: the input points (N, 3).
