@@ -29,6 +29,8 @@ Passes (``--passes``):
   ungated / only on heavy noise. ``s2h`` is the ``default`` preset's own final pass
   (``prior2d.denoise_gauge``, :func:`dhsp_lite.denoise.final_denoise`), applied here in the ground
   truth's frame instead of the unit box: the same up to rounding.
+- ``q<C>`` / ``q<C>h``: as ``s<C>``, the noise estimated with ``noise_sigma(fit="quadric")`` (the
+  thickness of a quadratic fit, without the curvature a plane fit counts as noise).
 
 Usage::
 
@@ -85,22 +87,22 @@ def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trim
     """
     if name == "none":
         return lambda mesh, points: mesh
-    ball = re.fullmatch(r"([rs])(\d+(?:\.\d+)?)(h?)", name)
+    ball = re.fullmatch(r"([rsq])(\d+(?:\.\d+)?)(h?)", name)
     if ball and float(ball.group(2)) > 0:
-        by_noise, size, heavy_only = ball.group(1) == "s", float(ball.group(2)), ball.group(3) == "h"
+        kind, size, heavy_only = ball.group(1), float(ball.group(2)), ball.group(3) == "h"
 
         def mean_in_ball(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:
             if heavy_only and not noise_gauge(points) >= HEAVY_NOISE_GAUGE:
                 return mesh
-            if not by_noise:  # r<S>: S mean edge lengths
+            if kind == "r":  # r<S>: S mean edge lengths
                 return radius_mean(mesh, points, edges=size)
-            sigma = noise_sigma(points)  # s<C>: C times the noise estimate
+            sigma = noise_sigma(points, fit="plane" if kind == "s" else "quadric")  # C times the noise estimate
             return mesh if not sigma > 0 else radius_mean(mesh, points, radius=size * sigma)
 
         return mean_in_ball
     m = re.fullmatch(r"knn(\d+)([ng]?)", name)
     if not m or int(m.group(1)) < 1:
-        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g, r<S>[h] or s<C>[h]")
+        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g, r<S>[h], s<C>[h] or q<C>[h]")
     k, kind = int(m.group(1)), m.group(2)
 
     def apply(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:

@@ -473,6 +473,9 @@ def test_final_passes_score_kept_meshes_and_resume(tmp_path: Path) -> None:
     sized = make_pass("s2")(mesh, noisy)  # a ball of twice the noise estimate
     np.testing.assert_array_equal(sized.vertices, radius_mean(mesh, noisy, radius=2 * noise_sigma(noisy)).vertices)
     assert make_pass("s2h")(mesh, cloud) is mesh  # clean: not heavy noise
+    quad = make_pass("q2")(mesh, noisy)  # the noise estimated by a quadric fit
+    np.testing.assert_array_equal(quad.vertices,
+                                  radius_mean(mesh, noisy, radius=2 * noise_sigma(noisy, fit="quadric")).vertices)
 
 
 def test_texture_bench_takes_the_grids_kept_hybrid_mesh(tmp_path: Path) -> None:

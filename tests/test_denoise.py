@@ -35,6 +35,12 @@ def test_noise_sigma_follows_the_noise():
         estimate = noise_sigma(clean + np.random.default_rng(4).normal(0.0, sigma, clean.shape))
         assert sigma / 1.5 < estimate < 1.5 * sigma, (sigma, estimate)
     assert noise_sigma(clean) < 0.005
+    for sigma in (0.02, 0.1):  # the quadric fit: the sphere's curvature is not counted as noise
+        noisy = clean + np.random.default_rng(4).normal(0.0, sigma, clean.shape)
+        assert sigma / 1.5 < noise_sigma(noisy, fit="quadric") < 1.5 * sigma
+    assert noise_sigma(clean, fit="quadric") < 0.002
+    with pytest.raises(ValueError, match="fit"):
+        noise_sigma(clean, fit="cubic")
     scaled = noise_sigma(3.0 * (clean + np.random.default_rng(4).normal(0.0, 0.1, clean.shape)))
     assert scaled == pytest.approx(3.0 * noise_sigma(clean + np.random.default_rng(4).normal(0.0, 0.1, clean.shape)))
 
