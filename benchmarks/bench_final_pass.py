@@ -26,11 +26,12 @@ Passes (``--passes``):
   whose inputs read ≥ 0.79);
 - ``s<C>`` / ``s<C>h``: the radius mean with a ball of C × the noise estimate
   :func:`~dhsp_lite.denoise.noise_sigma` (the radius follows the noise, not the mesh),
-  ungated / only on heavy noise. ``s2h`` is the ``default`` preset's own final pass
-  (``prior2d.denoise_gauge``, :func:`dhsp_lite.denoise.final_denoise`), applied here in the ground
-  truth's frame instead of the unit box: the same up to rounding.
+  ungated / only on heavy noise.
 - ``q<C>`` / ``q<C>h``: as ``s<C>``, the noise estimated with ``noise_sigma(fit="quadric")`` (the
-  thickness of a quadratic fit, without the curvature a plane fit counts as noise).
+  thickness of a quadratic fit, without the curvature a plane fit counts as noise). ``q1.75h`` is
+  the ``default`` preset's own final pass (``prior2d.denoise_gauge``,
+  :func:`dhsp_lite.denoise.final_denoise`), applied here in the ground truth's frame instead of the
+  unit box: the same up to rounding (blob, 5 % noise: 35.09 both ways with the plane fit's σ̂).
 
 Usage::
 

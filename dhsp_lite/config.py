@@ -314,7 +314,7 @@ def _presets() -> dict[str, Preset]:
     # mesh has vertices, nothing to dent, and the balanced fit measured worse (blob, star).
     # denoise_gauge only at default: after the last iteration, on heavy noise only (the cloud's noise
     # gauge ≥ 0.72: ≤ 0.69 at 2 % noise and less, ≥ 0.74 at 5 % on 14 shapes × 3 seeds at 25k points),
-    # each vertex to the damped mean of the points within 1.75 σ̂ (docs/FINAL_PASS.md). ci's 5k points
+    # each vertex to the damped mean of the points within 1.75 σ̂ (quadric-fit σ̂; docs/FINAL_PASS.md). ci's 5k points
     # read the gauge lower (fewer points per ball): not calibrated there, so off.
     robust3d = {"init": "wrap"}
     robust2d = {"max_move": 1.0}

@@ -10,7 +10,7 @@ by the noise it measures:
   or less and ≥ 0.747 at 5 % and up, on 14 shapes and 3 seeds: docs/NOISE_GAUGE.md);
 - :func:`noise_sigma`: the noise σ estimated from the thickness of local plane fits;
 - :func:`ball_mean`: each vertex toward the mean of the points within a radius, damped where few;
-- :func:`final_denoise`: the pipeline's pass, ``ball_mean`` with a radius of C × σ̂ when the gauge
+- :func:`final_denoise`: the pipeline's pass, ``ball_mean`` with a radius of C × σ̂ (quadric fit) when the gauge
   reaches a threshold, else nothing (``Prior2DConfig.denoise_gauge``; off in the paper).
 """
 
@@ -185,7 +185,8 @@ def final_denoise(
         vertices: (V, 3) the final mesh's vertices.
         points: (N, 3) the input points, the same frame.
         gauge: run when :func:`noise_gauge` of the points is at least this (None: never, the paper).
-        radius: the ball, in multiples of :func:`noise_sigma` of the points.
+        radius: the ball, in multiples of :func:`noise_sigma` of the points (``fit="quadric"``: the plane
+            fit's σ̂ overshoots twofold on curved tubes at 5 % noise, and a ball that wide sinks into them).
         prior: :func:`ball_mean`'s damping.
 
     Returns:
@@ -198,7 +199,7 @@ def final_denoise(
     record: dict = {"gauge": reading, "denoised": False}
     if not reading >= gauge:  # also NaN: too sparse to tell
         return vertices, record
-    sigma = noise_sigma(points)
+    sigma = noise_sigma(points, fit="quadric")
     record["sigma"] = sigma
     if not sigma > 0:
         return vertices, record

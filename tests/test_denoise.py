@@ -67,6 +67,7 @@ def test_final_denoise_runs_on_heavy_noise_only():
     heavy = _cloud_on_unit_sphere(sigma=0.2)  # 10 % of the side: the pass runs with a ball of 1.75 σ̂
     moved, rec = final_denoise(mesh.vertices, heavy, gauge=0.75)
     assert rec["denoised"] and rec["gauge"] >= 0.75
+    assert rec["sigma"] == noise_sigma(heavy, fit="quadric")
     np.testing.assert_array_equal(moved, ball_mean(mesh.vertices, heavy, 1.75 * rec["sigma"]))
     noisy = mesh.vertices * (1 + np.random.default_rng(5).normal(0, 0.1, (len(mesh.vertices), 1)))
     denoised, _ = final_denoise(noisy, heavy, gauge=0.75)
@@ -91,7 +92,7 @@ def test_denoise_settings_are_checked_and_switchable():
 def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() -> None:
     """Both branches, and run_hybrid as run_stages: the pass runs on the last iteration's mesh.
 
-    1,500 points read the gauge low (0.11 clean, 0.52 at 5 % noise; 0.80 at the default's 25k), so the
+    3,000 points read the gauge low (about 0.1 clean, 0.58 at 5 % noise; 0.80 at the default's 25k), so the
     gate is set at 0.4 here: the test is of the plumbing, docs/FINAL_PASS.md of the threshold.
     """
     from data_gen import make_shape, sample_colored_points
@@ -99,11 +100,11 @@ def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() ->
 
     ci = load_preset("ci")
     r = dataclasses.replace
-    on = r(ci, n_points=1500,
+    on = r(ci, n_points=3000,
            prior3d=r(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,), n_samples=1500),
            prior2d=r(ci.prior2d, dip=r(ci.prior2d.dip, steps=5), iterations=2, cleanup_steps=3, denoise_gauge=0.4))
     off = r(on, prior2d=r(on.prior2d, denoise_gauge=None))
-    clean = sample_colored_points(make_shape("blob"), 1500, seed=0)
+    clean = sample_colored_points(make_shape("blob"), 3000, seed=0)
     noisy = np.asarray(clean.points) + np.random.default_rng(0).normal(0.0, 0.05 * np.ptp(clean.points, axis=0).max(),
                                                                        clean.points.shape)
     for pts, heavy in ((np.asarray(clean.points), False), (noisy, True)):
