@@ -64,10 +64,10 @@ import trimesh
 from benchmarks.quality import mesh_path
 from benchmarks.records import ROOT, append_record, read_records, shown_command, stamp
 from dhsp_lite.config import Preset, load_preset
+from dhsp_lite.denoise import noise_gauge, noise_sigma
 from dhsp_lite.evaluation.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
 from dhsp_lite.evaluation.metrics import geometry_metrics
-from dhsp_lite.denoise import noise_gauge, noise_sigma
 from dhsp_lite.evaluation.smoothing import knn_mean, radius_mean
 from dhsp_lite.evaluation.tables import fmt, markdown_table, write_keeping_notes
 
