@@ -236,7 +236,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bases", default="3d_only,hybrid")
     p.add_argument("--passes", default="knn30,knn30n,knn30g,knn10")
     p.add_argument("--results", default=str(RESULTS))
-    p.add_argument("--out", default=str(DOC), help="markdown table ('-': print only)")
+    p.add_argument("--out", default=None,
+                   help="markdown table (default: docs/FINAL_PASS.md, with --gauges docs/NOISE_GAUGE.md; '-': print only)")
     p.add_argument("--gauges", action="store_true",
                    help="only read the noise gauge of each input (table to docs/NOISE_GAUGE.md); no --mesh-dir")
     args = p.parse_args(argv)
@@ -254,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
             gauge_table(preset, cases, args.seed, log=lambda m: print(m, flush=True)), ""])
         print(text)
         if args.out != "-":
-            write_keeping_notes(str(GAUGE_DOC) if args.out == str(DOC) else args.out, text)
+            write_keeping_notes(args.out or str(GAUGE_DOC), text)
         return 0
     if not args.mesh_dir:
         p.error("--mesh-dir is required (but with --gauges)")
@@ -265,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    write_table(read_records(Path(args.results)), preset.name, args.out, command)
+    write_table(read_records(Path(args.results)), preset.name, args.out or str(DOC), command)
     return 0
 
 

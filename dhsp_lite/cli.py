@@ -43,7 +43,7 @@ def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> 
                         "edge lengths (ci and default: 1; off: no limit, as the paper)")
     p.add_argument("--denoise", default=None, metavar="G|off",
                    help="after the last iteration, average the points around each vertex when the cloud's noise "
-                        "gauge is at least G, i.e. on heavy noise only (ci and default: 0.75; off: never, as the paper)")
+                        "gauge is at least G, i.e. on heavy noise only (default: 0.72; ci and paper: off, never)")
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")

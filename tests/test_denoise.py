@@ -116,7 +116,7 @@ def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() ->
                                      progress=False) for name, p in (("on", on), ("off", off))}
             last = runs["on"].log[-1]
             assert last["stage"] == "hybrid2" and last["denoise"]["denoised"] is heavy
-            assert "denoise" not in runs["on"].log[-2] or runs["on"].log[-2]["stage"] == "prior3d"
+            assert runs["on"].log[-2]["stage"] == "hybrid1" and "denoise" not in runs["on"].log[-2]
             expected, _ = final_denoise(runs["off"].vertices, points, 0.4)
             np.testing.assert_array_equal(runs["on"].vertices, expected)  # off + the pass = on
             assert np.array_equal(runs["on"].vertices, runs["off"].vertices) is not heavy
