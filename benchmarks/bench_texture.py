@@ -160,8 +160,9 @@ def method_config(method: str, preset: Preset):
 #: does not rerun it): the plain DIP reads no bake, hold-out or correction setting; the bake only
 #: (0 steps) no fitting setting.
 UNREAD: dict[str, tuple[str, ...]] = {
-    PLAIN: ("bake_neighbors", "bake_bandwidth", "residual_scale", "residual_support", "holdout", "patience"),
-    BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support"),
+    PLAIN: ("bake_neighbors", "bake_bandwidth", "residual_scale", "residual_support", "holdout", "patience",
+            "correction_steps"),
+    BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support", "correction_steps"),
 }
 
 
@@ -189,6 +190,8 @@ def comparable(settings: str, method: str) -> str:
 #: always ran with before: left out of the resume key at these values, so older records still match.
 TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scale": 0.1, "perturb_std": 0.02,
                       "bf16": False}
+#: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP).
+TEXTURE_BEFORE = {"correction_steps": None}
 
 
 #: 3D-prior settings added after `own`-geometry rows were recorded, at the value that does what the
@@ -209,7 +212,7 @@ def _flat(cfg, dropped: dict | None = None) -> dict:
 
 def settings_key(method: str, preset: Preset, geometry: str) -> str:
     """What a result depends on besides (shape, condition, seed), as a JSON string (the resume key)."""
-    tex = _flat(method_config(method, preset), TEXTURE_DIP_BEFORE)
+    tex = _flat(method_config(method, preset), {**TEXTURE_DIP_BEFORE, **TEXTURE_BEFORE})
     if method == POISSON:
         return json.dumps(POISSON_SETTINGS, sort_keys=True)
     key: dict = {"faces": preset.prior3d.stage_faces[-1], "n_points": preset.n_points}

@@ -242,6 +242,9 @@ class TextureConfig:
         patience: with a hold-out, stop the correction's fit once this many steps have passed
             without a better check (None: always run ``steps``). The kept image is the best check
             either way, so stopping only loses a better check that would have come later.
+        correction_steps: steps of the baked start's correction (``"baked"``, ``"auto"``; None:
+            ``dip.steps``, as many as the plain DIP). 0 keeps the bake as it is: under ``"auto"``
+            the choice is then between the bake and the plain DIP.
     """
 
     resolution: int = 256
@@ -255,10 +258,13 @@ class TextureConfig:
     residual_support: float | None = None
     holdout: float = 0.0
     patience: int | None = None
+    correction_steps: int | None = None
 
     def __post_init__(self) -> None:
         if self.patience is not None and self.patience < 1:
             raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
+        if self.correction_steps is not None and self.correction_steps < 0:
+            raise ValueError(f"correction_steps must be >= 0 or None, got {self.correction_steps}")
         if self.start not in TEXTURE_STARTS:
             raise ValueError(f"unknown texture start {self.start!r}: choose from {', '.join(TEXTURE_STARTS)}")
         if self.start in ("baked", "auto") and self.dip.bf16:
@@ -306,9 +312,11 @@ def _presets() -> dict[str, Preset]:
     # (default) its Chamfer scales the samples-to-points term down for clouds sparser than the
     # samples; the 2D step leaves out the seam copies of a vertex that read the dense map more than
     # one mean edge length away; the texture starts from a bake of the points' colours with a DIP
-    # correction (default: "auto", that or the paper's plain DIP, whichever predicts held-out points
-    # better; ci keeps the bake: its 40 plain steps beat the bake on 2 of 10 shapes even with colour
-    # noise, docs/TEXTURE_RESULTS.md, and would cost ci seconds it does not have).
+    # correction (default: "auto", the bake or the paper's plain DIP, whichever predicts held-out points
+    # better, the bake without its correction, which never beat its own step 0 at held-out points at
+    # default and cost a quarter of the stage; ci keeps the bake and its correction: its 40 plain
+    # steps beat the bake on 2 of 10 shapes even with colour noise, docs/TEXTURE_RESULTS.md, and would
+    # cost ci seconds it does not have).
     # The dataclass defaults are the paper's.
     # chamfer_balance only at default: at ci's 500 faces a 1k-point cloud has more points than the
     # mesh has vertices, nothing to dent, and the balanced fit measured worse (blob, star).
@@ -352,7 +360,7 @@ def _presets() -> dict[str, Preset]:
             prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, **robust2d),
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
-                holdout=0.1, patience=40,
+                holdout=0.1, patience=40, correction_steps=0,
             ),
         ),
         "paper": Preset(

@@ -222,3 +222,29 @@ def test_auto_start_keeps_the_bake_on_sharp_colours_and_the_plain_dip_on_noise()
     assert np.abs(image[inside] - 0.5).mean() < 0.5 * np.abs(baked_only[inside] - 0.5).mean()
     with pytest.raises(ValueError, match="holdout"):
         TextureConfig(start="auto", holdout=0.0)
+
+
+def test_correction_steps_zero_enters_the_bake_itself_and_keeps_the_plain_fit() -> None:
+    mesh = trimesh.creation.icosphere(2)
+    points, _ = trimesh.sample.sample_surface(mesh, 2000, seed=0)
+    colors = np.clip(0.5 + 0.3 * points + 0.1 * np.random.default_rng(1).standard_normal(points.shape), 0, 1)
+    cfg = TextureConfig(resolution=64, dip=DIPConfig(channels=8, depth=4, steps=30, lr=5e-3), start="auto",
+                        holdout=0.2, correction_steps=0)  # fmt: skip
+    atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
+    _, bare = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, progress=False)
+    _, full = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, replace(cfg, correction_steps=None),
+                          progress=False)  # fmt: skip
+    # the plain fit is the same fit; the bare bake is the full correction's step-0 check, which the
+    # correction keeps unless a later check beats it
+    assert bare["validation"]["plain"] == full["validation"]["plain"]
+    assert bare["best_step"] == 0 or bare["start"] == "plain"
+    if full["best_step"] == 0:
+        assert bare["validation"]["baked"] == full["validation"]["baked"]
+    else:
+        assert bare["validation"]["baked"] > full["validation"]["baked"]
+    baked, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, replace(cfg, start="baked"),
+                              progress=False)  # fmt: skip
+    assert info["best_step"] == 0 and info["history"] == []
+    np.testing.assert_array_equal(info["raw"], info["baked"])  # no step taken: the texture is the bake of all points
+    with pytest.raises(ValueError, match="correction_steps"):
+        TextureConfig(correction_steps=-1)

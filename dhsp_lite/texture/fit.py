@@ -15,7 +15,9 @@ Two starts (``TextureConfig.start``):
   on top, ``texture = baked + residual_scale * tanh(net(z))``, with the
   network's last layer zero-initialised so that step 0 *is* the baked texture.
 * ``"auto"``: both of the above, fitted to the same points; the one that predicts
-  the held-out points' colours better is kept (the plain DIP's steps are the price). A bake is a local average and keeps
+  the held-out points' colours better is kept (the plain DIP's steps are the price;
+  with ``correction_steps = 0`` the bake enters as it is, without a correction).
+  A bake is a local average and keeps
   sharp colour edges of clean scans; under colour noise the plain DIP, which fits
   the image's structure before its noise, denoises far better than any local
   average, and a correction on top of the bake cannot remove the bake's noise.
@@ -23,6 +25,7 @@ Two starts (``TextureConfig.start``):
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -251,8 +254,9 @@ def fit_texture(
     (:func:`dhsp_lite.texture.bake.bake_texture`, gutter filled) and the DIP fits a
     bounded correction on top (:func:`fit_residual_dip`), faded with
     ``cfg.residual_support`` where no projected point lies near a texel:
-    with ``steps = 0`` the result is the baked texture itself. With ``"auto"`` both are
-    fitted to the points not held out and the one with the smaller held-out error is kept.
+    with 0 steps (``cfg.correction_steps``, else ``cfg.dip.steps``) the result is the baked texture
+    itself. With ``"auto"`` both are fitted to the points not held out and the one with the smaller
+    held-out error is kept.
 
     Args:
         mesh_vertices: (V, 3) mesh vertices.
@@ -295,9 +299,13 @@ def fit_texture(
     validation: dict[str, float] = {}
     start_used = cfg.start
     if cfg.start in ("baked", "auto"):
+        fit_cfg = cfg  # the correction's fit: cfg.correction_steps steps (None: dip.steps)
+        if cfg.correction_steps is not None:
+            fit_cfg = dataclasses.replace(cfg, dip=dataclasses.replace(cfg.dip, steps=cfg.correction_steps))
         held = np.zeros(len(points), dtype=bool)
         n_held = int(round(cfg.holdout * len(points)))
-        if cfg.dip.steps > 0 and 0 < n_held < len(points):
+        fits = fit_cfg.dip.steps > 0 or (cfg.start == "auto" and cfg.dip.steps > 0)
+        if fits and 0 < n_held < len(points):
             held[np.random.default_rng(seed + 2).choice(len(points), n_held, replace=False)] = True
         bake = bake_texture(
             mesh_vertices, mesh_faces, atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth, projection
@@ -318,7 +326,7 @@ def fit_texture(
             near = fill_gutter(bake.distance[..., None], mask, None)[..., 0]
             support = torch.as_tensor(np.exp(-0.5 * (near / (cfg.residual_support * bake.spacing)) ** 2))
         result = fit_residual_dip(
-            uv_t, colors_t, torch.as_tensor(start).permute(2, 0, 1), cfg, seed=seed, device=device,
+            uv_t, colors_t, torch.as_tensor(start).permute(2, 0, 1), fit_cfg, seed=seed, device=device,
             progress=progress, support=support, held=held if held.any() else None,
         )
         # The correction found against the training bake, added to the bake of all points.
