@@ -64,7 +64,7 @@ import trimesh
 from benchmarks.quality import mesh_path
 from benchmarks.records import ROOT, append_record, read_records, shown_command, stamp
 from dhsp_lite.config import Preset, load_preset
-from dhsp_lite.denoise import noise_gauge, noise_sigma
+from dhsp_lite.denoise import KNN_MIN_POINTS_PER_VERTEX, noise_gauge, noise_sigma
 from dhsp_lite.evaluation.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
 from dhsp_lite.evaluation.metrics import geometry_metrics
@@ -74,8 +74,9 @@ from dhsp_lite.evaluation.tables import fmt, markdown_table, write_keeping_notes
 RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"
 DOC = ROOT / "docs" / "FINAL_PASS.md"
 GAUGE_DOC = ROOT / "docs" / "NOISE_GAUGE.md"
-#: Input points per mesh vertex below which the gated passes leave the mesh unchanged.
-GATE_POINTS_PER_VERTEX = 4.0
+#: Input points per mesh vertex below which the gated passes leave the mesh unchanged (the gate of
+#: the pipeline's optional kNN pass, ``prior2d.final_knn``: ``knn30g`` is that pass).
+GATE_POINTS_PER_VERTEX = KNN_MIN_POINTS_PER_VERTEX
 #: The noise gauge at and above which the ``r<S>h`` and ``s<C>h`` passes run (the default's gate).
 HEAVY_NOISE_GAUGE = 0.72
 

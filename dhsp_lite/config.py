@@ -177,6 +177,10 @@ class Prior2DConfig:
             is at least this, i.e. on heavy noise only (None: never, as the paper). In (0, 1].
         denoise_radius: that ball's radius in multiples of the noise σ estimated from the cloud
             (:func:`dhsp_lite.denoise.noise_sigma`); > 0.
+        final_knn: after the last iteration, where the heavy-noise pass did not run, move each vertex
+            to the mean of its ``final_knn`` nearest input points, if the cloud has at least
+            :data:`dhsp_lite.denoise.KNN_MIN_POINTS_PER_VERTEX` points per mesh vertex (None: never,
+            as the paper; a candidate, docs/FINAL_PASS.md). ≥ 1.
     """
 
     resolution: int = 256
@@ -191,8 +195,11 @@ class Prior2DConfig:
     max_move: float | None = None
     denoise_gauge: float | None = None
     denoise_radius: float = 1.75
+    final_knn: int | None = None
 
     def __post_init__(self) -> None:
+        if self.final_knn is not None and not (isinstance(self.final_knn, int) and self.final_knn >= 1):
+            raise ValueError(f"final_knn must be an int >= 1 or None, got {self.final_knn!r}")
         gauge = self.denoise_gauge
         if gauge is not None and not (isinstance(gauge, (int, float)) and 0 < gauge <= 1):
             raise ValueError(f"denoise_gauge must lie in (0, 1] or be None, got {self.denoise_gauge}")
@@ -431,11 +438,22 @@ def with_init(preset: Preset, init: str) -> Preset:
 _STAGES = ("prior3d", "prior2d", "texture")
 
 
-def _parse_value(text: str, current):
-    """A setting's new value from text, typed like its current value (``none`` for None)."""
+def _declared_int(cfg, path: list[str]) -> bool:
+    """Whether the setting at ``path`` below ``cfg`` is declared ``int`` or ``int | None``."""
+    for name in path[:-1]:
+        cfg = getattr(cfg, name)
+    declared = {f.name: f.type for f in fields(cfg)}.get(path[-1])
+    return isinstance(declared, str) and declared.replace(" ", "") in ("int", "int|None")
+
+
+def _parse_value(text: str, current, integer: bool = False):
+    """A setting's new value from text, typed like its current value (``none`` for None; an
+    ``int | None`` setting that is None now parses as an int when ``integer``)."""
     low = text.strip().lower()
     if low in ("none", "off"):
         return None
+    if current is None and integer:
+        return int(text)
     if isinstance(current, bool):
         if low not in ("true", "false", "1", "0", "yes", "no"):
             raise ValueError(f"expected true or false, got {text!r}")
@@ -492,7 +510,7 @@ def with_changes(preset: Preset, changes: dict[str, object]) -> Preset:
         else:
             current = _setting(stages[stage], stage, path)
             if isinstance(value, str):
-                value = _parse_value(value, current)
+                value = _parse_value(value, current, _declared_int(stages[stage], path))
             stages[stage] = _replaced(stages[stage], path, value)
         shown = ",".join(str(v) for v in value) if isinstance(value, tuple) else value
         labels.append(f"{key}={'none' if shown is None else shown}")

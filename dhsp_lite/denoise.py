@@ -11,7 +11,9 @@ by the noise it measures:
 - :func:`noise_sigma`: the noise σ estimated from the thickness of local plane fits;
 - :func:`ball_mean`: each vertex toward the mean of the points within a radius, damped where few;
 - :func:`final_denoise`: the pipeline's pass, ``ball_mean`` with a radius of C × σ̂ (quadric fit) when the gauge
-  reaches a threshold, else nothing (``Prior2DConfig.denoise_gauge``; off in the paper).
+  reaches a threshold (``Prior2DConfig.denoise_gauge``; off in the paper), else, when asked
+  (``Prior2DConfig.final_knn``, off by default) and the cloud is dense enough, each vertex to the mean
+  of its k nearest points, else nothing.
 """
 
 from __future__ import annotations
@@ -176,32 +178,68 @@ def ball_mean(vertices: np.ndarray, points: np.ndarray, radius: float, prior: fl
     return vertices + weight[:, None] * (means - vertices)
 
 
+#: Input points per mesh vertex below which :func:`final_denoise`'s k-nearest mean does not run: the
+#: mean of 30 neighbours of a sparse cloud reaches across the surface and pulls it inward (at 1k
+#: points it collapsed every shape measured, docs/RESULTS.md's ``3d_knn`` rows).
+KNN_MIN_POINTS_PER_VERTEX = 4.0
+
+
+def knn_pass(vertices: np.ndarray, points: np.ndarray, k: int) -> tuple[np.ndarray, bool]:
+    """Each vertex to the mean of its ``k`` nearest points, where the cloud has enough points per vertex.
+
+    Args:
+        vertices: (V, 3) mesh vertices.
+        points: (N, 3) input points, the same frame.
+        k: neighbours averaged (≥ 1).
+
+    Returns:
+        The moved vertices (V, 3) and True, or the input array itself and False when the cloud has
+        fewer than :data:`KNN_MIN_POINTS_PER_VERTEX` points per vertex (or fewer than ``k``).
+
+    Raises:
+        ValueError: a bad shape or ``k`` < 1.
+    """
+    points = as_cloud(points)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"vertices must have shape (V, 3), got {vertices.shape}")
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    if len(points) < max(k, KNN_MIN_POINTS_PER_VERTEX * len(vertices)):
+        return vertices, False
+    _, idx = cKDTree(points).query(vertices, k=k, workers=2)
+    return points[np.asarray(idx).reshape(len(vertices), -1)].mean(axis=1), True
+
+
 def final_denoise(
-    vertices: np.ndarray, points: np.ndarray, gauge: float | None, radius: float = 1.75, prior: float = 5.0
+    vertices: np.ndarray, points: np.ndarray, gauge: float | None, radius: float = 1.75, prior: float = 5.0,
+    knn: int | None = None,
 ) -> tuple[np.ndarray, dict]:
-    """The pipeline's last geometry pass: :func:`ball_mean` of ``radius`` × σ̂ on heavy noise only.
+    """The pipeline's last geometry pass: :func:`ball_mean` of ``radius`` × σ̂ on heavy noise, else optionally a kNN mean.
 
     Args:
         vertices: (V, 3) the final mesh's vertices.
         points: (N, 3) the input points, the same frame.
-        gauge: run when :func:`noise_gauge` of the points is at least this (None: never, the paper).
+        gauge: run the ball mean when :func:`noise_gauge` of the points is at least this (None: never, the paper).
         radius: the ball, in multiples of :func:`noise_sigma` of the points (``fit="quadric"``: the plane
             fit's σ̂ overshoots twofold on curved tubes at 5 % noise, and a ball that wide sinks into them).
         prior: :func:`ball_mean`'s damping.
+        knn: where the ball mean does not run, :func:`knn_pass` with this many neighbours (None: nothing).
 
     Returns:
-        The vertices (V, 3) (the input array itself when the pass does not run) and a record:
-        ``gauge`` (the reading, absent when ``gauge`` is None), ``sigma`` and ``denoised`` (bool).
+        The vertices (V, 3) (the input array itself when no pass runs) and a record:
+        ``gauge`` (the reading, absent when ``gauge`` is None), ``sigma``, ``denoised`` (bool: the
+        ball mean ran) and, with ``knn``, ``knn`` (bool: the kNN mean ran).
     """
-    if gauge is None:
-        return vertices, {"denoised": False}
-    reading = noise_gauge(points)
-    record: dict = {"gauge": reading, "denoised": False}
-    if not reading >= gauge:  # also NaN: too sparse to tell
-        return vertices, record
-    sigma = noise_sigma(points, fit="quadric")
-    record["sigma"] = sigma
-    if not sigma > 0:
-        return vertices, record
-    record["denoised"] = True
-    return ball_mean(vertices, points, radius * sigma, prior), record
+    record: dict = {"denoised": False}
+    if gauge is not None:
+        record["gauge"] = reading = noise_gauge(points)
+        if reading >= gauge:  # not when NaN: too sparse to tell
+            sigma = noise_sigma(points, fit="quadric")
+            record["sigma"] = sigma
+            if sigma > 0:
+                record["denoised"] = True
+                return ball_mean(vertices, points, radius * sigma, prior), record
+    if knn is not None:
+        vertices, record["knn"] = knn_pass(vertices, points, knn)
+    return vertices, record

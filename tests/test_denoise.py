@@ -126,3 +126,39 @@ def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() ->
         v, _, records = run_hybrid(start.vertices, start.faces, points, on, seed=4, device="cpu", progress=False)
         np.testing.assert_array_equal(v, finals[True])  # the notebooks' entry point runs it too
         assert records[-1]["denoise"]["denoised"] is heavy and "denoise" not in records[0]
+
+
+def test_knn_pass_runs_on_dense_clouds_only_and_where_the_ball_mean_does_not():
+    from dhsp_lite.denoise import KNN_MIN_POINTS_PER_VERTEX, knn_pass
+    from dhsp_lite.evaluation.smoothing import knn_mean
+
+    mesh = trimesh.creation.icosphere(subdivisions=3)  # 642 vertices
+    light = _cloud_on_unit_sphere(sigma=0.02)  # 20k points: 31 per vertex
+    noisy = np.array(mesh.vertices) * (1 + np.random.default_rng(5).normal(0, 0.03, (len(mesh.vertices), 1)))
+    moved, ran = knn_pass(noisy, light, 30)
+    assert ran
+    np.testing.assert_allclose(moved, knn_mean(trimesh.Trimesh(noisy, mesh.faces, process=False), light, 30).vertices)
+    radial = lambda v: np.abs(np.linalg.norm(v, axis=1) - 1).mean()  # noqa: E731
+    assert radial(moved) < 0.5 * radial(noisy)
+    sparse = light[: int(KNN_MIN_POINTS_PER_VERTEX * len(mesh.vertices)) - 1]
+    kept, ran = knn_pass(noisy, sparse, 30)
+    assert kept is noisy and not ran  # too few points per vertex: the mean would reach across the surface
+    # in final_denoise: after the shut gate (light noise), not instead of the open one (heavy noise)
+    out, rec = final_denoise(noisy, light, gauge=0.75, knn=30)
+    np.testing.assert_array_equal(out, moved)
+    assert rec["knn"] is True and rec["denoised"] is False
+    heavy = _cloud_on_unit_sphere(sigma=0.2)
+    out, rec = final_denoise(noisy, heavy, gauge=0.75, knn=30)
+    assert rec["denoised"] and "knn" not in rec
+    np.testing.assert_array_equal(out, final_denoise(noisy, heavy, gauge=0.75)[0])
+    with pytest.raises(ValueError, match="k must"):
+        knn_pass(noisy, light, 0)
+
+
+def test_final_knn_setting_is_checked_and_parsed_as_an_int():
+    with pytest.raises(ValueError, match="final_knn"):
+        Prior2DConfig(final_knn=0)
+    assert load_preset("default").prior2d.final_knn is None and load_preset("paper").prior2d.final_knn is None
+    on = with_changes(load_preset("default"), {"prior2d.final_knn": "30"})
+    assert on.prior2d.final_knn == 30 and isinstance(on.prior2d.final_knn, int)
+    assert on.name == "default[prior2d.final_knn=30]"
