@@ -197,6 +197,9 @@ TEXTURE_BEFORE = {"correction_steps": None}
 #: 3D-prior settings added after `own`-geometry rows were recorded, at the value that does what the
 #: code did before (no start smoothing): left out of the resume key at that value.
 PRIOR3D_BEFORE = {"start_smooth": 0}
+#: The same for the 2D prior: the final passes (``denoise_gauge`` with its ``denoise_radius``,
+#: ``final_knn``) at the values that run no pass, as before they existed.
+PRIOR2D_BEFORE = {"denoise_gauge": None, "denoise_radius": 1.75, "final_knn": None}
 
 
 def _flat(cfg, dropped: dict | None = None) -> dict:
@@ -220,7 +223,8 @@ def settings_key(method: str, preset: Preset, geometry: str) -> str:
         key["texture"] = tex
     if geometry == "own":
         key["preset"] = {**dataclasses.asdict(preset), "prior3d": _flat(preset.prior3d, PRIOR3D_BEFORE),
-                         "prior2d": _flat(preset.prior2d), "texture": tex}
+                         "prior2d": _flat(preset.prior2d, PRIOR2D_BEFORE if preset.prior2d.denoise_gauge is None else
+                                          {"final_knn": None}), "texture": tex}
     return json.dumps(key, sort_keys=True, default=str)
 
 
