@@ -10,7 +10,12 @@ Colourings, per (preset, geometry, condition, shape):
 * ``nearest-point vertex colours``: every vertex of the same mesh takes the colour of its nearest
   input point, interpolated over the faces (``nearest_point_colors``): the baseline;
 * ``Poisson vertex colours``: screened Poisson (``peers.screened_poisson``, depth 8, k = 10 normals)
-  on its own geometry, with its colours at its vertices (scored on its own mesh).
+  on its own geometry, with its colours at its vertices (scored on its own mesh);
+* ``GT colours (ceiling)``: no input colour at all: every texel of the same mesh's atlas (the
+  preset's resolution, padding and gutter) takes the ground truth's colour at the nearest of
+  :data:`CEILING_SAMPLES` samples of the ground-truth surface: about the best any colouring of
+  that mesh can score at that resolution, so on ``own`` geometry it tells how much of a gap to
+  Poisson is the mesh's and how much the colouring's.
 
 Geometry ``gt``: the texture and the baseline paint the ground-truth mesh (seam vertices merged,
 decimated to the preset's final face count when it has over 1.5x that), so the colour alone is
@@ -62,7 +67,7 @@ from dhsp_lite.config import Preset, load_preset, preset_from_name, split_preset
 from dhsp_lite.evaluation.conditions import DATA_MESHES, get_condition, make_input
 from dhsp_lite.evaluation.conditions import load_gt as cases_load_gt
 from dhsp_lite.evaluation.peers import screened_poisson
-from dhsp_lite.evaluation.render import color_error, texture_metrics
+from dhsp_lite.evaluation.render import color_error, sample_surface_points, surface_colors, texture_metrics
 from dhsp_lite.evaluation.tables import write_keeping_notes
 from dhsp_lite.export import textured_mesh
 from dhsp_lite.io import PointCloud
@@ -70,8 +75,8 @@ from dhsp_lite.pipeline import prepare_input
 from dhsp_lite.prior2d.atlas import make_atlas
 from dhsp_lite.prior3d.remesh import decimate, decimate_any
 from dhsp_lite.shared_data import data_dir
-from dhsp_lite.texture.bake import texel_density
-from dhsp_lite.texture.fit import fit_texture
+from dhsp_lite.texture.bake import bake_texture, texel_density
+from dhsp_lite.texture.fit import fill_gutter, fit_texture
 from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_mesh
 
 ROWS = Path("docs/results/texture_colourings.jsonl")
@@ -80,7 +85,10 @@ SHARED_MESHES = ("kc_spot", "kc_bob", "o3d_sword", "ut_fandisk")
 CONDITIONS = ("pts5k", "clean", "color10")
 TEXTURE, PLAIN, BAKE = "texture", "plain DIP", "bake only"
 NEAREST, POISSON = "nearest-point vertex colours", "Poisson vertex colours"
-METHODS = (TEXTURE, PLAIN, BAKE, NEAREST, POISSON)
+CEILING = "GT colours (ceiling)"
+METHODS = (TEXTURE, PLAIN, BAKE, NEAREST, POISSON, CEILING)
+#: Ground-truth surface samples the ceiling colouring takes its texel colours from.
+CEILING_SAMPLES = 1_000_000
 TEXTURES = (TEXTURE, PLAIN, BAKE)
 POISSON_SETTINGS = {"depth": 8, "k_normals": 10}
 
@@ -124,6 +132,20 @@ def own_mesh(cloud: PointCloud, preset: Preset, seed: int) -> tuple[np.ndarray, 
     points, colors, norm = prepare_input(cloud, preset.n_points, seed)
     state = run_stages(State(points=points, colors=colors), settings, progress=False)
     return np.ascontiguousarray(state.vertices), np.ascontiguousarray(state.faces), points, colors, norm
+
+
+def ceiling_mesh(gt: trimesh.Trimesh, v: np.ndarray, f: np.ndarray, invert, cfg) -> trimesh.Trimesh:
+    """The mesh (``v`` (V, 3), ``f`` (F, 3) in the fitted frame; ``invert`` maps to the GT's) textured
+    with the ground truth's own colours: each chart texel the colour of the nearest of
+    :data:`CEILING_SAMPLES` GT surface samples (``bake_texture`` with one neighbour), gutter filled as
+    the texture stage does (``cfg``: resolution, padding, gutter)."""
+    samples, face_index, bary = sample_surface_points(gt, CEILING_SAMPLES, seed=1)
+    true = surface_colors(gt, face_index, bary)
+    gt_frame = invert(v)
+    atlas = make_atlas(v, f, cfg.resolution, cfg.padding)
+    bake = bake_texture(gt_frame, f, atlas, samples, true, neighbors=1, bandwidth=0.0)
+    image = np.clip(fill_gutter(fill_gutter(bake.image, bake.mask, None), bake.mask, cfg.gutter), 0.0, 1.0)
+    return textured_mesh(gt_frame, f, atlas.vmapping, atlas.faces, atlas.uv, image)
 
 
 def kept_mesh(mesh_dir: Path, preset: Preset, seed: int, shape: str, condition: str) -> trimesh.Trimesh | None:
@@ -221,6 +243,8 @@ def settings_key(method: str, preset: Preset, geometry: str) -> str:
     key: dict = {"faces": preset.prior3d.stage_faces[-1], "n_points": preset.n_points}
     if method in TEXTURES:
         key["texture"] = tex
+    elif method == CEILING:
+        key["texture"] = {k: tex[k] for k in ("resolution", "padding", "gutter")} | {"samples": CEILING_SAMPLES}
     if geometry == "own":
         key["preset"] = {**dataclasses.asdict(preset), "prior3d": _flat(preset.prior3d, PRIOR3D_BEFORE),
                          "prior2d": _flat(preset.prior2d, PRIOR2D_BEFORE if preset.prior2d.denoise_gauge is None else
@@ -273,6 +297,8 @@ def run_case(
                 extra["start"], extra["validation"] = info["start"], info["validation"]
         elif method == NEAREST:
             mesh = vertex_colored_mesh(invert(v), f, nearest_point_colors(v, points, colors))
+        elif method == CEILING:
+            mesh = ceiling_mesh(gt, v, f, invert, preset.texture)
         else:
             mesh = screened_poisson(cloud, k_normals=POISSON_SETTINGS["k_normals"], depth=POISSON_SETTINGS["depth"])
         seconds = time.perf_counter() - t0

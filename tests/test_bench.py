@@ -507,3 +507,26 @@ def test_gauge_table_reads_the_inputs_and_marks_where_the_gate_opens() -> None:
     assert clean < 0.2 < noisy  # 1,000 points: a low reading even at 10 % noise, but above the clean one
     opened = with_changes(preset, {"prior2d.denoise_gauge": 0.2})
     assert text.count("**") == 0 and gauge_table(opened, cases, [0], log=lambda m: None).count("**") == 2
+
+
+def test_texture_bench_ceiling_paints_the_ground_truths_own_colours(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The ceiling colouring (GT colours baked into the mesh's atlas) beats the points' own colours
+    on the same mesh by far, and is what it says: on the GT geometry its error is the texture
+    resolution's only."""
+    import benchmarks.bench_texture as bt
+    from dhsp_lite.config import load_preset
+    from dhsp_lite.evaluation.conditions import get_condition, make_input
+    from dhsp_lite.evaluation.render import color_error
+
+    monkeypatch.setattr(bt, "CEILING_SAMPLES", 200_000)
+    gt = bt.load_gt("star")
+    preset = load_preset("ci")
+    v, f = bt.paint_mesh(gt, preset.prior3d.stage_faces[-1])
+    cloud = make_input(gt, get_condition("pts5k"), max_points=preset.n_points, seed=0)
+    ceiling = bt.ceiling_mesh(gt, v, f, lambda x: x, preset.texture)
+    nearest = bt.vertex_colored_mesh(v, f, bt.nearest_point_colors(v, cloud.points, cloud.colors))
+    err_ceiling, err_nearest = color_error(ceiling, gt, n_samples=20_000)["mae"], color_error(nearest, gt, n_samples=20_000)["mae"]
+    assert err_ceiling < 0.6 * err_nearest, (err_ceiling, err_nearest)
+    key = json.loads(bt.settings_key(bt.CEILING, preset, "gt"))
+    assert key["texture"] == {"resolution": preset.texture.resolution, "padding": preset.texture.padding,
+                              "gutter": preset.texture.gutter, "samples": 200_000}
