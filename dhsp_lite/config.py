@@ -180,7 +180,9 @@ class Prior2DConfig:
         final_knn: after the last iteration, where the heavy-noise pass did not run, move each vertex
             to the mean of its ``final_knn`` nearest input points, if the cloud has at least
             :data:`dhsp_lite.denoise.KNN_MIN_POINTS_PER_VERTEX` points per mesh vertex (None: never,
-            as the paper; a candidate, docs/FINAL_PASS.md). ≥ 1.
+            as the paper; a candidate, docs/FINAL_PASS.md: 30 neighbours gave +4.8 F@1 at 2 % noise
+            but collapsed the table at 10k points, where the gate is too loose for them; 10 did
+            not). ≥ 1.
     """
 
     resolution: int = 256
