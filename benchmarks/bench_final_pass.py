@@ -64,7 +64,7 @@ import trimesh
 from benchmarks.quality import mesh_path
 from benchmarks.records import ROOT, append_record, read_records, shown_command, stamp
 from dhsp_lite.config import Preset, load_preset
-from dhsp_lite.denoise import KNN_MIN_POINTS_PER_VERTEX, noise_gauge, noise_sigma
+from dhsp_lite.denoise import KNN_MIN_POINTS_PER_VERTEX, knn_pass, noise_gauge, noise_sigma
 from dhsp_lite.evaluation.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
 from dhsp_lite.evaluation.metrics import geometry_metrics
@@ -108,14 +108,15 @@ def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trim
     k, kind = int(m.group(1)), m.group(2)
 
     def apply(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:
-        if kind == "g" and len(points) < GATE_POINTS_PER_VERTEX * len(mesh.vertices):
-            return mesh
+        out = mesh.copy()
+        if kind == "g":  # the pipeline's own pass (prior2d.final_knn), its density gate included
+            out.vertices, ran = knn_pass(mesh.vertices, points, k)
+            return out if ran else mesh
         moved = knn_mean(mesh, points, min(k, len(points)))
         if kind != "n":
             return moved
         normals = np.asarray(mesh.vertex_normals)
         shift = np.einsum("vd,vd->v", np.asarray(moved.vertices) - mesh.vertices, normals)
-        out = mesh.copy()
         out.vertices = np.asarray(mesh.vertices) + shift[:, None] * normals
         return out
 

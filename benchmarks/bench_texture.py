@@ -137,14 +137,15 @@ def own_mesh(cloud: PointCloud, preset: Preset, seed: int) -> tuple[np.ndarray, 
 def ceiling_mesh(gt: trimesh.Trimesh, v: np.ndarray, f: np.ndarray, invert, cfg) -> trimesh.Trimesh:
     """The mesh (``v`` (V, 3), ``f`` (F, 3) in the fitted frame; ``invert`` maps to the GT's) textured
     with the ground truth's own colours: each chart texel the colour of the nearest of
-    :data:`CEILING_SAMPLES` GT surface samples (``bake_texture`` with one neighbour), gutter filled as
-    the texture stage does (``cfg``: resolution, padding, gutter)."""
+    :data:`CEILING_SAMPLES` GT surface samples (``bake_texture`` with one neighbour), every pixel
+    outside the charts filled from its nearest chart texel as the texture stage fills a bake
+    (``cfg``: resolution, padding)."""
     samples, face_index, bary = sample_surface_points(gt, CEILING_SAMPLES, seed=1)
     true = surface_colors(gt, face_index, bary)
     gt_frame = invert(v)
     atlas = make_atlas(v, f, cfg.resolution, cfg.padding)
     bake = bake_texture(gt_frame, f, atlas, samples, true, neighbors=1, bandwidth=0.0)
-    image = np.clip(fill_gutter(fill_gutter(bake.image, bake.mask, None), bake.mask, cfg.gutter), 0.0, 1.0)
+    image = np.clip(fill_gutter(bake.image, bake.mask, None), 0.0, 1.0)
     return textured_mesh(gt_frame, f, atlas.vmapping, atlas.faces, atlas.uv, image)
 
 

@@ -207,8 +207,22 @@ def knn_pass(vertices: np.ndarray, points: np.ndarray, k: int) -> tuple[np.ndarr
         raise ValueError(f"k must be >= 1, got {k}")
     if len(points) < max(k, KNN_MIN_POINTS_PER_VERTEX * len(vertices)):
         return vertices, False
+    return nearest_mean(vertices, points, k), True
+
+
+def nearest_mean(vertices: np.ndarray, points: np.ndarray, k: int) -> np.ndarray:
+    """The mean of the ``k`` input points nearest to each vertex (no gate, no checks).
+
+    Args:
+        vertices: (V, 3) mesh vertices.
+        points: (N, 3) float input points, N ≥ k ≥ 1.
+        k: neighbours averaged.
+
+    Returns:
+        (V, 3) the neighbour means.
+    """
     _, idx = cKDTree(points).query(vertices, k=k, workers=2)
-    return points[np.asarray(idx).reshape(len(vertices), -1)].mean(axis=1), True
+    return points[np.asarray(idx).reshape(len(vertices), -1)].mean(axis=1)
 
 
 def final_denoise(

@@ -9,9 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pymeshlab
 import trimesh
-from scipy.spatial import cKDTree
 
-from dhsp_lite.denoise import ball_mean
+from dhsp_lite.denoise import ball_mean, nearest_mean
 
 
 def _with_vertices(mesh: trimesh.Trimesh, vertices: np.ndarray) -> trimesh.Trimesh:
@@ -91,9 +90,7 @@ def knn_mean(mesh: trimesh.Trimesh, points: np.ndarray, k: int = 30) -> trimesh.
         raise ValueError(f"points must have shape (N, 3), got {points.shape}")
     if not 1 <= k <= len(points):
         raise ValueError(f"k must lie in [1, {len(points)}], got {k}")
-    _, idx = cKDTree(points).query(mesh.vertices, k=k, workers=2)
-    idx = idx.reshape(len(mesh.vertices), -1)
-    return _with_vertices(mesh, points[idx].mean(axis=1))
+    return _with_vertices(mesh, nearest_mean(np.asarray(mesh.vertices), points, k))
 
 
 def radius_mean(
