@@ -419,37 +419,57 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
     return lines
 
 
+def ablation_base(name: str, preset: str, names: set[str]) -> str:
+    """The preset an ablation ``name`` of ``preset`` is compared with: ``preset`` itself, or, for a
+    change made on top of another ablation that has records (``preset[A;B]`` with ``preset[A]`` in
+    ``names``), that ablation.
+
+    Example: ``default[prior2d.final_knn=none;prior3d.channels=48]`` is the 48-channel variant of the
+    default without its final kNN pass, compared with ``default[prior2d.final_knn=none]``.
+    """
+    items = name.removeprefix(f"{preset}[").removesuffix("]").split(";")
+    first = f"{preset}[{items[0]}]"
+    return first if len(items) > 1 and first in names else preset
+
+
 def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: int) -> list[str]:
-    """Each ``<preset>[stage.field=value]`` preset (one departure undone) against the preset itself."""
+    """Each ``<preset>[stage.field=value]`` preset (one departure undone) against the preset itself
+    (or against the ablation it was made on, :func:`ablation_base`)."""
     names = sorted({name for r in all_records
                     if (name := str(r.get("preset", ""))) != preset and split_preset_name(name)[0] == preset})
     rows, per_case = [], []
     for name in names:
         abl = Results([r for r in all_records if r.get("preset") == name and r.get("seed", 0) == seed])
-        change = name[len(preset) + 1:-1]
+        base_name = ablation_base(name, preset, set(names))
+        base = res if base_name == preset else Results(
+            [r for r in all_records if r.get("preset") == base_name and r.get("seed", 0) == seed])
+        change = name[len(base_name) if base_name != preset else len(preset) + 1:-1].lstrip(";")
+        label = f"`{change}`" if base_name == preset else f"`{change}` on `{base_name[len(preset) + 1:-1]}`"
         for method in ("hybrid", "3d_only"):
-            cases = [(s, c) for (s, c, m) in abl.by_key if m == method and (s, c, method) in res.by_key]
+            cases = [(s, c) for (s, c, m) in abl.by_key if m == method and (s, c, method) in base.by_key]
             if not cases:
                 continue
-            mine = [res.get(s, c, method, "f1") for s, c in cases]
+            mine = [base.get(s, c, method, "f1") for s, c in cases]
             theirs = [abl.get(s, c, method, "f1") for s, c in cases]
             ahead = sum(a > b for a, b in zip(mine, theirs, strict=True))
             conds = ", ".join(dict.fromkeys(c for _, c in cases))
-            rows.append([f"`{change}`", _label(method), len(cases), conds, nanmean(mine), nanmean(theirs),
+            rows.append([label, _label(method), len(cases), conds, nanmean(mine), nanmean(theirs),
                          nanmean(mine) - nanmean(theirs), f"{ahead}/{len(cases)}"])
             if method == "hybrid":
-                per_case += [[f"`{change}`", s, c, a, b] for (s, c), a, b in zip(cases, mine, theirs, strict=True)]
+                per_case += [[label, s, c, a, b] for (s, c), a, b in zip(cases, mine, theirs, strict=True)]
     if not rows:
         return []
     return ["## Ablations: the default with one setting changed", "",
             f"Each row is the `{preset}` preset with one setting changed (a departure from the paper undone, or a variant such as fewer steps; `python -m benchmarks quality "
             "--set STAGE.FIELD=VALUE`, records under the preset name `"
             f"{preset}[STAGE.FIELD=VALUE]`), against `{preset}` itself on the same cases and seed: mean F@1 % of "
-            f"both and on how many cases `{preset}` is ahead.", "",
-            markdown_table(["change", "method", "cases", "conditions", f"F@1 {preset}", "F@1 changed", "Δ",
-                            f"{preset} ahead"], rows, 2),
+            f"both and on how many cases the unchanged one is ahead. A row `X` on `A` is a change X made on the "
+            f"ablation A (records `{preset}[A;X]`: X measured while the default still had A's setting, "
+            f"before it changed) and is compared with A, not with `{preset}`.", "",
+            markdown_table(["change", "method", "cases", "conditions", "F@1 unchanged", "F@1 changed", "Δ",
+                            "unchanged ahead"], rows, 2),
             "F@1 % of the hybrid per case:", "",
-            markdown_table(["change", "shape", "condition", preset, "changed"], per_case, 3)]
+            markdown_table(["change", "shape", "condition", "unchanged", "changed"], per_case, 3)]
 
 
 def write_report(results: Path, out: Path, preset: str | None = None, seed: int | None = None) -> Path:

@@ -180,9 +180,9 @@ class Prior2DConfig:
         final_knn: after the last iteration, where the heavy-noise pass did not run, move each vertex
             to the mean of its ``final_knn`` nearest input points, if the cloud has at least
             :data:`dhsp_lite.denoise.KNN_MIN_POINTS_PER_VERTEX` points per mesh vertex (None: never,
-            as the paper; a candidate, docs/FINAL_PASS.md: 30 neighbours gave +4.8 F@1 at 2 % noise
-            but collapsed the table at 10k points, where the gate is too loose for them; 10 did
-            not). ≥ 1.
+            as the paper; ``ci`` and ``default``: 10, docs/FINAL_PASS.md: 30 neighbours gave more at
+            2 % noise but collapsed the table at 10k points, where the gate is too loose for them).
+            ≥ 1.
     """
 
     resolution: int = 256
@@ -334,7 +334,11 @@ def _presets() -> dict[str, Preset]:
     # each vertex to the damped mean of the points within 1.75 σ̂ (quadric-fit σ̂; docs/FINAL_PASS.md). ci's 5k points
     # read the gauge lower (fewer points per ball): not calibrated there, so off.
     robust3d = {"init": "wrap"}
-    robust2d = {"max_move": 1.0}
+    # final_knn at both: after the last iteration, where the heavy-noise pass did not run, each vertex
+    # moves to the mean of its 10 nearest input points when the cloud has ≥ 4 points per vertex (25k
+    # and 10k points at default, ci's 5k; not 1k or 300): the networks stop short of the points
+    # (docs/FINAL_PASS.md; 30 neighbours collapsed the table at 10k points, 10 did not).
+    robust2d = {"max_move": 1.0, "final_knn": 10}
     return {
         "ci": Preset(
             name="ci",
@@ -568,6 +572,7 @@ DEPARTURES: tuple[str, ...] = (
     "prior3d.chamfer_balance",
     "prior2d.max_move",
     "prior2d.denoise_gauge",
+    "prior2d.final_knn",
     "texture.start",
 )
 

@@ -12,7 +12,7 @@ by the noise it measures:
 - :func:`ball_mean`: each vertex toward the mean of the points within a radius, damped where few;
 - :func:`final_denoise`: the pipeline's pass, ``ball_mean`` with a radius of C × σ̂ (quadric fit) when the gauge
   reaches a threshold (``Prior2DConfig.denoise_gauge``; off in the paper), else, when asked
-  (``Prior2DConfig.final_knn``, off by default) and the cloud is dense enough, each vertex to the mean
+  (``Prior2DConfig.final_knn``: 10 at ``ci`` and ``default``, off in the paper) and the cloud is dense enough, each vertex to the mean
   of its k nearest points, else nothing.
 """
 

@@ -416,6 +416,35 @@ def test_report_ablation_section(tmp_path: Path) -> None:
     assert "default[prior3d.init=hull]" not in text.split("## Ablations")[0]  # not mixed into the main tables
 
 
+def test_report_compares_a_stacked_ablation_with_the_one_under_it(tmp_path: Path) -> None:
+    from benchmarks.report import ablation_base
+
+    names = {"default[prior2d.final_knn=none]", "default[prior2d.final_knn=none;prior3d.channels=48]",
+             "default[prior3d.stage_steps=200,100;prior3d.lr=0.002]"}
+    assert ablation_base("default[prior2d.final_knn=none;prior3d.channels=48]", "default", names) == \
+        "default[prior2d.final_knn=none]"
+    assert ablation_base("default[prior2d.final_knn=none]", "default", names) == "default"
+    # two changes made together, the first never run alone: against the preset
+    assert ablation_base("default[prior3d.stage_steps=200,100;prior3d.lr=0.002]", "default", names) == "default"
+    results = tmp_path / "results" / "quality.jsonl"
+    results.parent.mkdir()
+    _synthetic(results)
+    rows = [json.loads(line) for line in results.read_text().splitlines()[:-1]]
+    hyb = [r for r in rows if r["method"] == "hybrid" and r["condition"] == "clean" and "error" not in r]
+    # the default without a pass: 2 points lower everywhere; 48 channels on it: a further 1 lower on a
+    extra = [{**r, "preset": "default[prior2d.final_knn=none]", "f1": r["f1"] - 2.0} for r in hyb]
+    extra += [{**r, "preset": "default[prior2d.final_knn=none;prior3d.channels=48]",
+               "f1": r["f1"] - 2.0 - (1.0 if r["shape"] == "a" else 0.0)} for r in hyb]
+    results.write_text("".join(json.dumps(r) + "\n" for r in rows + extra))
+    section = write_report(results, tmp_path).read_text().split("## Ablations")[1].split("\n## ")[0]
+    row = next(line for line in section.splitlines()
+               if line.startswith("| `prior3d.channels=48` on `prior2d.final_knn=none` | hybrid"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    assert cells[2:] == ["2", "clean", "73.00", "72.50", "0.5", "1/2"]  # (83 + 63) / 2 against (82 + 63) / 2
+    row = next(line for line in section.splitlines() if line.startswith("| `prior2d.final_knn=none` | hybrid"))
+    assert [c.strip() for c in row.split("|")[1:-1]][2:] == ["2", "clean", "75.00", "73.00", "2.00", "2/2"]
+
+
 def test_step_gflop_counts_forward_and_backward_products() -> None:
     import torch
 

@@ -102,7 +102,8 @@ def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() ->
     r = dataclasses.replace
     on = r(ci, n_points=3000,
            prior3d=r(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,), n_samples=1500),
-           prior2d=r(ci.prior2d, dip=r(ci.prior2d.dip, steps=5), iterations=2, cleanup_steps=3, denoise_gauge=0.4))
+           prior2d=r(ci.prior2d, dip=r(ci.prior2d.dip, steps=5), iterations=2, cleanup_steps=3, denoise_gauge=0.4,
+                     final_knn=None))  # the kNN pass: the next test
     off = r(on, prior2d=r(on.prior2d, denoise_gauge=None))
     clean = sample_colored_points(make_shape("blob"), 3000, seed=0)
     noisy = np.asarray(clean.points) + np.random.default_rng(0).normal(0.0, 0.05 * np.ptp(clean.points, axis=0).max(),
@@ -158,7 +159,35 @@ def test_knn_pass_runs_on_dense_clouds_only_and_where_the_ball_mean_does_not():
 def test_final_knn_setting_is_checked_and_parsed_as_an_int():
     with pytest.raises(ValueError, match="final_knn"):
         Prior2DConfig(final_knn=0)
-    assert load_preset("default").prior2d.final_knn is None and load_preset("paper").prior2d.final_knn is None
-    on = with_changes(load_preset("default"), {"prior2d.final_knn": "30"})
+    assert load_preset("default").prior2d.final_knn == 10 and load_preset("ci").prior2d.final_knn == 10
+    assert load_preset("paper").prior2d.final_knn is None
+    on = with_changes(load_preset("paper"), {"prior2d.final_knn": "30"})
     assert on.prior2d.final_knn == 30 and isinstance(on.prior2d.final_knn, int)
-    assert on.name == "default[prior2d.final_knn=30]"
+    assert on.name == "paper[prior2d.final_knn=30]"
+
+
+def test_the_pipeline_ends_with_the_knn_pass_where_the_cloud_is_dense() -> None:
+    """``prior2d.final_knn`` (ci, default): the last iteration's mesh, both branches, moved by knn_pass."""
+    from data_gen import make_shape, sample_colored_points
+    from dhsp_lite.denoise import knn_pass
+    from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_stages
+
+    ci = load_preset("ci")
+    r = dataclasses.replace
+    on = r(ci, n_points=3000,
+           prior3d=r(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,), n_samples=1500),
+           prior2d=r(ci.prior2d, dip=r(ci.prior2d.dip, steps=5), iterations=2, cleanup_steps=3))
+    assert on.prior2d.final_knn == 10 and on.prior2d.denoise_gauge is None
+    off = r(on, prior2d=r(on.prior2d, final_knn=None))
+    cloud = sample_colored_points(make_shape("blob"), 3000, seed=0)
+    for n, dense in ((3000, True), (400, False)):  # ~150 vertices: 20 points each, then under 4
+        points, _, _ = prepare_input(type(cloud)(np.asarray(cloud.points)[:n]), on.n_points, 4)
+        for prior2d in (True, False):
+            runs = {name: run_stages(State(points=points, colors=None),
+                                     RunSettings(preset=p, device="cpu", seed=4, texture=False, prior2d=prior2d),
+                                     progress=False) for name, p in (("on", on), ("off", off))}
+            last = runs["on"].log[-1]
+            assert last["stage"] == "hybrid2" and last["denoise"]["knn"] is dense
+            assert "knn" not in runs["off"].log[-1]["denoise"] and "denoise" not in runs["on"].log[-2]
+            np.testing.assert_array_equal(runs["on"].vertices, knn_pass(runs["off"].vertices, points, 10)[0])
+            assert np.array_equal(runs["on"].vertices, runs["off"].vertices) is not dense

@@ -398,13 +398,14 @@ def test_paper_choices_undo_one_departure_each() -> None:
     assert paper_choices(paper) == {}
     choices = paper_choices(default)
     assert choices == {"prior3d.init": "hull", "prior3d.chamfer_balance": 0.0, "prior2d.max_move": None,
-                       "prior2d.denoise_gauge": None, "texture.start": "plain"}
+                       "prior2d.denoise_gauge": None, "prior2d.final_knn": None, "texture.start": "plain"}
     assert list(choices) == [k for k in DEPARTURES if k in choices]
     for key, value in choices.items():  # each ablation is valid and moves exactly its own setting back
         undone = with_changes(default, {key: value})
         assert paper_choices(undone) == {k: v for k, v in choices.items() if k != key}
     assert "prior3d.chamfer_balance" not in paper_choices(load_preset("ci"))  # ci keeps the symmetric Chamfer
     assert "prior2d.denoise_gauge" not in paper_choices(load_preset("ci"))  # and no heavy-noise pass
+    assert paper_choices(load_preset("ci"))["prior2d.final_knn"] is None  # but the kNN pass
 
 
 def test_paper_preset_keeps_the_paper_and_the_defaults_depart_from_it() -> None:
@@ -415,7 +416,8 @@ def test_paper_preset_keeps_the_paper_and_the_defaults_depart_from_it() -> None:
     assert paper.prior2d.max_move is None and paper.prior2d.subdivide == 2 and not paper.prior2d.residual
     assert not paper.prior2d.zero_head and not paper.prior2d.dip.bf16 and paper.prior2d.denoise_gauge is None
     for preset in (default, ci):
-        assert preset.prior3d.init == "wrap" and preset.prior2d.max_move == 1.0
+        assert preset.prior3d.init == "wrap" and preset.prior2d.max_move == 1.0 and preset.prior2d.final_knn == 10
+    assert paper.prior2d.final_knn is None
 
 
 def test_fit_from_alpha_wrap_reconstructs_a_torus() -> None:
