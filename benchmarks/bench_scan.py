@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         mesh = read_mesh(Path(tmp) / "mesh.obj")
     stray = stray_distances(mesh, pc.points)
     out = Path(args.out)
-    png = out / f"scan_{args.scan}_{preset.name.replace('[', '_').replace(']', '').replace('=', '-')}.png"
+    png = out / f"scan_{args.scan}_{preset.name.replace('[', '_').replace(']', '').replace('=', '-').replace(';', '_')}.png"
     draw(mesh, pc.points, pc.colors, png,
          f"{args.scan}, preset {preset.name}: {len(mesh.faces)} faces; vertex to nearest point: "
          f"median {100 * np.median(stray):.2f} %, max {100 * stray.max():.2f} % of the size")

@@ -187,6 +187,12 @@ KNN_MIN_POINTS_PER_VERTEX = 4.0
 def knn_pass(vertices: np.ndarray, points: np.ndarray, k: int) -> tuple[np.ndarray, bool]:
     """Each vertex to the mean of its ``k`` nearest points, where the cloud has enough points per vertex.
 
+    The mean depends only on which ``k`` points are nearest, so two vertices with the same neighbours
+    (either side of a thin plate, or where the cloud is sparse for the mesh) would land on the very
+    same position (up to the rounding of the sum) and collapse the faces between them to zero area.
+    Such vertices keep their positions: the pass moves a vertex only to a mean of points that no other
+    vertex shares.
+
     Args:
         vertices: (V, 3) mesh vertices.
         points: (N, 3) input points, the same frame.
@@ -207,7 +213,19 @@ def knn_pass(vertices: np.ndarray, points: np.ndarray, k: int) -> tuple[np.ndarr
         raise ValueError(f"k must be >= 1, got {k}")
     if len(points) < max(k, KNN_MIN_POINTS_PER_VERTEX * len(vertices)):
         return vertices, False
-    return nearest_mean(vertices, points, k), True
+    idx = nearest_indices(vertices, points, k)
+    moved = points[idx].mean(axis=1)
+    # the same neighbours (in any order, so a rounding difference of the sums does not hide a tie)
+    _, group, size = np.unique(np.sort(idx, axis=1), axis=0, return_inverse=True, return_counts=True)
+    tied = size[group.reshape(-1)] > 1
+    moved[tied] = vertices[tied]
+    return moved, True
+
+
+def nearest_indices(vertices: np.ndarray, points: np.ndarray, k: int) -> np.ndarray:
+    """(V, k) indices of the ``k`` input points nearest to each vertex, nearest first (no checks)."""
+    _, idx = cKDTree(points).query(vertices, k=k, workers=2)
+    return np.asarray(idx).reshape(len(vertices), -1)
 
 
 def nearest_mean(vertices: np.ndarray, points: np.ndarray, k: int) -> np.ndarray:
@@ -221,8 +239,7 @@ def nearest_mean(vertices: np.ndarray, points: np.ndarray, k: int) -> np.ndarray
     Returns:
         (V, 3) the neighbour means.
     """
-    _, idx = cKDTree(points).query(vertices, k=k, workers=2)
-    return points[np.asarray(idx).reshape(len(vertices), -1)].mean(axis=1)
+    return points[nearest_indices(vertices, points, k)].mean(axis=1)
 
 
 def final_denoise(

@@ -156,6 +156,22 @@ def test_knn_pass_runs_on_dense_clouds_only_and_where_the_ball_mean_does_not():
         knn_pass(noisy, light, 0)
 
 
+def test_knn_pass_never_puts_two_vertices_on_one_position():
+    from dhsp_lite.denoise import knn_pass
+
+    rng = np.random.default_rng(0)
+    # vertices 0 and 1 a hair apart share their 10 nearest points (the first cluster): one mean for both
+    vertices = np.array([[0.0, 0.0, -1e-3], [0.0, 0.0, 1e-3], [5.0, 0.0, 0.0], [0.0, 5.0, 0.0]])
+    clusters = [np.zeros(3), np.zeros(3), vertices[2], vertices[3]]
+    points = np.concatenate([c + 0.1 * rng.standard_normal((10, 3)) for c in (clusters[0], clusters[2], clusters[3])])
+    moved, ran = knn_pass(vertices, points, 10)
+    assert ran
+    np.testing.assert_array_equal(moved[:2], vertices[:2])  # tied: kept where they were
+    np.testing.assert_allclose(moved[2], points[10:20].mean(axis=0))  # the others move to their means
+    np.testing.assert_allclose(moved[3], points[20:30].mean(axis=0))
+    assert len(np.unique(moved, axis=0)) == len(moved)
+
+
 def test_final_knn_setting_is_checked_and_parsed_as_an_int():
     with pytest.raises(ValueError, match="final_knn"):
         Prior2DConfig(final_knn=0)

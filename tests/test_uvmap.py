@@ -172,6 +172,23 @@ def test_project_points_barycentric_convention() -> None:
     np.testing.assert_allclose(np.linalg.norm(far - closest2, axis=1), dist, atol=1e-6)
 
 
+def test_project_points_skips_faces_of_zero_area() -> None:
+    mesh = _sphere(2)
+    # one more face, far out and collapsed to a segment (two corners on one point): the nearest face of
+    # the points around it, but without an interior to hold barycentrics
+    v = np.vstack([mesh.vertices, [[3.0, 0.0, 0.0], [3.0, 0.0, 0.0], [3.0, 1.0, 0.0]]])
+    n = len(mesh.vertices)
+    faces = np.vstack([mesh.faces, [[n, n + 1, n + 2]]])
+    rng = np.random.default_rng(1)
+    points = np.array([3.0, 0.5, 0.0]) + rng.normal(0.0, 0.05, (200, 3))
+    fid, bary, closest = project_points(v, faces, points)
+    assert np.isfinite(bary).all() and np.isfinite(closest).all() and (fid < len(mesh.faces)).all()
+    _, dist, _ = trimesh.proximity.closest_point(mesh, points)  # the sphere's nearest points
+    np.testing.assert_allclose(np.linalg.norm(points - closest, axis=1), dist, atol=1e-6)
+    with pytest.raises(ValueError, match="zero area"):
+        project_points(v, np.array([[n, n + 1, n + 2]]), points)
+
+
 def test_points_uv_at_corners_and_centroid() -> None:
     mesh = _sphere(2)
     atlas = make_atlas(mesh.vertices, mesh.faces, 64, 2)

@@ -65,6 +65,9 @@ def project_points(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nearest surface point of every query point (point-cloud-utils).
 
+    Faces of zero area are left out of the search (their barycentrics are undefined; the nearest
+    point of a degenerate face lies on a neighbouring face's edge anyway).
+
     Args:
         vertices: (V, 3) mesh vertices.
         faces: (F, 3) mesh faces.
@@ -81,8 +84,15 @@ def project_points(
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {points.shape}")
-    _, fid, bc = pcu.closest_points_on_mesh(np.ascontiguousarray(points), vertices, faces)
+    corners = vertices[faces]
+    solid = np.flatnonzero(np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1) > 0)
+    if len(solid) == 0:
+        raise ValueError("every face of the mesh has zero area: no surface to project onto")
+    search = faces if len(solid) == len(faces) else np.ascontiguousarray(faces[solid])
+    _, fid, bc = pcu.closest_points_on_mesh(np.ascontiguousarray(points), vertices, search)
     fid = np.asarray(fid, dtype=np.int64)
+    if len(solid) < len(faces):
+        fid = solid[fid]
     bc = np.asarray(bc, dtype=np.float64)
     closest = np.einsum("nk,nkd->nd", bc, vertices[faces[fid]])
     return fid, bc, closest
