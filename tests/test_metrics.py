@@ -292,3 +292,13 @@ def test_niqe_input_checks_and_model():
     with pytest.raises(ValueError, match="image"):
         niqe(np.zeros((200, 200, 5)))
     assert math.isnan(niqe(np.zeros((200, 200))))  # a flat image has no statistics
+
+
+def test_an_ablation_is_scored_as_its_preset() -> None:
+    from dhsp_lite.config import load_preset, with_changes
+    from dhsp_lite.evaluation.methods import score_config_for
+
+    ci, default = load_preset("ci"), load_preset("default")
+    assert score_config_for(with_changes(ci, {"prior2d.final_knn": None})) == score_config_for(ci)
+    assert score_config_for(ci).n_samples < score_config_for(default).n_samples
+    assert score_config_for(with_changes(default, {"prior3d.init": "hull"})) == score_config_for(default)

@@ -100,8 +100,15 @@ class ScoreConfig:
 
 
 def score_config_for(preset: Preset) -> ScoreConfig:
-    """docs/EVALUATION.md's scoring for ``default`` / ``paper``; a light version for ``ci`` (no NIQE)."""
-    if preset.name == "ci":
+    """docs/EVALUATION.md's scoring for ``default`` / ``paper``; a light version for ``ci`` (no NIQE).
+
+    Decided by the preset's base name, so that an ablation (``ci[prior2d.final_knn=none]``) is scored
+    as the preset it is compared with (fewer samples read a lower F-score: at 20,000 samples their
+    spacing on the unit sphere, 1.25 %, is above the 1 % threshold).
+    """
+    from dhsp_lite.config import split_preset_name
+
+    if split_preset_name(preset.name)[0] == "ci":
         return ScoreConfig(n_samples=20_000, emd_samples=500, render_size=96, n_views=4, niqe_size=None)
     return ScoreConfig()
 
