@@ -89,6 +89,15 @@ def test_denoise_settings_are_checked_and_switchable():
     assert dataclasses.replace(off.prior2d, denoise_gauge=default.prior2d.denoise_gauge) == default.prior2d
 
 
+def _run_both(points: np.ndarray, on, off, prior2d: bool) -> dict:
+    """The pipeline (no texture, seed 4) on ``points`` with the presets ``on`` and ``off``: their states."""
+    from dhsp_lite.pipeline import RunSettings, State, run_stages
+
+    return {name: run_stages(State(points=points, colors=None),
+                             RunSettings(preset=p, device="cpu", seed=4, texture=False, prior2d=prior2d), progress=False)
+            for name, p in (("on", on), ("off", off))}
+
+
 def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() -> None:
     """Both branches, and run_hybrid as run_stages: the pass runs on the last iteration's mesh.
 
@@ -112,9 +121,7 @@ def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() ->
         points, _, _ = prepare_input(type(clean)(pts), on.n_points, 4)
         finals = {}
         for prior2d in (True, False):
-            runs = {name: run_stages(State(points=points, colors=None),
-                                     RunSettings(preset=p, device="cpu", seed=4, texture=False, prior2d=prior2d),
-                                     progress=False) for name, p in (("on", on), ("off", off))}
+            runs = _run_both(points, on, off, prior2d)
             last = runs["on"].log[-1]
             assert last["stage"] == "hybrid2" and last["denoise"]["denoised"] is heavy
             assert runs["on"].log[-2]["stage"] == "hybrid1" and "denoise" not in runs["on"].log[-2]
@@ -186,7 +193,7 @@ def test_the_pipeline_ends_with_the_knn_pass_where_the_cloud_is_dense() -> None:
     """``prior2d.final_knn`` (ci, default): the last iteration's mesh, both branches, moved by knn_pass."""
     from data_gen import make_shape, sample_colored_points
     from dhsp_lite.denoise import knn_pass
-    from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_stages
+    from dhsp_lite.pipeline import prepare_input
 
     ci = load_preset("ci")
     r = dataclasses.replace
@@ -199,9 +206,7 @@ def test_the_pipeline_ends_with_the_knn_pass_where_the_cloud_is_dense() -> None:
     for n, dense in ((3000, True), (400, False)):  # ~150 vertices: 20 points each, then under 4
         points, _, _ = prepare_input(type(cloud)(np.asarray(cloud.points)[:n]), on.n_points, 4)
         for prior2d in (True, False):
-            runs = {name: run_stages(State(points=points, colors=None),
-                                     RunSettings(preset=p, device="cpu", seed=4, texture=False, prior2d=prior2d),
-                                     progress=False) for name, p in (("on", on), ("off", off))}
+            runs = _run_both(points, on, off, prior2d)
             last = runs["on"].log[-1]
             assert last["stage"] == "hybrid2" and last["denoise"]["knn"] is dense
             assert "knn" not in runs["off"].log[-1]["denoise"] and "denoise" not in runs["on"].log[-2]
