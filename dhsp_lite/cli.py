@@ -44,6 +44,10 @@ def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> 
     p.add_argument("--denoise", default=None, metavar="G|off",
                    help="after the last iteration, average the points around each vertex when the cloud's noise "
                         "gauge is at least G, i.e. on heavy noise only (default: 0.72; ci and paper: off, never)")
+    p.add_argument("--knn", default=None, metavar="K|off",
+                   help="after the last iteration (where --denoise did not run), move each vertex to the mean of "
+                        "its K nearest points when the cloud has at least 4 points per vertex (ci and default: "
+                        "10; off: no such pass, as the paper)")
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")
@@ -118,6 +122,11 @@ def _settings(args: argparse.Namespace):
             preset = with_changes(preset, {"prior2d.denoise_gauge": args.denoise})
         except ValueError as exc:
             raise InputError(f"--denoise: {exc}") from None
+    if args.knn is not None:
+        try:
+            preset = with_changes(preset, {"prior2d.final_knn": args.knn})
+        except ValueError as exc:
+            raise InputError(f"--knn: {exc}") from None
     return RunSettings(
         preset=preset,
         device=args.device,

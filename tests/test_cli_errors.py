@@ -108,6 +108,21 @@ def test_denoise_option_reaches_the_preset() -> None:
             _settings(parse(["reconstruct", "in.ply", "-o", "out", "--denoise", bad]))
 
 
+def test_knn_option_reaches_the_preset() -> None:
+    from dhsp_lite.cli import _settings, build_parser
+    from dhsp_lite.io import InputError
+
+    parse = build_parser().parse_args
+    assert _settings(parse(["demo", "--preset", "ci"])).preset.prior2d.final_knn == 10
+    assert _settings(parse(["demo", "--preset", "paper"])).preset.prior2d.final_knn is None
+    assert _settings(parse(["demo", "--preset", "paper", "--knn", "30"])).preset.prior2d.final_knn == 30
+    off = _settings(parse(["reconstruct", "in.ply", "-o", "out", "--preset", "default", "--knn", "off"]))
+    assert off.preset.prior2d.final_knn is None and off.preset.name == "default[prior2d.final_knn=none]"
+    for bad in ("0", "2.5", "many"):
+        with pytest.raises(InputError, match="--knn"):
+            _settings(parse(["reconstruct", "in.ply", "-o", "out", "--knn", bad]))
+
+
 # ----------------------------------------------------------------------------- past the first matrix: corrupt files, bad paths
 
 
