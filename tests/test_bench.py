@@ -507,9 +507,10 @@ def test_final_passes_score_kept_meshes_and_resume(tmp_path: Path) -> None:
                                   radius_mean(mesh, noisy, radius=2 * noise_sigma(noisy, fit="quadric")).vertices)
 
 
-def test_texture_bench_takes_the_grids_kept_hybrid_mesh(tmp_path: Path) -> None:
+def test_texture_bench_takes_the_grids_kept_hybrid_mesh(tmp_path: Path, one_torch_thread) -> None:
     """bench_texture --mesh-dir: the grid's kept (textured, seam-split) hybrid mesh, welded, is the
-    mesh the texture bench would fit itself for own geometry: same faces, same positions."""
+    mesh the texture bench would fit itself for own geometry: same faces, same positions (at the same
+    torch thread count: the grid runs a case on one thread, and two threads round sums differently)."""
     from benchmarks.bench_texture import kept_mesh, own_mesh
     from dhsp_lite.evaluation.conditions import get_condition, load_gt, make_input
 
