@@ -427,9 +427,14 @@ def ablation_base(name: str, preset: str, names: set[str]) -> str:
     Example: ``default[prior2d.final_knn=none;prior3d.channels=48]`` is the 48-channel variant of the
     default without its final kNN pass, compared with ``default[prior2d.final_knn=none]``.
     """
-    items = name.removeprefix(f"{preset}[").removesuffix("]").split(";")
+    items = _changes(name, preset)
     first = f"{preset}[{items[0]}]"
     return first if len(items) > 1 and first in names else preset
+
+
+def _changes(name: str, preset: str) -> list[str]:
+    """The ``stage.field=value`` items of an ablation name ``preset[a;b]``, in order."""
+    return name.removeprefix(f"{preset}[").removesuffix("]").split(";")
 
 
 def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: int) -> list[str]:
@@ -443,8 +448,9 @@ def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: 
         base_name = ablation_base(name, preset, set(names))
         base = res if base_name == preset else Results(
             [r for r in all_records if r.get("preset") == base_name and r.get("seed", 0) == seed])
-        change = name[len(base_name) if base_name != preset else len(preset) + 1:-1].lstrip(";")
-        label = f"`{change}`" if base_name == preset else f"`{change}` on `{base_name[len(preset) + 1:-1]}`"
+        items = _changes(name, preset)
+        label = (f"`{';'.join(items)}`" if base_name == preset
+                 else f"`{';'.join(items[1:])}` on `{items[0]}`")  # items[0]: the ablation it was made on
         for method in ("hybrid", "3d_only"):
             cases = [(s, c) for (s, c, m) in abl.by_key if m == method and (s, c, method) in base.by_key]
             if not cases:

@@ -89,6 +89,16 @@ def test_denoise_settings_are_checked_and_switchable():
     assert dataclasses.replace(off.prior2d, denoise_gauge=default.prior2d.denoise_gauge) == default.prior2d
 
 
+def _small_ci(**prior2d):
+    """``ci`` cut to seconds: 3,000 points, one 300-face stage of 10 steps, two iterations of 5 DIP
+    steps; ``prior2d`` changes more of its 2D settings."""
+    ci = load_preset("ci")
+    r = dataclasses.replace
+    return r(ci, n_points=3000,
+             prior3d=r(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,), n_samples=1500),
+             prior2d=r(ci.prior2d, dip=r(ci.prior2d.dip, steps=5), iterations=2, cleanup_steps=3, **prior2d))
+
+
 def _run_both(points: np.ndarray, on, off, prior2d: bool) -> dict:
     """The pipeline (no texture, seed 4) on ``points`` with the presets ``on`` and ``off``: their states."""
     from dhsp_lite.pipeline import RunSettings, State, run_stages
@@ -107,12 +117,8 @@ def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() ->
     from data_gen import make_shape, sample_colored_points
     from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_hybrid, run_stages
 
-    ci = load_preset("ci")
     r = dataclasses.replace
-    on = r(ci, n_points=3000,
-           prior3d=r(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,), n_samples=1500),
-           prior2d=r(ci.prior2d, dip=r(ci.prior2d.dip, steps=5), iterations=2, cleanup_steps=3, denoise_gauge=0.4,
-                     final_knn=None))  # the kNN pass: the next test
+    on = _small_ci(denoise_gauge=0.4, final_knn=None)  # the kNN pass: the next test
     off = r(on, prior2d=r(on.prior2d, denoise_gauge=None))
     clean = sample_colored_points(make_shape("blob"), 3000, seed=0)
     noisy = np.asarray(clean.points) + np.random.default_rng(0).normal(0.0, 0.05 * np.ptp(clean.points, axis=0).max(),
@@ -195,11 +201,8 @@ def test_the_pipeline_ends_with_the_knn_pass_where_the_cloud_is_dense() -> None:
     from dhsp_lite.denoise import knn_pass
     from dhsp_lite.pipeline import prepare_input
 
-    ci = load_preset("ci")
     r = dataclasses.replace
-    on = r(ci, n_points=3000,
-           prior3d=r(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,), n_samples=1500),
-           prior2d=r(ci.prior2d, dip=r(ci.prior2d.dip, steps=5), iterations=2, cleanup_steps=3))
+    on = _small_ci()
     assert on.prior2d.final_knn == 10 and on.prior2d.denoise_gauge is None
     off = r(on, prior2d=r(on.prior2d, final_knn=None))
     cloud = sample_colored_points(make_shape("blob"), 3000, seed=0)

@@ -48,7 +48,7 @@ from pathlib import Path
 import torch
 import trimesh
 
-from dhsp_lite.config import Preset, set_seed
+from dhsp_lite.config import Preset, set_seed, split_preset_name
 from dhsp_lite.evaluation.conditions import get_condition, load_gt, make_input
 from dhsp_lite.evaluation.metrics import geometry_metrics
 from dhsp_lite.io import PointCloud
@@ -106,8 +106,6 @@ def score_config_for(preset: Preset) -> ScoreConfig:
     as the preset it is compared with (fewer samples read a lower F-score: at 20,000 samples their
     spacing on the unit sphere, 1.25 %, is above the 1 % threshold).
     """
-    from dhsp_lite.config import split_preset_name
-
     if split_preset_name(preset.name)[0] == "ci":
         return ScoreConfig(n_samples=20_000, emd_samples=500, render_size=96, n_views=4, niqe_size=None)
     return ScoreConfig()

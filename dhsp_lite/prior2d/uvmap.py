@@ -20,6 +20,7 @@ import numpy as np
 import point_cloud_utils as pcu
 import torch
 import torch.nn.functional as F
+import trimesh
 from scipy import ndimage
 
 from dhsp_lite.meshcheck import check_mesh
@@ -84,8 +85,7 @@ def project_points(
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must have shape (N, 3), got {points.shape}")
-    corners = vertices[faces]
-    solid = np.flatnonzero(np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1) > 0)
+    solid = np.flatnonzero(trimesh.triangles.area(vertices[faces]) > 0)
     if len(solid) == 0:
         raise ValueError("every face of the mesh has zero area: no surface to project onto")
     search = faces if len(solid) == len(faces) else np.ascontiguousarray(faces[solid])
