@@ -483,6 +483,25 @@ def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
 # ----------------------------------------------------------------------------- main
 
 
+def current_rows(rows: list[dict], preset: Preset) -> list[dict]:
+    """The rows the tables show: those made with today's settings of their preset (older ones stay in
+    the file), of several for one case the newest.
+
+    Args:
+        rows: records of the rows file, oldest first.
+        preset: the preset of this run (its name may carry ``--set`` changes), shown beside ``ci`` and
+            ``default``.
+    """
+    presets = {name: preset_from_name(name) for name in {"ci", "default", preset.name, *(r.get("preset") for r in rows)}
+               if name and split_preset_name(name)[0] in ("ci", "default")}
+    current_by_key = {}
+    for r in rows:
+        if r.get("preset") in presets and "settings" in r and comparable(r["settings"], r["method"]) == comparable(
+                settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"]):
+            current_by_key[(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"])] = r
+    return list(current_by_key.values())
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--preset", default="default", choices=("ci", "default"))
@@ -524,16 +543,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = read_records(rows_path) if keep else []
     done = {(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"],
              comparable(r["settings"], r["method"])) for r in rows if "settings" in r}  # fmt: skip
-    presets = {name: preset_from_name(name) for name in {"ci", "default", preset.name, *(r.get("preset") for r in rows)}
-               if name and split_preset_name(name)[0] in ("ci", "default")}
-    # only rows made with today's settings of their preset count (older ones stay in the file); of
-    # several, the newest
-    current_by_key = {}
-    for r in rows:
-        if r.get("preset") in presets and "settings" in r and comparable(r["settings"], r["method"]) == comparable(
-                settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"]):
-            current_by_key[(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"])] = r
-    current = list(current_by_key.values())
+    current = current_rows(rows, preset)
     cmd = shown_command("python -m benchmarks.bench_texture", argv)
     skipped: dict[str, str] = {}
     cases = [] if args.report else [(s, c, g) for g in args.geometry for c in args.conditions for s in args.shapes]
@@ -560,9 +570,10 @@ def main(argv: list[str] | None = None) -> int:
             current.append(r)
             if keep:
                 append_record(rows_path, r)
-        if keep:
+        if keep:  # from the file as it is now: another process may have added rows since this one started
+            current = current_rows(read_records(rows_path), preset)
             write_keeping_notes(args.out, markdown(current, skipped))
-    text = markdown(current, skipped)
+    text = markdown(current_rows(read_records(rows_path), preset) if keep else current, skipped)
     if keep:
         write_keeping_notes(args.out, text)
         print(f"written {args.out}")

@@ -560,3 +560,31 @@ def test_texture_bench_ceiling_paints_the_ground_truths_own_colours(monkeypatch:
     key = json.loads(bt.settings_key(bt.CEILING, preset, "gt"))
     assert key["texture"] == {"resolution": preset.texture.resolution, "padding": preset.texture.padding,
                               "gutter": preset.texture.gutter, "samples": 200_000}
+
+
+def test_texture_bench_page_keeps_rows_another_process_wrote(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two bench_texture runs sharing one rows file: each writes the page from the file as it is when
+    it writes, so a row the other run appended meanwhile stays on the page (it used to vanish until
+    ``--report``, each run tabulating only the rows it had read at its start)."""
+    import benchmarks.bench_texture as bt
+    from benchmarks.records import append_record, stamp
+    from dhsp_lite.config import load_preset
+
+    rows_path, page = tmp_path / "rows.jsonl", tmp_path / "page.md"
+    preset = load_preset("ci")
+
+    def row(shape: str) -> dict:
+        return {"shape": shape, "condition": "pts5k", "geometry": "gt", "method": bt.NEAREST, "preset": "ci",
+                "seed": 0, **stamp("test"), "color_mae": 0.1, "psnr": 20.0, "ssim": 0.5, "seconds": 0.0,
+                "settings": bt.settings_key(bt.NEAREST, preset, "gt")}
+
+    def fake_case(name, gt, condition, geometry, methods, preset, args):
+        append_record(rows_path, row("torus"))  # the other process, while this one measures
+        return [{k: v for k, v in row(name).items() if k not in ("preset", "seed", "settings", "date", "command")}]
+
+    monkeypatch.setattr(bt, "run_case", fake_case)
+    bt.main(["--preset", "ci", "--shapes", "star", "--conditions", "pts5k", "--methods", bt.NEAREST,
+             "--out", str(page), "--rows", str(rows_path)])
+    text = page.read_text()
+    assert "| star |" in text and "| torus |" in text
+    assert len(read_records(rows_path)) == 2
