@@ -66,6 +66,7 @@ from data_gen import SHAPES
 from dhsp_lite.config import Preset, load_preset, preset_from_name, split_preset_name, with_changes
 from dhsp_lite.evaluation.conditions import DATA_MESHES, get_condition, make_input
 from dhsp_lite.evaluation.conditions import load_gt as cases_load_gt
+from dhsp_lite.evaluation.metrics import geometry_metrics
 from dhsp_lite.evaluation.peers import screened_poisson
 from dhsp_lite.evaluation.render import color_error, sample_surface_points, surface_colors, texture_metrics
 from dhsp_lite.evaluation.tables import write_keeping_notes
@@ -77,6 +78,7 @@ from dhsp_lite.prior3d.remesh import decimate, decimate_any
 from dhsp_lite.shared_data import data_dir
 from dhsp_lite.texture.bake import bake_texture, texel_density
 from dhsp_lite.texture.fit import fill_gutter, fit_texture
+from dhsp_lite.texture.refine import refine_mesh
 from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_mesh
 
 ROWS = Path("docs/results/texture_colourings.jsonl")
@@ -132,6 +134,13 @@ def own_mesh(cloud: PointCloud, preset: Preset, seed: int) -> tuple[np.ndarray, 
     points, colors, norm = prepare_input(cloud, preset.n_points, seed)
     state = run_stages(State(points=points, colors=colors), settings, progress=False)
     return np.ascontiguousarray(state.vertices), np.ascontiguousarray(state.faces), points, colors, norm
+
+
+def painted_mesh(v: np.ndarray, f: np.ndarray, points: np.ndarray, preset: Preset) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh the texture stage paints: ``v`` (V, 3), ``f`` (F, 3) refined with the (N, 3) ``points`` as
+    ``preset.texture`` says (:func:`dhsp_lite.texture.refine.refine_mesh`; as it is when ``subdivide`` is 0)."""
+    cfg = preset.texture
+    return refine_mesh(v, f, points, cfg.subdivide, cfg.refine_neighbors)
 
 
 def ceiling_mesh(gt: trimesh.Trimesh, v: np.ndarray, f: np.ndarray, invert, cfg) -> trimesh.Trimesh:
@@ -213,8 +222,12 @@ def comparable(settings: str, method: str) -> str:
 #: always ran with before: left out of the resume key at these values, so older records still match.
 TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scale": 0.1, "perturb_std": 0.02,
                       "bf16": False}
-#: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP).
-TEXTURE_BEFORE = {"correction_steps": None}
+#: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP;
+#: ``subdivide``: 0, the mesh painted as it is).
+TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10}
+#: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`painted_mesh`): read on
+#: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
+REFINE_FIELDS = ("subdivide", "refine_neighbors")
 
 
 #: 3D-prior settings added after `own`-geometry rows were recorded, at the value that does what the
@@ -241,7 +254,11 @@ def settings_key(method: str, preset: Preset, geometry: str) -> str:
     tex = _flat(method_config(method, preset), {**TEXTURE_DIP_BEFORE, **TEXTURE_BEFORE})
     if method == POISSON:
         return json.dumps(POISSON_SETTINGS, sort_keys=True)
+    for name in REFINE_FIELDS:  # the mesh's, not the colouring's: under "refine" below, on own geometry only
+        tex.pop(name, None)
     key: dict = {"faces": preset.prior3d.stage_faces[-1], "n_points": preset.n_points}
+    if geometry == "own" and preset.texture.subdivide > 0:
+        key["refine"] = {name: getattr(preset.texture, name) for name in REFINE_FIELDS}
     if method in TEXTURES:
         key["texture"] = tex
     elif method == CEILING:
@@ -283,6 +300,10 @@ def run_case(
         invert = norm.invert
     mesh_seconds = None if geometry == "gt" or kept is not None else time.perf_counter() - t0
     source = {} if geometry == "gt" else {"mesh": "kept" if kept is not None else "fitted"}
+    if geometry == "own":  # every colouring paints the mesh the pipeline's texture stage paints
+        v, f = painted_mesh(v, f, points, preset)
+        geo = geometry_metrics(trimesh.Trimesh(invert(v), f, process=False), gt, emd_samples=0)
+        source |= {"mesh_faces": int(len(f)), "mesh_f1": geo["f1"], "mesh_f05": geo["f05"], "mesh_cd": geo["cd"]}
     for method in methods:
         t0 = time.perf_counter()
         extra: dict = {}

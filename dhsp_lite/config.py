@@ -254,6 +254,12 @@ class TextureConfig:
         correction_steps: steps of the baked start's correction (``"baked"``, ``"auto"``; None:
             ``dip.steps``, as many as the plain DIP). 0 keeps the bake as it is: under ``"auto"``
             the choice is then between the bake and the plain DIP.
+        subdivide: the mesh the texture paints is the final mesh Loop-subdivided this many times,
+            each vertex then moved onto the plane of its ``refine_neighbors`` nearest input points
+            (:func:`dhsp_lite.texture.refine.refine_mesh`); it becomes the run's mesh. 0: the final
+            mesh as it is (the paper). A render puts each colour where the mesh is, so a coarse mesh
+            shifts colour edges (``docs/TEXTURE_RESULTS.md``).
+        refine_neighbors: input points of each vertex's plane (``subdivide`` > 0); ≥ 3.
     """
 
     resolution: int = 256
@@ -268,8 +274,14 @@ class TextureConfig:
     holdout: float = 0.0
     patience: int | None = None
     correction_steps: int | None = None
+    subdivide: int = 0
+    refine_neighbors: int = 10
 
     def __post_init__(self) -> None:
+        if not 0 <= self.subdivide <= 3:
+            raise ValueError(f"subdivide must lie in 0..3 (each one quadruples the faces), got {self.subdivide}")
+        if self.refine_neighbors < 3:
+            raise ValueError(f"refine_neighbors must be >= 3 (a plane needs three points), got {self.refine_neighbors}")
         if self.patience is not None and self.patience < 1:
             raise ValueError(f"patience must be >= 1 or None, got {self.patience}")
         if self.correction_steps is not None and self.correction_steps < 0:
@@ -326,6 +338,9 @@ def _presets() -> dict[str, Preset]:
     # default and cost a quarter of the stage; ci keeps the bake and its correction: its 40 plain
     # steps beat the bake on 2 of 10 shapes even with colour noise, docs/TEXTURE_RESULTS.md, and would
     # cost ci seconds it does not have).
+    # texture.subdivide only at default (for now): the texture paints the final mesh subdivided once and
+    # laid onto the points (4,000 -> 16,000 faces), which puts colour edges where they are in a render
+    # (docs/TEXTURE_RESULTS.md, 2026-12-19 late); ci's own-mesh texture rows were not rerun with it.
     # The dataclass defaults are the paper's.
     # chamfer_balance only at default: at ci's 500 faces a 1k-point cloud has more points than the
     # mesh has vertices, nothing to dent, and the balanced fit measured worse (blob, star).
@@ -373,7 +388,7 @@ def _presets() -> dict[str, Preset]:
             prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, **robust2d),
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
-                holdout=0.1, patience=40, correction_steps=0,
+                holdout=0.1, patience=40, correction_steps=0, subdivide=1,
             ),
         ),
         "paper": Preset(
@@ -574,6 +589,7 @@ DEPARTURES: tuple[str, ...] = (
     "prior2d.denoise_gauge",
     "prior2d.final_knn",
     "texture.start",
+    "texture.subdivide",
 )
 
 
