@@ -1,6 +1,6 @@
 """Time of the texture stage alone, per texture start and thread count, on one kept mesh.
 
-The pipeline's texture stage (atlas, bake, fits) on the quality grid's kept ``hybrid`` mesh of one
+The pipeline's texture stage (the mesh refined as ``texture.subdivide`` says, its atlas, bake, fits) on the quality grid's kept ``hybrid`` mesh of one
 case (``python -m benchmarks quality ... --keep-meshes DIR``), so that no geometry is refitted:
 the ``baked`` start (the bake and its DIP correction) against ``auto`` (that and the paper's plain
 DIP, the better on held-out points kept), one and two torch threads. Prints a markdown table; run
@@ -36,6 +36,7 @@ from dhsp_lite.evaluation.tables import markdown_table
 from dhsp_lite.pipeline import prepare_input
 from dhsp_lite.prior2d.atlas import make_atlas
 from dhsp_lite.texture.fit import fit_texture
+from dhsp_lite.texture.refine import refine_mesh
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -77,9 +78,10 @@ def main(argv: Sequence[str] | None = None) -> None:
                 cfg = dataclasses.replace(variant.texture, start=start)
                 if start == "auto" and not cfg.holdout > 0:
                     cfg = dataclasses.replace(cfg, holdout=0.1)
-                t0 = time.perf_counter()
-                atlas = make_atlas(vertices, faces, cfg.resolution, cfg.padding)
-                image, info = fit_texture(vertices, faces, atlas, points, colors, cfg, seed=args.seed, progress=False)
+                t0 = time.perf_counter()  # the stage: refine the mesh (texture.subdivide), its atlas, the fits
+                v, f = refine_mesh(vertices, faces, points, cfg.subdivide, cfg.refine_neighbors)
+                atlas = make_atlas(v, f, cfg.resolution, cfg.padding)
+                image, info = fit_texture(v, f, atlas, points, colors, cfg, seed=args.seed, progress=False)
                 seconds = time.perf_counter() - t0
                 first = images.setdefault((start, str(threads)), image)
                 same = "yes" if np.array_equal(first, image) else f"no (max {np.abs(first - image).max():.3g})"
