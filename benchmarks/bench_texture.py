@@ -78,7 +78,7 @@ from dhsp_lite.prior3d.remesh import decimate, decimate_any
 from dhsp_lite.shared_data import data_dir
 from dhsp_lite.texture.bake import bake_texture, texel_density
 from dhsp_lite.texture.fit import fill_gutter, fit_texture
-from dhsp_lite.texture.refine import refine_mesh
+from dhsp_lite.texture.refine import painted_mesh_and_atlas
 from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_mesh
 
 ROWS = Path("docs/results/texture_colourings.jsonl")
@@ -136,23 +136,16 @@ def own_mesh(cloud: PointCloud, preset: Preset, seed: int) -> tuple[np.ndarray, 
     return np.ascontiguousarray(state.vertices), np.ascontiguousarray(state.faces), points, colors, norm
 
 
-def painted_mesh(v: np.ndarray, f: np.ndarray, points: np.ndarray, preset: Preset) -> tuple[np.ndarray, np.ndarray]:
-    """The mesh the texture stage paints: ``v`` (V, 3), ``f`` (F, 3) refined with the (N, 3) ``points`` as
-    ``preset.texture`` says (:func:`dhsp_lite.texture.refine.refine_mesh`; as it is when ``subdivide`` is 0)."""
-    cfg = preset.texture
-    return refine_mesh(v, f, points, cfg.subdivide, cfg.refine_neighbors)
-
-
-def ceiling_mesh(gt: trimesh.Trimesh, v: np.ndarray, f: np.ndarray, invert, cfg) -> trimesh.Trimesh:
+def ceiling_mesh(gt: trimesh.Trimesh, v: np.ndarray, f: np.ndarray, invert, cfg, atlas=None) -> trimesh.Trimesh:
     """The mesh (``v`` (V, 3), ``f`` (F, 3) in the fitted frame; ``invert`` maps to the GT's) textured
     with the ground truth's own colours: each chart texel the colour of the nearest of
     :data:`CEILING_SAMPLES` GT surface samples (``bake_texture`` with one neighbour), every pixel
     outside the charts filled from its nearest chart texel as the texture stage fills a bake
-    (``cfg``: resolution, padding)."""
+    (``cfg``: resolution, padding; ``atlas``: the mesh's atlas, made here when None)."""
     samples, face_index, bary = sample_surface_points(gt, CEILING_SAMPLES, seed=1)
     true = surface_colors(gt, face_index, bary)
     gt_frame = invert(v)
-    atlas = make_atlas(v, f, cfg.resolution, cfg.padding)
+    atlas = make_atlas(v, f, cfg.resolution, cfg.padding) if atlas is None else atlas
     bake = bake_texture(gt_frame, f, atlas, samples, true, neighbors=1, bandwidth=0.0)
     image = np.clip(fill_gutter(bake.image, bake.mask, None), 0.0, 1.0)
     return textured_mesh(gt_frame, f, atlas.vmapping, atlas.faces, atlas.uv, image)
@@ -258,7 +251,9 @@ def settings_key(method: str, preset: Preset, geometry: str) -> str:
         tex.pop(name, None)
     key: dict = {"faces": preset.prior3d.stage_faces[-1], "n_points": preset.n_points}
     if geometry == "own" and preset.texture.subdivide > 0:
-        key["refine"] = {name: getattr(preset.texture, name) for name in REFINE_FIELDS}
+        # "atlas": the coarse mesh's atlas cut with the mesh (rows without it, 2026-12-19 late, made a new
+        # atlas on the refined mesh: o3d_sword's coverage fell from 16 % to 9 %)
+        key["refine"] = {**{name: getattr(preset.texture, name) for name in REFINE_FIELDS}, "atlas": "cut"}
     if method in TEXTURES:
         key["texture"] = tex
     elif method == CEILING:
@@ -300,8 +295,10 @@ def run_case(
         invert = norm.invert
     mesh_seconds = None if geometry == "gt" or kept is not None else time.perf_counter() - t0
     source = {} if geometry == "gt" else {"mesh": "kept" if kept is not None else "fitted"}
-    if geometry == "own":  # every colouring paints the mesh the pipeline's texture stage paints
-        v, f = painted_mesh(v, f, points, preset)
+    painted = None
+    if geometry == "own":  # every colouring paints the mesh the pipeline's texture stage paints, on its atlas
+        cfg = preset.texture
+        v, f, painted = painted_mesh_and_atlas(v, f, points, cfg.resolution, cfg.padding, cfg.subdivide, cfg.refine_neighbors)
         geo = geometry_metrics(trimesh.Trimesh(invert(v), f, process=False), gt, emd_samples=0)
         source |= {"mesh_faces": int(len(f)), "mesh_f1": geo["f1"], "mesh_f05": geo["f05"], "mesh_cd": geo["cd"]}
     for method in methods:
@@ -309,7 +306,7 @@ def run_case(
         extra: dict = {}
         if method in TEXTURES:
             cfg = method_config(method, preset)
-            atlas = make_atlas(v, f, cfg.resolution, cfg.padding)
+            atlas = make_atlas(v, f, cfg.resolution, cfg.padding) if painted is None else painted
             image, info = fit_texture(v, f, atlas, points, colors, cfg, seed=args.seed, progress=False)
             mesh = textured_mesh(invert(v), f, atlas.vmapping, atlas.faces, atlas.uv, image)
             extra = {k: round(x, 3) for k, x in texel_density(atlas, len(points)).items()}
@@ -320,7 +317,7 @@ def run_case(
         elif method == NEAREST:
             mesh = vertex_colored_mesh(invert(v), f, nearest_point_colors(v, points, colors))
         elif method == CEILING:
-            mesh = ceiling_mesh(gt, v, f, invert, preset.texture)
+            mesh = ceiling_mesh(gt, v, f, invert, preset.texture, painted)
         else:
             mesh = screened_poisson(cloud, k_normals=POISSON_SETTINGS["k_normals"], depth=POISSON_SETTINGS["depth"])
         seconds = time.perf_counter() - t0

@@ -34,9 +34,8 @@ from dhsp_lite.evaluation.conditions import get_condition, load_gt, make_input
 from dhsp_lite.evaluation.methods import cpu_model
 from dhsp_lite.evaluation.tables import markdown_table
 from dhsp_lite.pipeline import prepare_input
-from dhsp_lite.prior2d.atlas import make_atlas
 from dhsp_lite.texture.fit import fit_texture
-from dhsp_lite.texture.refine import refine_mesh
+from dhsp_lite.texture.refine import painted_mesh_and_atlas
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -79,8 +78,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                 if start == "auto" and not cfg.holdout > 0:
                     cfg = dataclasses.replace(cfg, holdout=0.1)
                 t0 = time.perf_counter()  # the stage: refine the mesh (texture.subdivide), its atlas, the fits
-                v, f = refine_mesh(vertices, faces, points, cfg.subdivide, cfg.refine_neighbors)
-                atlas = make_atlas(v, f, cfg.resolution, cfg.padding)
+                v, f, atlas = painted_mesh_and_atlas(vertices, faces, points, cfg.resolution, cfg.padding, cfg.subdivide,
+                                         cfg.refine_neighbors)
                 image, info = fit_texture(v, f, atlas, points, colors, cfg, seed=args.seed, progress=False)
                 seconds = time.perf_counter() - t0
                 first = images.setdefault((start, str(threads)), image)

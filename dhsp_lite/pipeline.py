@@ -224,14 +224,13 @@ def _final_denoise(vertices: np.ndarray, points: np.ndarray, preset: Preset) -> 
 def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool = True) -> dict:
     """The last stage: the final mesh refined for the texture (``texture.subdivide``: it becomes the run's
     mesh), its atlas, and the texture fitted to the points' colours."""
-    from dhsp_lite.prior2d.atlas import make_atlas
     from dhsp_lite.texture.fit import fit_texture
-    from dhsp_lite.texture.refine import refine_mesh
+    from dhsp_lite.texture.refine import painted_mesh_and_atlas
 
     cfg = settings.preset.texture
-    state.vertices, state.faces = refine_mesh(state.vertices, state.faces, state.points, cfg.subdivide,
-                                              cfg.refine_neighbors)
-    atlas = make_atlas(state.vertices, state.faces, cfg.resolution, cfg.padding)
+    state.vertices, state.faces, atlas = painted_mesh_and_atlas(
+        state.vertices, state.faces, state.points, cfg.resolution, cfg.padding, cfg.subdivide, cfg.refine_neighbors
+    )
     image, info = fit_texture(state.vertices, state.faces, atlas, state.points, state.colors, cfg, seed=seed,
                               device=pick_device(settings.device), progress=progress)
     state.atlas_vmapping, state.atlas_faces, state.atlas_uv = atlas.vmapping, atlas.faces, atlas.uv

@@ -116,3 +116,25 @@ def test_the_texture_stage_paints_the_refined_mesh_and_keeps_it(one_torch_thread
     gap = {name: np.linalg.norm(project_points(s.vertices, s.faces, s.points)[2] - s.points, axis=1).mean()
            for name, s in states.items()}
     assert gap["refined"] < 0.8 * gap["plain"], gap
+
+
+def test_the_refined_mesh_keeps_the_charts_of_the_mesh_before() -> None:
+    """The atlas of the refined mesh is the coarse atlas cut with it: the same chart texels, every new
+    uv vertex a copy of the right mesh vertex, and faces that are not the subdivision are refused."""
+    from dhsp_lite.prior2d.atlas import make_atlas, rasterize_atlas
+    from dhsp_lite.texture.refine import painted_mesh_and_atlas, subdivide_atlas
+
+    coarse = trimesh.creation.icosphere(subdivisions=2)
+    points = _sphere_points(5000)
+    v, f, atlas = painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, subdivisions=1)
+    before = make_atlas(coarse.vertices, coarse.faces, 128, 2)
+    np.testing.assert_array_equal(atlas.vmapping[atlas.faces], f)
+    assert atlas.n_charts == before.n_charts and len(atlas.faces) == 4 * len(before.faces)
+    np.testing.assert_array_equal(rasterize_atlas(atlas)[0] >= 0, rasterize_atlas(before)[0] >= 0)
+    # subdivisions = 0: the mesh as it is, with its own atlas
+    same_v, same_f, same_atlas = painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, subdivisions=0)
+    assert same_atlas.faces.shape == coarse.faces.shape and len(same_f) == len(coarse.faces)
+    with pytest.raises(ValueError, match="subdivision"):
+        subdivide_atlas(before, f[::-1], 1)
+    with pytest.raises(ValueError, match="not 2 subdivisions"):
+        subdivide_atlas(before, f, 2)

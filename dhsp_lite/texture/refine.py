@@ -8,6 +8,11 @@ manifold closed) and moves every vertex of the result along the normal of the le
 plane of its nearest input points onto that plane (:func:`plane_projection`). Along the normal
 only, so the vertices do not slide toward each other (a k-nearest mean would pull the
 subdivided vertices, about three points each at 25k points, onto shared means).
+
+The atlas is made on the final mesh before it is refined and cut with it
+(:func:`painted_mesh_and_atlas`, :func:`subdivide_atlas`): the same charts, packed as densely as
+before. An atlas made anew on the four-times-finer mesh packs more, smaller charts (o3d_sword's
+thin blade: 9 % of the image covered instead of 16 %), and leaves fewer texels per point.
 """
 
 from __future__ import annotations
@@ -16,9 +21,10 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from dhsp_lite.prior2d.atlas import Atlas, make_atlas
 from dhsp_lite.prior2d.uvmap import project_points
 
-__all__ = ["plane_projection", "refine_mesh"]
+__all__ = ["painted_mesh_and_atlas", "plane_projection", "refine_mesh", "subdivide_atlas"]
 
 
 def plane_projection(
@@ -108,3 +114,61 @@ def refine_mesh(
     v, f = trimesh.remesh.subdivide_loop(vertices, faces, iterations=int(subdivisions))
     v, f = np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
     return plane_projection(v, f, points, k)[0], f
+
+
+def subdivide_atlas(atlas: Atlas, faces: np.ndarray, subdivisions: int) -> Atlas:
+    """The atlas of a mesh subdivided ``subdivisions`` times, cut from the atlas of the mesh before.
+
+    Every chart triangle is split as the mesh's triangle is (trimesh's midpoint and Loop subdivisions
+    split face ``k`` into faces ``4k..4k+3`` with the same corner pattern), each new uv vertex at the
+    midpoint of its chart edge, so the charts and their packing stay as they were.
+
+    Args:
+        atlas: the atlas of the mesh before the subdivision.
+        faces: (4^s F, 3) the faces of the subdivided mesh (:func:`refine_mesh`).
+        subdivisions: how many times the mesh was subdivided.
+
+    Returns:
+        The atlas of the subdivided mesh (``vmapping[faces] == faces`` of the subdivided mesh).
+
+    Raises:
+        ValueError: ``faces`` that are not the subdivision of the atlas's faces.
+    """
+    uv = np.c_[atlas.uv, np.zeros(len(atlas.uv))]
+    uv_faces = atlas.faces
+    for _ in range(int(subdivisions)):
+        uv, uv_faces = trimesh.remesh.subdivide(uv, uv_faces)
+    faces = np.asarray(faces, dtype=np.int64)
+    if uv_faces.shape != faces.shape:
+        raise ValueError(f"{len(faces)} faces are not {subdivisions} subdivisions of the atlas's {len(atlas.faces)}")
+    vmapping = np.full(len(uv), -1, dtype=np.int64)
+    vmapping[uv_faces.reshape(-1)] = faces.reshape(-1)
+    if not np.array_equal(vmapping[uv_faces], faces):
+        raise ValueError("the faces are not the subdivision of the atlas's mesh (corners do not correspond)")
+    return Atlas(vmapping=vmapping, faces=np.ascontiguousarray(uv_faces, dtype=np.int64),
+                 uv=np.ascontiguousarray(uv[:, :2]), resolution=atlas.resolution)
+
+
+def painted_mesh_and_atlas(
+    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, resolution: int, padding: int,
+    subdivisions: int = 0, k: int = 10,
+) -> tuple[np.ndarray, np.ndarray, Atlas]:
+    """The mesh the texture stage paints and its atlas: the atlas of the mesh as it is
+    (:func:`~dhsp_lite.prior2d.atlas.make_atlas`), then the mesh refined (:func:`refine_mesh`) and the
+    atlas cut with it (:func:`subdivide_atlas`).
+
+    Args:
+        vertices: (V, 3) the final mesh's vertices.
+        faces: (F, 3) its faces.
+        points: (N, 3) input points, the same frame.
+        resolution: the atlas's image side.
+        padding: gutter between charts in pixels.
+        subdivisions: Loop subdivisions (0: the mesh as it is, with its atlas).
+        k: neighbours of each vertex's plane.
+
+    Returns:
+        vertices (V', 3), faces (4^s F, 3) and their atlas.
+    """
+    atlas = make_atlas(vertices, faces, resolution, padding)
+    v, f = refine_mesh(vertices, faces, points, subdivisions, k)
+    return v, f, (subdivide_atlas(atlas, f, subdivisions) if subdivisions else atlas)
