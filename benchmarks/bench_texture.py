@@ -217,10 +217,10 @@ TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scal
                       "bf16": False}
 #: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP;
 #: ``subdivide``: 0, the mesh painted as it is).
-TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10}
+TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`painted_mesh`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
-REFINE_FIELDS = ("subdivide", "refine_neighbors")
+REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels")
 
 
 #: 3D-prior settings added after `own`-geometry rows were recorded, at the value that does what the
@@ -251,9 +251,9 @@ def settings_key(method: str, preset: Preset, geometry: str) -> str:
         tex.pop(name, None)
     key: dict = {"faces": preset.prior3d.stage_faces[-1], "n_points": preset.n_points}
     if geometry == "own" and preset.texture.subdivide > 0:
-        # "atlas": the coarse mesh's atlas cut with the mesh (rows without it, 2026-12-19 late, made a new
-        # atlas on the refined mesh: o3d_sword's coverage fell from 16 % to 9 %)
-        key["refine"] = {**{name: getattr(preset.texture, name) for name in REFINE_FIELDS}, "atlas": "cut"}
+        # rows of 2026-12-19 (late) without refine_min_texels refined every mesh; those with "atlas": "cut"
+        # cut the coarse mesh's atlas with it instead of making the refined mesh its own
+        key["refine"] = {name: getattr(preset.texture, name) for name in REFINE_FIELDS}
     if method in TEXTURES:
         key["texture"] = tex
     elif method == CEILING:
@@ -298,7 +298,9 @@ def run_case(
     painted = None
     if geometry == "own":  # every colouring paints the mesh the pipeline's texture stage paints, on its atlas
         cfg = preset.texture
-        v, f, painted = painted_mesh_and_atlas(v, f, points, cfg.resolution, cfg.padding, cfg.subdivide, cfg.refine_neighbors)
+        v, f, painted, refined = painted_mesh_and_atlas(v, f, points, cfg.resolution, cfg.padding, cfg.subdivide,
+                                                        cfg.refine_neighbors, cfg.refine_min_texels)
+        source["refined"] = refined
         geo = geometry_metrics(trimesh.Trimesh(invert(v), f, process=False), gt, emd_samples=0)
         source |= {"mesh_faces": int(len(f)), "mesh_f1": geo["f1"], "mesh_f05": geo["f05"], "mesh_cd": geo["cd"]}
     for method in methods:

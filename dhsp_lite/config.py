@@ -260,6 +260,8 @@ class TextureConfig:
             mesh as it is (the paper). A render puts each colour where the mesh is, so a coarse mesh
             shifts colour edges (``docs/TEXTURE_RESULTS.md``).
         refine_neighbors: input points of each vertex's plane (``subdivide`` > 0); ≥ 3.
+        refine_min_texels: the refinement runs only if the final mesh's atlas holds at least this many
+            chart texels per input point (below it the texels limit the colours, not the mesh); ≥ 0.
     """
 
     resolution: int = 256
@@ -276,8 +278,11 @@ class TextureConfig:
     correction_steps: int | None = None
     subdivide: int = 0
     refine_neighbors: int = 10
+    refine_min_texels: float = 0.5
 
     def __post_init__(self) -> None:
+        if not self.refine_min_texels >= 0:
+            raise ValueError(f"refine_min_texels must be >= 0 (texels per point), got {self.refine_min_texels}")
         if not 0 <= self.subdivide <= 3:
             raise ValueError(f"subdivide must lie in 0..3 (each one quadruples the faces), got {self.subdivide}")
         if self.refine_neighbors < 3:

@@ -228,15 +228,17 @@ def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool
     from dhsp_lite.texture.refine import painted_mesh_and_atlas
 
     cfg = settings.preset.texture
-    state.vertices, state.faces, atlas = painted_mesh_and_atlas(
-        state.vertices, state.faces, state.points, cfg.resolution, cfg.padding, cfg.subdivide, cfg.refine_neighbors
+    state.vertices, state.faces, atlas, refined = painted_mesh_and_atlas(
+        state.vertices, state.faces, state.points, cfg.resolution, cfg.padding, cfg.subdivide, cfg.refine_neighbors,
+        cfg.refine_min_texels,
     )
     image, info = fit_texture(state.vertices, state.faces, atlas, state.points, state.colors, cfg, seed=seed,
                               device=pick_device(settings.device), progress=progress)
     state.atlas_vmapping, state.atlas_faces, state.atlas_uv = atlas.vmapping, atlas.faces, atlas.uv
     state.texture = image
     record = {"losses": info["history"], "resolution": cfg.resolution, "start": info["start"],
-              "best_step": info["best_step"], "bake_bandwidth": info["bandwidth"], "faces": int(len(state.faces))}
+              "best_step": info["best_step"], "bake_bandwidth": info["bandwidth"], "faces": int(len(state.faces)),
+              "refined": refined}
     if info["validation"]:  # the auto start: each fit's held-out colour error
         record["held_out_error"] = info["validation"]
     return record

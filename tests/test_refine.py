@@ -106,7 +106,7 @@ def test_the_texture_stage_paints_the_refined_mesh_and_keeps_it(one_torch_thread
     for name, preset in (("plain", ci), ("refined", with_changes(ci, {"texture.subdivide": 1}))):
         states[name] = copy.deepcopy(geometry)
         record = stage_texture(states[name], 0, RunSettings(preset=preset, device="cpu", seed=0), progress=False)
-        assert record["faces"] == len(states[name].faces)
+        assert record["faces"] == len(states[name].faces) and record["refined"] == (name == "refined")
     plain, refined = states["plain"], states["refined"]
     np.testing.assert_array_equal(plain.faces, geometry.faces)  # subdivide = 0: the mesh as it is
     assert len(refined.faces) == 4 * len(plain.faces)
@@ -118,23 +118,25 @@ def test_the_texture_stage_paints_the_refined_mesh_and_keeps_it(one_torch_thread
     assert gap["refined"] < 0.8 * gap["plain"], gap
 
 
-def test_the_refined_mesh_keeps_the_charts_of_the_mesh_before() -> None:
-    """The atlas of the refined mesh is the coarse atlas cut with it: the same chart texels, every new
-    uv vertex a copy of the right mesh vertex, and faces that are not the subdivision are refused."""
-    from dhsp_lite.prior2d.atlas import make_atlas, rasterize_atlas
-    from dhsp_lite.texture.refine import painted_mesh_and_atlas, subdivide_atlas
+def test_the_mesh_is_refined_only_where_its_atlas_has_texels_for_the_points() -> None:
+    """painted_mesh_and_atlas: the refined mesh gets an atlas of its own; where the mesh's atlas holds
+    fewer chart texels per point than asked, the mesh and its atlas stay as they are."""
+    from dhsp_lite.prior2d.atlas import make_atlas
+    from dhsp_lite.texture.bake import texel_density
+    from dhsp_lite.texture.refine import painted_mesh_and_atlas
 
     coarse = trimesh.creation.icosphere(subdivisions=2)
     points = _sphere_points(5000)
-    v, f, atlas = painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, subdivisions=1)
-    before = make_atlas(coarse.vertices, coarse.faces, 128, 2)
+    density = texel_density(make_atlas(coarse.vertices, coarse.faces, 128, 2), len(points))["texels_per_point"]
+    v, f, atlas, refined = painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, 1, 10, 0.5 * density)
+    assert refined and len(f) == 4 * len(coarse.faces)
     np.testing.assert_array_equal(atlas.vmapping[atlas.faces], f)
-    assert atlas.n_charts == before.n_charts and len(atlas.faces) == 4 * len(before.faces)
-    np.testing.assert_array_equal(rasterize_atlas(atlas)[0] >= 0, rasterize_atlas(before)[0] >= 0)
-    # subdivisions = 0: the mesh as it is, with its own atlas
-    same_v, same_f, same_atlas = painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, subdivisions=0)
-    assert same_atlas.faces.shape == coarse.faces.shape and len(same_f) == len(coarse.faces)
-    with pytest.raises(ValueError, match="subdivision"):
-        subdivide_atlas(before, f[::-1], 1)
-    with pytest.raises(ValueError, match="not 2 subdivisions"):
-        subdivide_atlas(before, f, 2)
+    same_v, same_f, same_atlas, refined = painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, 1,
+                                                                 10, 2.0 * density)
+    assert not refined
+    np.testing.assert_array_equal(same_f, coarse.faces)
+    np.testing.assert_array_equal(same_v, coarse.vertices)
+    np.testing.assert_array_equal(same_atlas.vmapping[same_atlas.faces], coarse.faces)
+    assert not painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, 0)[3]  # subdivide 0: never
+    with pytest.raises(ValueError, match="refine_min_texels"):
+        TextureConfig(refine_min_texels=-1.0)

@@ -9,10 +9,10 @@ plane of its nearest input points onto that plane (:func:`plane_projection`). Al
 only, so the vertices do not slide toward each other (a k-nearest mean would pull the
 subdivided vertices, about three points each at 25k points, onto shared means).
 
-The atlas is made on the final mesh before it is refined and cut with it
-(:func:`painted_mesh_and_atlas`, :func:`subdivide_atlas`): the same charts, packed as densely as
-before. An atlas made anew on the four-times-finer mesh packs more, smaller charts (o3d_sword's
-thin blade: 9 % of the image covered instead of 16 %), and leaves fewer texels per point.
+:func:`painted_mesh_and_atlas` refines the mesh only where its atlas has texels enough for the
+points (o3d_sword's thin blade, at 0.41 texels per point, stays as it is) and makes the refined
+mesh an atlas of its own. (Cutting the coarse atlas with the mesh instead, the same charts with
+each new uv vertex at its chart edge's midpoint, scored 0–0.16 dB lower on 7 of 7 shapes.)
 """
 
 from __future__ import annotations
@@ -23,8 +23,9 @@ from scipy.spatial import cKDTree
 
 from dhsp_lite.prior2d.atlas import Atlas, make_atlas
 from dhsp_lite.prior2d.uvmap import project_points
+from dhsp_lite.texture.bake import texel_density
 
-__all__ = ["painted_mesh_and_atlas", "plane_projection", "refine_mesh", "subdivide_atlas"]
+__all__ = ["painted_mesh_and_atlas", "plane_projection", "refine_mesh"]
 
 
 def plane_projection(
@@ -116,46 +117,17 @@ def refine_mesh(
     return plane_projection(v, f, points, k)[0], f
 
 
-def subdivide_atlas(atlas: Atlas, faces: np.ndarray, subdivisions: int) -> Atlas:
-    """The atlas of a mesh subdivided ``subdivisions`` times, cut from the atlas of the mesh before.
-
-    Every chart triangle is split as the mesh's triangle is (trimesh's midpoint and Loop subdivisions
-    split face ``k`` into faces ``4k..4k+3`` with the same corner pattern), each new uv vertex at the
-    midpoint of its chart edge, so the charts and their packing stay as they were.
-
-    Args:
-        atlas: the atlas of the mesh before the subdivision.
-        faces: (4^s F, 3) the faces of the subdivided mesh (:func:`refine_mesh`).
-        subdivisions: how many times the mesh was subdivided.
-
-    Returns:
-        The atlas of the subdivided mesh (``vmapping[faces] == faces`` of the subdivided mesh).
-
-    Raises:
-        ValueError: ``faces`` that are not the subdivision of the atlas's faces.
-    """
-    uv = np.c_[atlas.uv, np.zeros(len(atlas.uv))]
-    uv_faces = atlas.faces
-    for _ in range(int(subdivisions)):
-        uv, uv_faces = trimesh.remesh.subdivide(uv, uv_faces)
-    faces = np.asarray(faces, dtype=np.int64)
-    if uv_faces.shape != faces.shape:
-        raise ValueError(f"{len(faces)} faces are not {subdivisions} subdivisions of the atlas's {len(atlas.faces)}")
-    vmapping = np.full(len(uv), -1, dtype=np.int64)
-    vmapping[uv_faces.reshape(-1)] = faces.reshape(-1)
-    if not np.array_equal(vmapping[uv_faces], faces):
-        raise ValueError("the faces are not the subdivision of the atlas's mesh (corners do not correspond)")
-    return Atlas(vmapping=vmapping, faces=np.ascontiguousarray(uv_faces, dtype=np.int64),
-                 uv=np.ascontiguousarray(uv[:, :2]), resolution=atlas.resolution)
-
-
 def painted_mesh_and_atlas(
     vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, resolution: int, padding: int,
-    subdivisions: int = 0, k: int = 10,
-) -> tuple[np.ndarray, np.ndarray, Atlas]:
-    """The mesh the texture stage paints and its atlas: the atlas of the mesh as it is
-    (:func:`~dhsp_lite.prior2d.atlas.make_atlas`), then the mesh refined (:func:`refine_mesh`) and the
-    atlas cut with it (:func:`subdivide_atlas`).
+    subdivisions: int = 0, k: int = 10, min_texels: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, Atlas, bool]:
+    """The mesh the texture stage paints and its atlas.
+
+    The atlas of the mesh as it is first (:func:`~dhsp_lite.prior2d.atlas.make_atlas`); if it holds at
+    least ``min_texels`` chart texels per input point, the mesh is refined (:func:`refine_mesh`) and
+    given an atlas of its own. Below that the texture's texels, not the mesh, limit the colours, and
+    the refined mesh's smaller charts would pack fewer texels still (o3d_sword's thin blade: 0.41 texels
+    per point at 4,000 faces, 0.24 at 16,000).
 
     Args:
         vertices: (V, 3) the final mesh's vertices.
@@ -165,10 +137,13 @@ def painted_mesh_and_atlas(
         padding: gutter between charts in pixels.
         subdivisions: Loop subdivisions (0: the mesh as it is, with its atlas).
         k: neighbours of each vertex's plane.
+        min_texels: chart texels per point the mesh's atlas must hold for the refinement to run.
 
     Returns:
-        vertices (V', 3), faces (4^s F, 3) and their atlas.
+        vertices (V', 3), faces (F', 3), their atlas, and whether the mesh was refined.
     """
     atlas = make_atlas(vertices, faces, resolution, padding)
+    if subdivisions == 0 or texel_density(atlas, len(points))["texels_per_point"] < min_texels:
+        return np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), atlas, False
     v, f = refine_mesh(vertices, faces, points, subdivisions, k)
-    return v, f, (subdivide_atlas(atlas, f, subdivisions) if subdivisions else atlas)
+    return v, f, make_atlas(v, f, resolution, padding), True
