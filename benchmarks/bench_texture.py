@@ -20,7 +20,9 @@ Colourings, per (preset, geometry, condition, shape):
 Geometry ``gt``: the texture and the baseline paint the ground-truth mesh (seam vertices merged,
 decimated to the preset's final face count when it has over 1.5x that), so the colour alone is
 compared. Geometry ``own``: they paint the pipeline's own mesh (``prior3d`` and the 3D <-> 2D
-iterations of the preset, then the texture as the pipeline's texture stage does it).
+iterations of the preset, then the texture as the pipeline's texture stage does it: on ``default``
+the mesh refined first, ``texture.subdivide``, which every colouring but Poisson's then paints, and
+whose F-scores the rows record as ``mesh_f1`` / ``mesh_f05``).
 
 Scores: ``dhsp_lite.evaluation.render.texture_metrics`` (16 unlit albedo renders at 256² from the same cameras
 for the result and the ground truth: PSNR and SSIM on the pixels both cover, silhouette IoU) and
@@ -473,7 +475,8 @@ def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
         "- `gt` geometry: texture, plain DIP and nearest-point colours paint the ground-truth mesh (decimated "
         "to the preset's final face count); `own`: the pipeline's own mesh of the same preset (fitted by "
         "this benchmark, or the quality grid's kept hybrid mesh of the same input with `--mesh-dir`: the same "
-        "mesh). Poisson (depth 8, k = 10) always builds its own mesh.",
+        "mesh), refined as the preset's texture stage refines it (`texture.subdivide`) before any colouring "
+        "paints it. Poisson (depth 8, k = 10) always builds its own mesh.",
         "- conditions: `pts5k` 5k clean points, `clean` 25k, `color10` 25k with colour noise σ 0.1; at most "
         "the preset's point count (`ci`: 5k, so its `color10` has 5k points).",
         "- runs (date, command, CPU, torch threads, highest load average seen):",
