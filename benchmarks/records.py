@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import fcntl
 import json
+import os
 import re
 import sys
 from collections.abc import Sequence
@@ -45,12 +46,17 @@ REQUIRED_FIELDS: tuple[str, ...] = (*CASE_FIELDS, "method", *STAMP_FIELDS)
 
 
 def shown_path(path: str | Path) -> str | None:
-    """``path`` as the docs may show it: relative to the repository, or under ``~``; None elsewhere."""
-    path, home = Path(path).resolve(), Path.home()
-    if path.is_relative_to(ROOT):
-        return path.relative_to(ROOT).as_posix() or "."
-    if path.is_relative_to(home):
-        return "~/" + path.relative_to(home).as_posix()
+    """``path`` as the docs may show it: relative to the repository, or under ``~``; None elsewhere.
+
+    The path as given (made absolute, not through its links) is tried first, then with its links
+    resolved: a folder under ``~`` that links elsewhere (a cache on another disk) still shows as ``~/...``.
+    """
+    home = Path.home()
+    for candidate in dict.fromkeys((Path(os.path.abspath(path)), Path(path).resolve())):
+        if candidate.is_relative_to(ROOT):
+            return candidate.relative_to(ROOT).as_posix() or "."
+        if candidate.is_relative_to(home):
+            return "~/" + candidate.relative_to(home).as_posix()
     return None
 
 

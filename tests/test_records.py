@@ -65,6 +65,17 @@ def test_recorded_commands_name_no_machine_path() -> None:
     assert shown_command("python -m x", ["--out", str(ROOT / "docs"), "-j", "2"]) == "python -m x --out docs -j 2"
 
 
+def test_a_linked_folder_under_home_shows_as_typed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A cache folder under ~ that links to another disk is shown under ~, not as the disk's path."""
+    home, elsewhere = tmp_path / "home", tmp_path / "disk" / "meshes"
+    home.mkdir()
+    elsewhere.mkdir(parents=True)
+    (home / "meshes").symlink_to(elsewhere, target_is_directory=True)
+    monkeypatch.setattr(Path, "home", classmethod(lambda cls: home))
+    assert shown_arg(str(home / "meshes")) == "~/meshes"
+    assert shown_arg(str(elsewhere)) == str(elsewhere)  # not under ~ either way: kept (and flagged above)
+
+
 def test_old_command_spellings_read_as_today() -> None:
     from benchmarks.records import current_command
 
