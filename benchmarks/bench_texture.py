@@ -219,10 +219,11 @@ TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scal
                       "bf16": False}
 #: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP;
 #: ``subdivide``: 0, the mesh painted as it is).
-TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5}
+TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5,
+                  "refine_min_points": 2.0}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`painted_mesh`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
-REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels")
+REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_min_points")
 
 
 #: 3D-prior settings added after `own`-geometry rows were recorded, at the value that does what the
@@ -254,7 +255,8 @@ def settings_key(method: str, preset: Preset, geometry: str) -> str:
     key: dict = {"faces": preset.prior3d.stage_faces[-1], "n_points": preset.n_points}
     if geometry == "own" and preset.texture.subdivide > 0:
         # rows of 2026-12-19 (late) without refine_min_texels refined every mesh; those with "atlas": "cut"
-        # cut the coarse mesh's atlas with it instead of making the refined mesh its own
+        # cut the coarse mesh's atlas with it instead of making the refined mesh its own; those without
+        # refine_min_points refined at 5k points too
         key["refine"] = {name: getattr(preset.texture, name) for name in REFINE_FIELDS}
     if method in TEXTURES:
         key["texture"] = tex
@@ -301,7 +303,8 @@ def run_case(
     if geometry == "own":  # every colouring paints the mesh the pipeline's texture stage paints, on its atlas
         cfg = preset.texture
         v, f, painted, refined = painted_mesh_and_atlas(v, f, points, cfg.resolution, cfg.padding, cfg.subdivide,
-                                                        cfg.refine_neighbors, cfg.refine_min_texels)
+                                                        cfg.refine_neighbors, cfg.refine_min_texels,
+                                                        cfg.refine_min_points)
         source["refined"] = refined
         geo = geometry_metrics(trimesh.Trimesh(invert(v), f, process=False), gt, emd_samples=0)
         source |= {"mesh_faces": int(len(f)), "mesh_f1": geo["f1"], "mesh_f05": geo["f05"], "mesh_cd": geo["cd"]}

@@ -262,6 +262,10 @@ class TextureConfig:
         refine_neighbors: input points of each vertex's plane (``subdivide`` > 0); ≥ 3.
         refine_min_texels: the refinement runs only if the final mesh's atlas holds at least this many
             chart texels per input point (below it the texels limit the colours, not the mesh); ≥ 0.
+        refine_min_points: ... and only if there are at least this many input points per vertex of the
+            refined mesh (the planes need points denser than the vertices they place: at 25k points
+            and 8,000 refined vertices, 3.1, the refinement helped on 9 of 9 shapes; at 5k, 0.6, it
+            moved the render PSNR by −0.3…+0.2 dB and raised the colour error on 3 of 6); ≥ 0.
     """
 
     resolution: int = 256
@@ -279,8 +283,11 @@ class TextureConfig:
     subdivide: int = 0
     refine_neighbors: int = 10
     refine_min_texels: float = 0.5
+    refine_min_points: float = 2.0
 
     def __post_init__(self) -> None:
+        if not self.refine_min_points >= 0:
+            raise ValueError(f"refine_min_points must be >= 0 (points per vertex), got {self.refine_min_points}")
         if not self.refine_min_texels >= 0:
             raise ValueError(f"refine_min_texels must be >= 0 (texels per point), got {self.refine_min_texels}")
         if not 0 <= self.subdivide <= 3:

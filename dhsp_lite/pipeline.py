@@ -230,7 +230,7 @@ def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool
     cfg = settings.preset.texture
     state.vertices, state.faces, atlas, refined = painted_mesh_and_atlas(
         state.vertices, state.faces, state.points, cfg.resolution, cfg.padding, cfg.subdivide, cfg.refine_neighbors,
-        cfg.refine_min_texels,
+        cfg.refine_min_texels, cfg.refine_min_points,
     )
     image, info = fit_texture(state.vertices, state.faces, atlas, state.points, state.colors, cfg, seed=seed,
                               device=pick_device(settings.device), progress=progress)

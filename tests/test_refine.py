@@ -90,7 +90,8 @@ def test_refine_and_its_settings_refuse_bad_input() -> None:
 
 
 def test_the_texture_stage_paints_the_refined_mesh_and_keeps_it(one_torch_thread) -> None:
-    """With ``texture.subdivide = 1`` the run's mesh is the final mesh refined: four times the faces,
+    """With ``texture.subdivide = 1`` (and ci's 5,000 points enough for its 3,000 refined vertices) the run's
+    mesh is the final mesh refined: four times the faces,
     still closed, textured on its own atlas, and closer to the (noise-free) points than the mesh as it was."""
     import copy
 
@@ -103,7 +104,7 @@ def test_the_texture_stage_paints_the_refined_mesh_and_keeps_it(one_torch_thread
     ci = load_preset("ci")
     _, geometry = reconstruct_points(pc, RunSettings(preset=ci, device="cpu", seed=0, texture=False), progress=False)
     states = {}
-    for name, preset in (("plain", ci), ("refined", with_changes(ci, {"texture.subdivide": 1}))):
+    for name, preset in (("plain", ci), ("refined", with_changes(ci, {"texture.subdivide": 1, "texture.refine_min_points": 1.0}))):
         states[name] = copy.deepcopy(geometry)
         record = stage_texture(states[name], 0, RunSettings(preset=preset, device="cpu", seed=0), progress=False)
         assert record["faces"] == len(states[name].faces) and record["refined"] == (name == "refined")
@@ -138,5 +139,10 @@ def test_the_mesh_is_refined_only_where_its_atlas_has_texels_for_the_points() ->
     np.testing.assert_array_equal(same_v, coarse.vertices)
     np.testing.assert_array_equal(same_atlas.vmapping[same_atlas.faces], coarse.faces)
     assert not painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, 0)[3]  # subdivide 0: never
+    # 162 vertices, 642 once subdivided: 5,000 points are 7.8 per refined vertex
+    assert painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, 1, 10, 0.0, 7.7)[3]
+    assert not painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, 1, 10, 0.0, 7.9)[3]
+    with pytest.raises(ValueError, match="refine_min_points"):
+        TextureConfig(refine_min_points=-1.0)
     with pytest.raises(ValueError, match="refine_min_texels"):
         TextureConfig(refine_min_texels=-1.0)
