@@ -221,7 +221,7 @@ TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scal
 #: ``subdivide``: 0, the mesh painted as it is).
 TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5,
                   "refine_min_points": 2.0}
-#: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`painted_mesh`): read on
+#: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`dhsp_lite.texture.refine.painted_mesh_and_atlas`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
 REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_min_points")
 
@@ -301,10 +301,7 @@ def run_case(
     source = {} if geometry == "gt" else {"mesh": "kept" if kept is not None else "fitted"}
     painted = None
     if geometry == "own":  # every colouring paints the mesh the pipeline's texture stage paints, on its atlas
-        cfg = preset.texture
-        v, f, painted, refined = painted_mesh_and_atlas(v, f, points, cfg.resolution, cfg.padding, cfg.subdivide,
-                                                        cfg.refine_neighbors, cfg.refine_min_texels,
-                                                        cfg.refine_min_points)
+        v, f, painted, refined = painted_mesh_and_atlas(v, f, points, preset.texture)
         source["refined"] = refined
         geo = geometry_metrics(trimesh.Trimesh(invert(v), f, process=False), gt, emd_samples=0)
         source |= {"mesh_faces": int(len(f)), "mesh_f1": geo["f1"], "mesh_f05": geo["f05"], "mesh_cd": geo["cd"]}

@@ -78,9 +78,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                 if start == "auto" and not cfg.holdout > 0:
                     cfg = dataclasses.replace(cfg, holdout=0.1)
                 t0 = time.perf_counter()  # the stage: refine the mesh (texture.subdivide), its atlas, the fits
-                v, f, atlas, _ = painted_mesh_and_atlas(vertices, faces, points, cfg.resolution, cfg.padding,
-                                                        cfg.subdivide, cfg.refine_neighbors, cfg.refine_min_texels,
-                                                        cfg.refine_min_points)
+                v, f, atlas, _ = painted_mesh_and_atlas(vertices, faces, points, cfg)
                 image, info = fit_texture(v, f, atlas, points, colors, cfg, seed=args.seed, progress=False)
                 seconds = time.perf_counter() - t0
                 first = images.setdefault((start, str(threads)), image)

@@ -228,10 +228,7 @@ def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool
     from dhsp_lite.texture.refine import painted_mesh_and_atlas
 
     cfg = settings.preset.texture
-    state.vertices, state.faces, atlas, refined = painted_mesh_and_atlas(
-        state.vertices, state.faces, state.points, cfg.resolution, cfg.padding, cfg.subdivide, cfg.refine_neighbors,
-        cfg.refine_min_texels, cfg.refine_min_points,
-    )
+    state.vertices, state.faces, atlas, refined = painted_mesh_and_atlas(state.vertices, state.faces, state.points, cfg)
     image, info = fit_texture(state.vertices, state.faces, atlas, state.points, state.colors, cfg, seed=seed,
                               device=pick_device(settings.device), progress=progress)
     state.atlas_vmapping, state.atlas_faces, state.atlas_uv = atlas.vmapping, atlas.faces, atlas.uv

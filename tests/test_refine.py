@@ -129,19 +129,23 @@ def test_the_mesh_is_refined_only_where_its_atlas_has_texels_for_the_points() ->
     coarse = trimesh.creation.icosphere(subdivisions=2)
     points = _sphere_points(5000)
     density = texel_density(make_atlas(coarse.vertices, coarse.faces, 128, 2), len(points))["texels_per_point"]
-    v, f, atlas, refined = painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, 1, 10, 0.5 * density)
+    def cfg(subdivide: int = 1, texels: float = 0.0, per_vertex: float = 0.0) -> TextureConfig:
+        return TextureConfig(resolution=128, padding=2, subdivide=subdivide, refine_min_texels=texels,
+                             refine_min_points=per_vertex)
+
+    v, f, atlas, refined = painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, cfg(texels=0.5 * density))
     assert refined and len(f) == 4 * len(coarse.faces)
     np.testing.assert_array_equal(atlas.vmapping[atlas.faces], f)
-    same_v, same_f, same_atlas, refined = painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, 1,
-                                                                 10, 2.0 * density)
+    same_v, same_f, same_atlas, refined = painted_mesh_and_atlas(coarse.vertices, coarse.faces, points,
+                                                                 cfg(texels=2.0 * density))
     assert not refined
     np.testing.assert_array_equal(same_f, coarse.faces)
     np.testing.assert_array_equal(same_v, coarse.vertices)
     np.testing.assert_array_equal(same_atlas.vmapping[same_atlas.faces], coarse.faces)
-    assert not painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, 0)[3]  # subdivide 0: never
+    assert not painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, cfg(subdivide=0))[3]  # never
     # 162 vertices, 642 once subdivided: 5,000 points are 7.8 per refined vertex
-    assert painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, 1, 10, 0.0, 7.7)[3]
-    assert not painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, 128, 2, 1, 10, 0.0, 7.9)[3]
+    assert painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, cfg(per_vertex=7.7))[3]
+    assert not painted_mesh_and_atlas(coarse.vertices, coarse.faces, points, cfg(per_vertex=7.9))[3]
     with pytest.raises(ValueError, match="refine_min_points"):
         TextureConfig(refine_min_points=-1.0)
     with pytest.raises(ValueError, match="refine_min_texels"):

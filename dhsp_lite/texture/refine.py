@@ -21,6 +21,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from dhsp_lite.config import TextureConfig
 from dhsp_lite.prior2d.atlas import Atlas, make_atlas
 from dhsp_lite.prior2d.uvmap import project_points
 from dhsp_lite.texture.bake import texel_density
@@ -118,39 +119,35 @@ def refine_mesh(
 
 
 def painted_mesh_and_atlas(
-    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, resolution: int, padding: int,
-    subdivisions: int = 0, k: int = 10, min_texels: float = 0.0, min_points: float = 0.0,
+    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, cfg: TextureConfig
 ) -> tuple[np.ndarray, np.ndarray, Atlas, bool]:
     """The mesh the texture stage paints and its atlas.
 
     The atlas of the mesh as it is first (:func:`~dhsp_lite.prior2d.atlas.make_atlas`); if it holds at
-    least ``min_texels`` chart texels per input point, and there are at least ``min_points`` input
-    points per vertex of the refined mesh, the mesh is refined (:func:`refine_mesh`) and given an atlas
-    of its own. With fewer texels the texture's texels, not the mesh, limit the colours, and the refined
-    mesh's smaller charts would pack fewer texels still (o3d_sword's thin blade: 0.41 texels per point
-    at 4,000 faces, 0.24 at 16,000); with fewer points the planes are fitted over more than the
-    vertices' own neighbourhoods.
+    least ``cfg.refine_min_texels`` chart texels per input point, and there are at least
+    ``cfg.refine_min_points`` input points per vertex of the refined mesh, the mesh is refined
+    (:func:`refine_mesh`, ``cfg.subdivide`` times, planes of ``cfg.refine_neighbors`` points) and given
+    an atlas of its own. With fewer texels the texture's texels, not the mesh, limit the colours, and
+    the refined mesh's smaller charts would pack fewer texels still (o3d_sword's thin blade: 0.41
+    texels per point at 4,000 faces, 0.24 at 16,000); with fewer points the planes are fitted over
+    more than the vertices' own neighbourhoods.
 
     Args:
         vertices: (V, 3) the final mesh's vertices.
         faces: (F, 3) its faces.
         points: (N, 3) input points, the same frame.
-        resolution: the atlas's image side.
-        padding: gutter between charts in pixels.
-        subdivisions: Loop subdivisions (0: the mesh as it is, with its atlas).
-        k: neighbours of each vertex's plane.
-        min_texels: chart texels per point the mesh's atlas must hold for the refinement to run.
-        min_points: input points per vertex of the refined mesh needed for it to run.
+        cfg: the texture settings (``resolution``, ``padding`` and the refinement's).
 
     Returns:
         vertices (V', 3), faces (F', 3), their atlas, and whether the mesh was refined.
     """
-    atlas = make_atlas(vertices, faces, resolution, padding)
+    atlas = make_atlas(vertices, faces, cfg.resolution, cfg.padding)
     n_vertices, n_faces = len(vertices), len(faces)
-    for _ in range(subdivisions):  # a closed triangle mesh gains a vertex per edge (3F / 2), and F becomes 4F
+    for _ in range(cfg.subdivide):  # a closed triangle mesh gains a vertex per edge (3F / 2), and F becomes 4F
         n_vertices, n_faces = n_vertices + n_faces * 3 // 2, 4 * n_faces
-    too_sparse = len(points) < min_points * n_vertices
-    if subdivisions == 0 or too_sparse or texel_density(atlas, len(points))["texels_per_point"] < min_texels:
+    too_sparse = len(points) < cfg.refine_min_points * n_vertices
+    if (cfg.subdivide == 0 or too_sparse
+            or texel_density(atlas, len(points))["texels_per_point"] < cfg.refine_min_texels):
         return np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), atlas, False
-    v, f = refine_mesh(vertices, faces, points, subdivisions, k)
-    return v, f, make_atlas(v, f, resolution, padding), True
+    v, f = refine_mesh(vertices, faces, points, cfg.subdivide, cfg.refine_neighbors)
+    return v, f, make_atlas(v, f, cfg.resolution, cfg.padding), True
