@@ -13,7 +13,9 @@ from dhsp_lite.prior3d.meshnet import (
     PriorNet,
     build_edge_topology,
     edge_to_vertex,
+    neighbour_inverse,
     random_edge_input,
+    symmetric_features,
 )
 
 TETRA_FACES = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
@@ -101,6 +103,50 @@ def test_meshconv_equals_slow_loop_and_is_face_order_invariant() -> None:
     # Changing the pairing (a with d instead of c) does change the result.
     wrong = conv(x, gemm[:, [0, 1, 3, 2]]).detach().numpy()
     assert np.abs(wrong - out).max() > 1e-3
+
+
+def _autograd_features(x: torch.Tensor, gemm: torch.Tensor) -> torch.Tensor:
+    """MeshConv's features composed from torch ops, differentiated by autograd (the reference)."""
+    nb = x.index_select(0, gemm.reshape(-1)).view(x.shape[0], 4, x.shape[1])
+    a, b, c, d = nb.unbind(1)
+    return torch.cat([x, a + c, b + d, (a - c).abs(), (b - d).abs()], dim=1)
+
+
+@pytest.mark.parametrize("open_mesh", [False, True])
+def test_symmetric_features_equal_autograd_bit_for_bit(open_mesh: bool) -> None:
+    faces = _sphere(2).faces
+    topo = build_edge_topology(faces[3:] if open_mesh else faces, allow_boundary=open_mesh)
+    assert (topo.n_boundary > 0) == open_mesh
+    gemm = torch.as_tensor(topo.gemm)
+    generator = torch.Generator().manual_seed(0)
+    x = torch.randn(topo.n_edges, 9, generator=generator)
+    x[::7, 2] = 0.0  # ties: |a - c| at 0, where abs' gradient is 0
+    weight = torch.randn(topo.n_edges, 45, generator=generator)
+    grads = []
+    for features in (_autograd_features, symmetric_features):
+        leaf = x.clone().requires_grad_(True)
+        out = features(leaf, gemm)
+        (out * weight).sum().backward()
+        grads.append((out.detach(), leaf.grad))
+    assert torch.equal(grads[0][0], grads[1][0])
+    assert torch.equal(grads[0][1], grads[1][1])
+    assert grads[1][1].abs().sum() > 0
+
+
+def test_neighbour_inverse_lists_each_slot_once() -> None:
+    topo = build_edge_topology(_sphere(1).faces[1:], allow_boundary=True)
+    gemm = torch.as_tensor(topo.gemm)
+    inverse = neighbour_inverse(gemm)
+    flat = gemm.reshape(-1)
+    slots = inverse[inverse < flat.numel()]
+    assert torch.equal(torch.sort(slots).values, torch.arange(flat.numel()))
+    for e in range(topo.n_edges):
+        row = inverse[e][inverse[e] < flat.numel()]
+        assert torch.all(flat[row] == e) and torch.all(row[1:] > row[:-1])
+    # Padding only where an edge is read fewer times than the most-read one.
+    padded = (inverse == flat.numel()).sum(1)
+    assert torch.equal(padded, inverse.shape[1] - torch.bincount(flat, minlength=topo.n_edges))
+    assert neighbour_inverse(torch.as_tensor(build_edge_topology(_sphere(1).faces).gemm)).shape[1] == 4
 
 
 def test_priornet_face_order_invariant_and_starts_near_zero() -> None:

@@ -26,11 +26,14 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 __all__ = [
     "MeshTopology",
     "build_edge_topology",
     "MeshConv",
+    "symmetric_features",
+    "neighbour_inverse",
     "MeshResBlock",
     "PriorNet",
     "edge_to_vertex",
@@ -149,6 +152,109 @@ def build_edge_topology(
     )
 
 
+class _SymmetricFeatures(torch.autograd.Function):
+    """``[x_e, x_a + x_c, x_b + x_d, |x_a - x_c|, |x_b - x_d|]`` with a hand-written backward.
+
+    The same numbers as composing ``index_select``, the sums, ``abs`` and ``cat`` under
+    autograd, forward and backward, bit for bit (each gradient element is formed by the same
+    floating-point operations in the same order; ``tests/test_meshnet.py`` checks it), without
+    the two copies that composition makes: the forward's ``cat`` of the five parts and the
+    backward's ``stack`` of the four neighbour gradients. Each part is written into its slot
+    of one output instead.
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, gemm: torch.Tensor, inverse: torch.Tensor) -> torch.Tensor:  # noqa: D102
+        n_edges, channels = x.shape
+        index = gemm.reshape(-1)
+        nb = x.index_select(0, index).view(n_edges, 4, channels)
+        a, b, c, d = nb.unbind(1)
+        out = x.new_empty(n_edges, 5 * channels)
+        parts = out.view(n_edges, 5, channels).unbind(1)
+        parts[0].copy_(x)
+        torch.add(a, c, out=parts[1])
+        torch.add(b, d, out=parts[2])
+        torch.sub(a, c, out=parts[3])
+        torch.sub(b, d, out=parts[4])
+        sign_ac = parts[3].sgn()
+        sign_bd = parts[4].sgn()
+        parts[3].abs_()
+        parts[4].abs_()
+        ctx.save_for_backward(inverse, sign_ac, sign_bd)
+        ctx.n_edges = n_edges
+        return out
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor | None, None, None]:  # noqa: D102
+        inverse, sign_ac, sign_bd = ctx.saved_tensors
+        n_edges = ctx.n_edges
+        if not ctx.needs_input_grad[0]:
+            return None, None, None
+        channels = grad.shape[1] // 5
+        g = grad.contiguous().view(n_edges, 5, channels).unbind(1)
+        # As autograd would: abs' gradient is grad * sgn, a - c passes it to a and its negation
+        # to c, and each neighbour sums the gradients of its sum and of its difference.
+        diff_ac = g[3] * sign_ac
+        diff_bd = g[4] * sign_bd
+        nb_grad = grad.new_empty(4 * n_edges + 1, channels)
+        ga, gb, gc, gd = nb_grad[:-1].view(n_edges, 4, channels).unbind(1)
+        torch.add(g[1], diff_ac, out=ga)
+        torch.add(g[2], diff_bd, out=gb)
+        torch.sub(g[1], diff_ac, out=gc)
+        torch.sub(g[2], diff_bd, out=gd)
+        nb_grad[-1].zero_()
+        # The scatter back to the edges, as a gather: edge e sums the gradients of the slots
+        # that read it in slot order (what index_add_ into zeros does, one row at a time; only a
+        # zero's sign can differ), then adds its own part's; padding reads the zero row.
+        columns = inverse.unbind(1)
+        grad_x = nb_grad.index_select(0, columns[0])
+        for column in columns[1:]:
+            grad_x += nb_grad.index_select(0, column)
+        return grad_x.add_(g[0]), None, None
+
+
+def neighbour_inverse(gemm: torch.Tensor) -> torch.Tensor:
+    """Which neighbour slots read each edge: the transpose of ``gemm``, for MeshConv's backward.
+
+    Args:
+        gemm: (E, 4) int64 neighbour edges.
+
+    Returns:
+        (E, K) int64 positions in ``gemm.reshape(-1)`` that hold edge ``e``, ascending, padded
+        with ``4 E`` (K = the most times an edge is read: 4 on a closed mesh).
+    """
+    index = gemm.reshape(-1)
+    n_edges = gemm.shape[0]
+    order = torch.argsort(index, stable=True)
+    counts = torch.bincount(index, minlength=n_edges)
+    width = int(counts.max()) if index.numel() else 0
+    starts = torch.cumsum(counts, 0) - counts
+    rank = torch.arange(index.numel(), device=gemm.device) - starts[index[order]]
+    inverse = torch.full((n_edges, max(width, 1)), index.numel(), dtype=torch.int64, device=gemm.device)
+    inverse[index[order], rank] = order
+    return inverse
+
+
+def symmetric_features(
+    x: torch.Tensor, gemm: torch.Tensor, inverse: torch.Tensor | None = None
+) -> torch.Tensor:
+    """MeshConv's symmetric neighbourhood features of every edge.
+
+    Args:
+        x: (E, C) edge features.
+        gemm: (E, 4) int64 neighbour edges ``(a, b, c, d)`` from :func:`build_edge_topology`.
+        inverse: (E, K) :func:`neighbour_inverse` of ``gemm`` (made here when not given; a
+            network of many layers makes it once per forward pass).
+
+    Returns:
+        (E, 5 C): ``[x_e, x_a + x_c, x_b + x_d, |x_a - x_c|, |x_b - x_d|]``, differentiable in ``x``.
+    """
+    if inverse is None:
+        inverse = neighbour_inverse(gemm)
+    return _SymmetricFeatures.apply(x, gemm, inverse)
+
+
 class MeshConv(nn.Module):
     """MeshCNN convolution on edge features laid out as (E, C).
 
@@ -172,21 +278,20 @@ class MeshConv(nn.Module):
         self.out_channels = out_channels
         self.linear = nn.Linear(5 * in_channels, out_channels, bias=bias)
 
-    def forward(self, x: torch.Tensor, gemm: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, gemm: torch.Tensor, inverse: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Apply the convolution.
 
         Args:
             x: (E, C_in) edge features.
             gemm: (E, 4) int64 neighbour edges from :func:`build_edge_topology`.
+            inverse: (E, K) :func:`neighbour_inverse` of ``gemm`` (optional: made when missing).
 
         Returns:
             (E, C_out) edge features.
         """
-        n_edges = x.shape[0]
-        nb = x.index_select(0, gemm.reshape(-1)).view(n_edges, 4, x.shape[1])
-        a, b, c, d = nb.unbind(1)
-        feats = torch.cat([x, a + c, b + d, (a - c).abs(), (b - d).abs()], dim=1)
-        return self.linear(feats)
+        return self.linear(symmetric_features(x, gemm, inverse))
 
 
 class MeshResBlock(nn.Module):
@@ -206,11 +311,15 @@ class MeshResBlock(nn.Module):
         self.conv1 = MeshConv(out_channels, out_channels)
         self.conv2 = MeshConv(out_channels, out_channels)
 
-    def forward(self, x: torch.Tensor, gemm: torch.Tensor) -> torch.Tensor:
-        """Apply the block to (E, C_in) features; returns (E, C_out)."""
-        h0 = self.conv0(x, gemm)
-        h = self.conv1(torch.relu(h0), gemm)
-        h = self.conv2(torch.relu(h), gemm)
+    def forward(
+        self, x: torch.Tensor, gemm: torch.Tensor, inverse: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Apply the block to (E, C_in) features; returns (E, C_out) (``inverse`` as in MeshConv)."""
+        if inverse is None:
+            inverse = neighbour_inverse(gemm)
+        h0 = self.conv0(x, gemm, inverse)
+        h = self.conv1(torch.relu(h0), gemm, inverse)
+        h = self.conv2(torch.relu(h), gemm, inverse)
         return torch.relu(h + h0)
 
 
@@ -251,10 +360,11 @@ class PriorNet(nn.Module):
         Returns:
             (E, 6): columns 0:3 offset ``edges[:, 0]``, columns 3:6 offset ``edges[:, 1]``.
         """
-        h = torch.relu(self.first(x, gemm))
+        inverse = neighbour_inverse(gemm)
+        h = torch.relu(self.first(x, gemm, inverse))
         for block in self.blocks:
-            h = block(h, gemm)
-        return self.last(h, gemm)
+            h = block(h, gemm, inverse)
+        return self.last(h, gemm, inverse)
 
 
 def vertex_degrees(edges: torch.Tensor, n_vertices: int) -> torch.Tensor:
