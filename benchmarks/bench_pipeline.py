@@ -4,12 +4,14 @@ Runs ``dhsp-lite reconstruct`` in a fresh process on a data_gen example (25,000 
 default) and reads the per-stage times and the scores from its report; peak memory is the
 child's ``ru_maxrss``. ``--before DIR`` also runs the same cases with the code of another
 checkout (``PYTHONPATH=DIR``, e.g. a ``git worktree`` of an earlier commit), interleaved with
-this checkout's, so that before and after are measured side by side in one run. Also runs a
+this checkout's, so that before and after are measured side by side in one run; ``--variant
+KEY=VALUE ...`` runs this checkout once more with those preset settings changed (``with_changes``),
+beside the others. Also runs a
 1M-point input at the ci preset to show that memory stays bounded when a scan has far more points
 than the preset uses. Prints a markdown table and writes it to ``docs/BENCH_PIPELINE.md`` (the
 hand notes below the marker are kept).
 
-    python -m benchmarks.bench_pipeline [--presets ci default] [--threads 1 2] [--before DIR] [--points 25000] [--big 1000000]
+    python -m benchmarks.bench_pipeline [--presets ci default] [--threads 1 2] [--before DIR] [--variant KEY=VALUE ...] [--points 25000] [--big 1000000]
 """
 
 from __future__ import annotations
@@ -28,24 +30,33 @@ import torch
 
 from benchmarks.records import ROOT, shown_arg
 from data_gen import make_shape, sample_colored_points, write_example
-from dhsp_lite.config import load_preset
+from dhsp_lite.config import load_preset, with_changes
 from dhsp_lite.evaluation.methods import cpu_model
 from dhsp_lite.evaluation.tables import write_keeping_notes
 from dhsp_lite.io import write_point_cloud
 
 # the child reports its own peak resident memory (KiB) as the last line of stderr
+# its first argument is a JSON object of preset changes (``--variant``; ``{}`` for none), applied to
+# the preset the CLI loads
 _CHILD = (
-    "import resource, sys; from dhsp_lite.cli import main; rc = main(sys.argv[1:]); "
+    "import json, resource, sys; import dhsp_lite.cli as cli; from dhsp_lite.config import with_changes; "
+    "changes = json.loads(sys.argv.pop(1)); load = cli.load_preset; "
+    "cli.load_preset = (lambda name=None: with_changes(load(name), changes)) if changes else load; "
+    "rc = cli.main(sys.argv[1:]); "
     "print('peak_rss_kib', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(rc)"
 )
 
 
-def run_case(input_path: Path, out: Path, preset: str, extra: list[str], code: Path | None = None) -> tuple[dict, float]:
+def run_case(
+    input_path: Path, out: Path, preset: str, extra: list[str], code: Path | None = None,
+    changes: dict[str, str] | None = None,
+) -> tuple[dict, float]:
     """Run the CLI in a child process; return its report and its peak RSS in MiB.
 
     ``code``: a checkout whose ``dhsp_lite`` the child imports instead of this one (None: this one).
+    ``changes``: preset settings changed for this run (``with_changes``; None: the preset as it is).
     """
-    cmd = [sys.executable, "-c", _CHILD, "reconstruct", str(input_path), "-o", str(out),
+    cmd = [sys.executable, "-c", _CHILD, json.dumps(changes or {}), "reconstruct", str(input_path), "-o", str(out),
            "--preset", preset, "--quiet", *extra]
     env = dict(os.environ)
     if code is not None:  # `python -c` puts the working folder first on sys.path: run it in the checkout
@@ -91,6 +102,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--points", type=int, default=25000)
     parser.add_argument("--shape", default="blob")
     parser.add_argument("--big", type=int, default=1_000_000, help="points of the large-input case (0: skip)")
+    parser.add_argument("--variant", nargs="+", default=None, metavar="KEY=VALUE",
+                        help="also run this checkout with these preset settings changed, beside it "
+                             "(e.g. prior3d.channels=48)")
     parser.add_argument("--out", default=str(ROOT / "docs" / "BENCH_PIPELINE.md"))
     args = parser.parse_args(argv)
     if any(t < 1 for t in args.threads):
@@ -103,6 +117,17 @@ def main(argv: list[str] | None = None) -> None:
         codes.insert(0, ("before", before))
     revisions = {name: _revision(code) for name, code in codes}
     labels = {name: f"{name} ({rev})" for name, rev in revisions.items()}
+    variant: dict[str, str] = {}
+    for item in args.variant or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            parser.error(f"--variant {item!r}: expected KEY=VALUE")
+        variant[key] = value
+    if variant:
+        for preset in args.presets:
+            with_changes(load_preset(preset), variant)  # a bad key fails here, not after an hour
+        codes.append(("variant", ROOT))
+        labels["variant"] = f"after ({revisions['after']}) [{';'.join(f'{k}={v}' for k, v in variant.items())}]"
 
     rows, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
@@ -113,7 +138,9 @@ def main(argv: list[str] | None = None) -> None:
                 for name, code in codes:  # before and after next to each other
                     load = os.getloadavg()[0]
                     report, peak = run_case(inp, tmp / f"{preset}-{threads}-{name}", preset,
-                                            ["--gt", str(gt), "--threads", str(threads)], code if name == "before" else None)
+                                            ["--gt", str(gt), "--threads", str(threads)],
+                                            code if name == "before" else None,
+                                            variant if name == "variant" else None)
                     st = {s["stage"]: s["seconds"] for s in report["stages"]}
                     hybrid = sum(v for k, v in st.items() if k.startswith("hybrid"))
                     m, tm = report["metrics"], report.get("texture_metrics", {})
