@@ -7,6 +7,7 @@ import pytest
 import torch
 import trimesh
 
+from dhsp_lite.prior3d import meshnet
 from dhsp_lite.prior3d.meshnet import (
     MeshConv,
     MeshResBlock,
@@ -113,7 +114,8 @@ def _autograd_features(x: torch.Tensor, gemm: torch.Tensor) -> torch.Tensor:
 
 
 @pytest.mark.parametrize("open_mesh", [False, True])
-def test_symmetric_features_equal_autograd_bit_for_bit(open_mesh: bool) -> None:
+def test_symmetric_features_equal_autograd_bit_for_bit(open_mesh: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(meshnet, "FUSED_MIN_VALUES", 0)  # the hand-written backward at every size
     faces = _sphere(2).faces
     topo = build_edge_topology(faces[3:] if open_mesh else faces, allow_boundary=open_mesh)
     assert (topo.n_boundary > 0) == open_mesh
@@ -131,6 +133,28 @@ def test_symmetric_features_equal_autograd_bit_for_bit(open_mesh: bool) -> None:
     assert torch.equal(grads[0][0], grads[1][0])
     assert torch.equal(grads[0][1], grads[1][1])
     assert grads[1][1].abs().sum() > 0
+
+
+def test_priornet_fit_is_the_same_with_either_backward(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ten Adam steps of a PriorNet give the same weights, to the bit, with or without the fused features."""
+    topo = build_edge_topology(_sphere(2).faces)
+    x = torch.as_tensor(random_edge_input(topo.edges, topo.n_vertices, seed=1))
+    gemm = torch.as_tensor(topo.gemm)
+    target = torch.randn(topo.n_edges, 6, generator=torch.Generator().manual_seed(2))
+    weights = []
+    for threshold in (0, 1 << 60):
+        monkeypatch.setattr(meshnet, "FUSED_MIN_VALUES", threshold)
+        torch.manual_seed(0)
+        net = PriorNet(channels=16, res_blocks=2)
+        start = net.first.linear.weight.detach().clone()
+        optimizer = torch.optim.Adam(net.parameters(), lr=1e-2)
+        for _ in range(10):
+            optimizer.zero_grad()
+            (net(x, gemm) - 0.1 * target).square().mean().backward()
+            optimizer.step()
+        weights.append([p.detach().clone() for p in net.parameters()])
+    assert all(torch.equal(a, b) for a, b in zip(*weights, strict=True))
+    assert (weights[0][0] - start).abs().max() > 1e-3  # the fit moved the weights
 
 
 def test_neighbour_inverse_lists_each_slot_once() -> None:

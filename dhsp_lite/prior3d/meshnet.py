@@ -236,6 +236,19 @@ def neighbour_inverse(gemm: torch.Tensor) -> torch.Tensor:
     return inverse
 
 
+#: Below this many feature values (E x C) the features are composed from torch ops under autograd:
+#: the hand-written backward's Python calls cost more than its saved copies there (a 32-channel net
+#: on 480 edges stepped 0.93x as fast with it, on 1,920 edges 1.03x). Both give the same numbers.
+FUSED_MIN_VALUES = 1 << 15
+
+
+def _composed_features(x: torch.Tensor, gemm: torch.Tensor) -> torch.Tensor:
+    n_edges = x.shape[0]
+    nb = x.index_select(0, gemm.reshape(-1)).view(n_edges, 4, x.shape[1])
+    a, b, c, d = nb.unbind(1)
+    return torch.cat([x, a + c, b + d, (a - c).abs(), (b - d).abs()], dim=1)
+
+
 def symmetric_features(
     x: torch.Tensor, gemm: torch.Tensor, inverse: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -244,12 +257,14 @@ def symmetric_features(
     Args:
         x: (E, C) edge features.
         gemm: (E, 4) int64 neighbour edges ``(a, b, c, d)`` from :func:`build_edge_topology`.
-        inverse: (E, K) :func:`neighbour_inverse` of ``gemm`` (made here when not given; a
-            network of many layers makes it once per forward pass).
+        inverse: (E, K) :func:`neighbour_inverse` of ``gemm`` (made here when needed and not
+            given; a network of many layers makes it once per forward pass).
 
     Returns:
         (E, 5 C): ``[x_e, x_a + x_c, x_b + x_d, |x_a - x_c|, |x_b - x_d|]``, differentiable in ``x``.
     """
+    if x.shape[0] * x.shape[1] < FUSED_MIN_VALUES:
+        return _composed_features(x, gemm)
     if inverse is None:
         inverse = neighbour_inverse(gemm)
     return _SymmetricFeatures.apply(x, gemm, inverse)
@@ -315,7 +330,7 @@ class MeshResBlock(nn.Module):
         self, x: torch.Tensor, gemm: torch.Tensor, inverse: torch.Tensor | None = None
     ) -> torch.Tensor:
         """Apply the block to (E, C_in) features; returns (E, C_out) (``inverse`` as in MeshConv)."""
-        if inverse is None:
+        if inverse is None and gemm.shape[0] * self.conv1.in_channels >= FUSED_MIN_VALUES:
             inverse = neighbour_inverse(gemm)
         h0 = self.conv0(x, gemm, inverse)
         h = self.conv1(torch.relu(h0), gemm, inverse)
@@ -360,7 +375,8 @@ class PriorNet(nn.Module):
         Returns:
             (E, 6): columns 0:3 offset ``edges[:, 0]``, columns 3:6 offset ``edges[:, 1]``.
         """
-        inverse = neighbour_inverse(gemm)
+        wide = gemm.shape[0] * self.first.out_channels >= FUSED_MIN_VALUES
+        inverse = neighbour_inverse(gemm) if wide else None  # once for every layer
         h = torch.relu(self.first(x, gemm, inverse))
         for block in self.blocks:
             h = block(h, gemm, inverse)
