@@ -87,8 +87,6 @@ def main(argv: list[str] | None = None) -> int:
                         "caches off, the compile a fresh machine pays")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
-    # the pipeline's set_seed sets ATen's deterministic flag only; the compiled nets get inductor's too
-    torch.use_deterministic_algorithms(True, warn_only=True)
     import torch._inductor.config as inductor_config
 
     inductor_config.force_disable_caches = not args.warm_cache

@@ -636,22 +636,7 @@ def set_seed(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
-    deterministic_kernels()
-
-
-def deterministic_kernels() -> None:
-    """Make torch's kernels deterministic (warning, not failing, where an op has no such kernel).
-
-    ``torch.use_deterministic_algorithms`` also sets ``torch.compile``'s inductor flag, and the
-    import that takes measured 1.5-1.7 s here, a sixth of a ``ci`` run. Nothing in the pipeline is
-    compiled, so only ATen's flag is set (the same flag, through the call the public function makes
-    after its import); where a torch build lacks that call, the public function runs.
-    """
-    setter = getattr(torch._C, "_set_deterministic_algorithms", None)
-    if setter is None:
-        torch.use_deterministic_algorithms(True, warn_only=True)
-    else:
-        setter(True, warn_only=True)
+    torch.use_deterministic_algorithms(True, warn_only=True)
 
 
 def free_cores() -> tuple[int, float]:

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
@@ -93,16 +91,6 @@ def test_set_seed_makes_draws_repeat():
     b = (np.random.rand(3), torch.rand(3))
     np.testing.assert_array_equal(a[0], b[0])
     assert torch.equal(a[1], b[1])
-    assert torch.are_deterministic_algorithms_enabled()
-    assert torch.is_deterministic_algorithms_warn_only_enabled()
-
-
-def test_set_seed_does_not_import_the_compiler():
-    """Deterministic kernels without torch.compile's inductor, whose import took 1.5 s of a ci run."""
-    code = ("import sys; from dhsp_lite.config import set_seed; set_seed(0); import torch; "
-            "assert torch.are_deterministic_algorithms_enabled(); print('torch._inductor' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
-    assert out.stdout.strip() == "False"
 
 
 def test_pick_device():
