@@ -518,8 +518,9 @@ def write_report(results: Path, out: Path, preset: str | None = None, seed: int 
         "# dhsp-lite: quality benchmark",
         "",
         f"Generated {datetime.date.today().isoformat()} by `python -m benchmarks report` from "
-        f"`{shown_path(results) or Path(results).name}` ({len(res.by_key)} results, {len(res.records) - len(res.by_key)} older ones superseded by a "
-        f"rerun, {len(res.errors)} failures). Scoring as in `docs/EVALUATION.md` "
+        f"`{shown_path(results) or Path(results).name}` ({len(res.by_key)} results of `{preset}` at seed {seed}, "
+        f"{len(res.records) - len(res.by_key)} older ones superseded by a rerun, {len(res.errors)} failures; "
+        f"{len(all_records):,} records in the file, with the other seeds and the ablations). Scoring as in `docs/EVALUATION.md` "
         f"(GT frame with longest side 1; {_scoring(first)}).",
         "",
         f"- **preset**: `{preset}`; **seed** {seed} in every table but the seed spread",
