@@ -106,16 +106,9 @@ def test_meshconv_equals_slow_loop_and_is_face_order_invariant() -> None:
     assert np.abs(wrong - out).max() > 1e-3
 
 
-def _autograd_features(x: torch.Tensor, gemm: torch.Tensor) -> torch.Tensor:
-    """MeshConv's features composed from torch ops, differentiated by autograd (the reference)."""
-    nb = x.index_select(0, gemm.reshape(-1)).view(x.shape[0], 4, x.shape[1])
-    a, b, c, d = nb.unbind(1)
-    return torch.cat([x, a + c, b + d, (a - c).abs(), (b - d).abs()], dim=1)
-
-
 @pytest.mark.parametrize("open_mesh", [False, True])
 def test_symmetric_features_equal_autograd_bit_for_bit(open_mesh: bool, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(meshnet, "FUSED_MIN_VALUES", 0)  # the hand-written backward at every size
+    """The hand-written backward (threshold 0) against autograd's composition (a threshold no mesh reaches)."""
     faces = _sphere(2).faces
     topo = build_edge_topology(faces[3:] if open_mesh else faces, allow_boundary=open_mesh)
     assert (topo.n_boundary > 0) == open_mesh
@@ -125,9 +118,10 @@ def test_symmetric_features_equal_autograd_bit_for_bit(open_mesh: bool, monkeypa
     x[::7, 2] = 0.0  # ties: |a - c| at 0, where abs' gradient is 0
     weight = torch.randn(topo.n_edges, 45, generator=generator)
     grads = []
-    for features in (_autograd_features, symmetric_features):
+    for threshold in (1 << 60, 0):
+        monkeypatch.setattr(meshnet, "FUSED_MIN_VALUES", threshold)
         leaf = x.clone().requires_grad_(True)
-        out = features(leaf, gemm)
+        out = symmetric_features(leaf, gemm)
         (out * weight).sum().backward()
         grads.append((out.detach(), leaf.grad))
     assert torch.equal(grads[0][0], grads[1][0])

@@ -263,11 +263,21 @@ def symmetric_features(
     Returns:
         (E, 5 C): ``[x_e, x_a + x_c, x_b + x_d, |x_a - x_c|, |x_b - x_d|]``, differentiable in ``x``.
     """
-    if x.shape[0] * x.shape[1] < FUSED_MIN_VALUES:
+    if not _fused(gemm, x.shape[1]):
         return _composed_features(x, gemm)
     if inverse is None:
         inverse = neighbour_inverse(gemm)
     return _SymmetricFeatures.apply(x, gemm, inverse)
+
+
+def _fused(gemm: torch.Tensor, channels: int) -> bool:
+    """Whether features of this width on this mesh take the hand-written backward (FUSED_MIN_VALUES)."""
+    return gemm.shape[0] * channels >= FUSED_MIN_VALUES
+
+
+def _shared_inverse(gemm: torch.Tensor, channels: int) -> torch.Tensor | None:
+    """:func:`neighbour_inverse` for layers of this width to share, or None where they do not use it."""
+    return neighbour_inverse(gemm) if _fused(gemm, channels) else None
 
 
 class MeshConv(nn.Module):
@@ -330,8 +340,8 @@ class MeshResBlock(nn.Module):
         self, x: torch.Tensor, gemm: torch.Tensor, inverse: torch.Tensor | None = None
     ) -> torch.Tensor:
         """Apply the block to (E, C_in) features; returns (E, C_out) (``inverse`` as in MeshConv)."""
-        if inverse is None and gemm.shape[0] * self.conv1.in_channels >= FUSED_MIN_VALUES:
-            inverse = neighbour_inverse(gemm)
+        if inverse is None:
+            inverse = _shared_inverse(gemm, self.conv1.in_channels)
         h0 = self.conv0(x, gemm, inverse)
         h = self.conv1(torch.relu(h0), gemm, inverse)
         h = self.conv2(torch.relu(h), gemm, inverse)
@@ -375,8 +385,7 @@ class PriorNet(nn.Module):
         Returns:
             (E, 6): columns 0:3 offset ``edges[:, 0]``, columns 3:6 offset ``edges[:, 1]``.
         """
-        wide = gemm.shape[0] * self.first.out_channels >= FUSED_MIN_VALUES
-        inverse = neighbour_inverse(gemm) if wide else None  # once for every layer
+        inverse = _shared_inverse(gemm, self.first.out_channels)  # once for every layer
         h = torch.relu(self.first(x, gemm, inverse))
         for block in self.blocks:
             h = block(h, gemm, inverse)
