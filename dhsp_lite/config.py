@@ -158,6 +158,11 @@ class Prior2DConfig:
             iteration).
         iterations: number of 3D <-> 2D alternations (paper: 3).
         cleanup_steps: 3D-prior steps after each 2D step.
+        warm_cleanup: each cleanup continues the 3D network of the fit before it (the 3D prior's
+            last stage, then the previous cleanup), moved onto the 2D-refined mesh so that its first
+            step starts there (:meth:`dhsp_lite.prior3d.fit.MeshPriorModel.rebase`), instead of a
+            freshly initialised network with a new fixed input (False, as the paper). Needs
+            ``subdivide`` 0 (the faces must stay the same; ``ValueError`` otherwise).
         subdivide: midpoint subdivisions of the mesh before reading the dense map
             (then decimated back to the face count; 0 reads at the vertices).
         residual: the network predicts an offset map added to the current
@@ -190,6 +195,7 @@ class Prior2DConfig:
     dip: DIPConfig = field(default_factory=lambda: DIPConfig(steps=200))
     iterations: int = 3
     cleanup_steps: int = 50
+    warm_cleanup: bool = False
     subdivide: int = 0
     residual: bool = True
     output_scale: float = 0.1
@@ -207,6 +213,10 @@ class Prior2DConfig:
             raise ValueError(f"denoise_gauge must lie in (0, 1] or be None, got {self.denoise_gauge}")
         if not self.denoise_radius > 0:
             raise ValueError(f"denoise_radius must be > 0 (noise sigmas), got {self.denoise_radius}")
+        if self.warm_cleanup and self.subdivide > 0:
+            raise ValueError(
+                f"warm_cleanup continues the 3D network on the same faces; subdivide={self.subdivide} changes them"
+            )
         if self.max_move is None:
             return
         if not self.max_move > 0:

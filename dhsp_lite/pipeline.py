@@ -67,6 +67,8 @@ class State:
         atlas_faces: int array (F, 3) (texture stage).
         atlas_uv: float array (Va, 2) (texture stage).
         texture: float array (H, W, 3) in [0, 1] (texture stage).
+        net: with ``prior2d.warm_cleanup``, the 3D network the next cleanup continues, as the arrays of
+            :meth:`dhsp_lite.prior3d.fit.MeshPriorModel.export` (None otherwise).
         log: per-stage records (losses, seconds, metrics).
     """
 
@@ -78,13 +80,16 @@ class State:
     atlas_faces: np.ndarray | None = None
     atlas_uv: np.ndarray | None = None
     texture: np.ndarray | None = None
+    net: dict[str, np.ndarray] | None = None
     log: list[dict] = field(default_factory=list)
 
     _ARRAYS = ("points", "colors", "vertices", "faces", "atlas_vmapping", "atlas_faces", "atlas_uv", "texture")
+    _NET = "net."
 
     def save(self, path: Path) -> None:
         """Write the state to ``path`` (.npz) atomically."""
         arrays = {k: getattr(self, k) for k in self._ARRAYS if getattr(self, k) is not None}
+        arrays.update({self._NET + k: v for k, v in (self.net or {}).items()})
         arrays["log"] = np.array(json.dumps(self.log))
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as fh:
@@ -95,8 +100,9 @@ class State:
         """Read a state written by :meth:`save`."""
         with np.load(path) as data:
             kwargs = {k: (data[k] if k in data else None) for k in cls._ARRAYS}
+            net = {k[len(cls._NET):]: data[k] for k in data.files if k.startswith(cls._NET)}
             log = json.loads(str(data["log"]))
-        return cls(**kwargs, log=log)
+        return cls(**kwargs, net=net or None, log=log)
 
 
 Stage = tuple[str, Callable[[State, int], dict]]
@@ -121,6 +127,7 @@ def run_hybrid(
     device: str = "auto",
     progress: bool = True,
     callback: Callable[[int, object], None] | None = None,
+    net: dict[str, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, list[dict]]:
     """The 3D <-> 2D iterations of the pipeline on a start mesh (stages 1..K), seeded as the CLI seeds them.
 
@@ -140,6 +147,9 @@ def run_hybrid(
         progress: progress bars.
         callback: called as ``callback(k, output)`` after iteration ``k`` (1-based) with its
             :class:`~dhsp_lite.prior2d.hybrid.HybridOutput` (``output.after_2d`` is the mesh after the 2D step).
+        net: with ``preset.prior2d.warm_cleanup``, the start mesh's 3D network as
+            ``result.model.export()`` of :func:`~dhsp_lite.prior3d.fit.fit_prior3d` (what the pipeline
+            passes on; None: the first cleanup starts a new network).
 
     Returns:
         The final (vertices (V', 3), faces (F', 3)) and one record per iteration (the last one with
@@ -154,8 +164,10 @@ def run_hybrid(
     for k in range(1, last + 1):
         s = stage_seed(seed, k)
         set_seed(s)
-        out = hybrid_iteration(v, f, points, preset, prior2d=prior2d, device=dev, seed=s, progress=progress)
+        out = hybrid_iteration(v, f, points, preset, prior2d=prior2d, device=dev, seed=s, progress=progress,
+                               warm=_warm_model(net, preset, dev))
         v, f = out.vertices, out.faces
+        net = _exported(out.model, preset)
         record = {"iteration": k, **out.record}
         if k == last:
             v, record["denoise"] = _final_denoise(v, points, preset)
@@ -163,6 +175,20 @@ def run_hybrid(
         if callback is not None:
             callback(k, out)
     return v, f, records
+
+
+def _warm_model(net: dict[str, np.ndarray] | None, preset: Preset, device: torch.device):
+    """The network a warm cleanup continues, rebuilt from its exported arrays (None: a new one)."""
+    if net is None or not preset.prior2d.warm_cleanup:
+        return None
+    from dhsp_lite.prior3d.fit import MeshPriorModel
+
+    return MeshPriorModel.restore(net, preset.prior3d, device=device)
+
+
+def _exported(model, preset: Preset) -> dict[str, np.ndarray] | None:
+    """``model.export()`` where a later cleanup continues it (``prior2d.warm_cleanup``), else None."""
+    return model.export() if preset.prior2d.warm_cleanup and model is not None else None
 
 
 def prepare_input(pc: PointCloud, n_points: int, seed: int) -> tuple[np.ndarray, np.ndarray | None, Normalization]:
@@ -193,6 +219,7 @@ def stage_prior3d(state: State, seed: int, settings: RunSettings, progress: bool
     result = fit_prior3d(state.points, settings.preset.prior3d, device=pick_device(settings.device), seed=seed,
                          progress=progress)
     state.vertices, state.faces = result.vertices, result.faces
+    state.net = _exported(result.model, settings.preset)
     return {"losses": [h["loss"] for h in result.history], "faces": int(len(result.faces))}
 
 
@@ -203,11 +230,14 @@ def stage_hybrid(state: State, seed: int, settings: RunSettings, k: int, progres
     """
     from dhsp_lite.prior2d.hybrid import hybrid_iteration
 
+    dev = pick_device(settings.device)
     out = hybrid_iteration(state.vertices, state.faces, state.points, settings.preset, prior2d=settings.prior2d,
-                           device=pick_device(settings.device), seed=seed, progress=progress)
+                           device=dev, seed=seed, progress=progress, warm=_warm_model(state.net, settings.preset, dev))
     state.vertices, state.faces = out.vertices, out.faces
+    last = k == settings.preset.prior2d.iterations
+    state.net = None if last else _exported(out.model, settings.preset)  # nothing continues the last one
     record = {"iteration": k, **out.record}
-    if k == settings.preset.prior2d.iterations:
+    if last:
         state.vertices, record["denoise"] = _final_denoise(state.vertices, state.points, settings.preset)
     return record
 

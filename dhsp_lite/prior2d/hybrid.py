@@ -36,7 +36,7 @@ from dhsp_lite.prior2d.uvmap import (
     sample_map,
     seam_mean,
 )
-from dhsp_lite.prior3d.fit import fit_stage
+from dhsp_lite.prior3d.fit import MeshPriorModel, fit_stage
 from dhsp_lite.prior3d.remesh import decimate
 
 
@@ -213,12 +213,15 @@ class HybridOutput:
         faces: (F, 3) faces.
         after_2d: (vertices, faces) right after the 2D step (None when it was off).
         record: losses and timings for the report.
+        model: the cleanup's fitted 3D network (whose output is ``vertices``): what the next
+            iteration's cleanup continues with ``Prior2DConfig.warm_cleanup``.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     after_2d: tuple[np.ndarray, np.ndarray] | None
     record: dict
+    model: MeshPriorModel | None = None
 
 
 def hybrid_iteration(
@@ -230,8 +233,12 @@ def hybrid_iteration(
     device: str | torch.device = "cpu",
     seed: int = 0,
     progress: bool = True,
+    warm: MeshPriorModel | None = None,
 ) -> HybridOutput:
     """One 3D <-> 2D iteration: 2D refinement (unless ``prior2d`` is False), then the 3D cleanup.
+
+    With ``preset.prior2d.warm_cleanup`` and a ``warm`` model (the 3D network whose output is
+    ``vertices``), the cleanup continues that network (changed in place) instead of a new one.
 
     Args:
         vertices: (V, 3) current mesh (normalised frame).
@@ -242,6 +249,8 @@ def hybrid_iteration(
         device: torch device.
         seed: seed of this iteration.
         progress: progress bars.
+        warm: the network of the fit before (used only with ``preset.prior2d.warm_cleanup``;
+            None: a new network even then).
 
     Returns:
         :class:`HybridOutput`.
@@ -260,7 +269,8 @@ def hybrid_iteration(
     clean = fit_stage(
         vertices, faces, points, preset.prior2d.cleanup_steps, preset.prior3d,
         device=device, seed=seed + 1, progress=progress, stage=-1,
+        warm=warm if preset.prior2d.warm_cleanup else None,
     )
     record["cleanup_losses"] = [h["loss"] for h in clean.history]
     record["seconds_3d"] = time.perf_counter() - t0
-    return HybridOutput(clean.vertices, clean.faces, after_2d, record)
+    return HybridOutput(clean.vertices, clean.faces, after_2d, record, model=clean.model)

@@ -66,6 +66,8 @@ class Prior3DResult:
         snapshots: ``(stage, step, vertices (V, 3) copy, faces (F, 3))`` every
             ``snapshot_every`` steps and at the end of each stage.
         seconds: wall time of the fit (remeshing included).
+        model: the fitted :class:`MeshPriorModel` of the (last) stage, whose output is ``vertices``
+            (what a warm-started later fit continues, :func:`fit_stage`'s ``warm``).
     """
 
     vertices: np.ndarray
@@ -73,6 +75,7 @@ class Prior3DResult:
     history: list[dict] = field(default_factory=list)
     snapshots: list[tuple[int, int, np.ndarray, np.ndarray]] = field(default_factory=list)
     seconds: float = 0.0
+    model: MeshPriorModel | None = None
 
 
 def split_into_parts(
@@ -153,6 +156,9 @@ class MeshPriorModel(nn.Module):
         faces = np.asarray(faces, dtype=np.int64)
         n_vertices = len(vertices)
         self.n_vertices = n_vertices
+        self.faces = faces
+        self.seed = seed
+        self.start_vertices = np.asarray(vertices, dtype=np.float64).copy()
         self.optimize_vertices = optimize_vertices
         self.register_buffer(
             "base", torch.as_tensor(np.asarray(vertices), dtype=torch.float32, device=device)
@@ -209,6 +215,48 @@ class MeshPriorModel(nn.Module):
             )
         return self.base + total / self.cover.unsqueeze(1)
 
+    @torch.no_grad()
+    def rebase(self, vertices: np.ndarray) -> None:
+        """Move the model so that its output is ``vertices`` and keep what the network learnt.
+
+        ``base`` becomes ``vertices - offsets`` for the current offsets, so the next ``forward()``
+        returns ``vertices`` (up to float32 rounding) and the fit continues from there with the
+        same weights and fixed input: a warm start on a mesh of the same connectivity.
+
+        Args:
+            vertices: (V, 3) new positions of the model's mesh.
+
+        Raises:
+            ValueError: if ``vertices`` does not have the model's V rows.
+        """
+        vertices = np.asarray(vertices)
+        if vertices.shape != (self.n_vertices, 3):
+            raise ValueError(f"rebase needs ({self.n_vertices}, 3) vertices, got {vertices.shape}")
+        offsets = self() - self.base
+        self.base.copy_(torch.as_tensor(vertices, dtype=torch.float32, device=self.base.device) - offsets)
+
+    def export(self) -> dict[str, np.ndarray]:
+        """The model as numpy arrays (a run's checkpoint): what :meth:`restore` rebuilds it from.
+
+        Returns:
+            ``seed``, ``start_vertices`` and ``faces`` (the constructor's arguments, which fix the
+            parts and the fixed input) and ``state.<name>`` for every entry of ``state_dict()``.
+        """
+        arrays = {"seed": np.array(self.seed), "start_vertices": self.start_vertices, "faces": self.faces,
+                  "optimize_vertices": np.array(self.optimize_vertices)}
+        arrays.update({f"state.{k}": v.detach().cpu().numpy() for k, v in self.state_dict().items()})
+        return arrays
+
+    @classmethod
+    def restore(cls, arrays: dict[str, np.ndarray], cfg: Prior3DConfig,
+                device: torch.device | str = "cpu") -> MeshPriorModel:
+        """The model :meth:`export` wrote, rebuilt with ``cfg``'s network sizes on ``device``."""
+        model = cls(arrays["start_vertices"], arrays["faces"], cfg, seed=int(arrays["seed"]), device=device,
+                    optimize_vertices=bool(arrays["optimize_vertices"]))
+        state = {k[len("state."):]: torch.as_tensor(v) for k, v in arrays.items() if k.startswith("state.")}
+        model.load_state_dict(state)
+        return model
+
 
 def surface_term_weight(cfg: Prior3DConfig, n_points: int) -> float:
     """Weight of the Chamfer term that pulls mesh samples to their nearest points.
@@ -264,12 +312,18 @@ def fit_stage(
     optimize_vertices: bool = False,
     edge_weight: float | None = None,
     snapshot_every: int = 0,
+    warm: MeshPriorModel | None = None,
 ) -> Prior3DResult:
     """Fit one mesh (fixed connectivity) to the points for ``steps`` Adam steps.
 
     Each step samples ``cfg.n_samples`` surface points (area-weighted,
     differentiable), and minimises squared KD-tree Chamfer to ``points`` plus
     ``edge_weight`` times the mean squared edge length.
+
+    With ``warm`` the fit continues that model (a network fitted before on a mesh of the same
+    faces) instead of a new one: it is rebased onto ``vertices`` (:meth:`MeshPriorModel.rebase`),
+    so the first step starts at ``vertices`` with the learnt weights; ``seed`` then seeds only the
+    sampling. The model is changed in place. A new Adam starts either way.
 
     Args:
         vertices: (V, 3) start positions (normalised frame).
@@ -286,12 +340,14 @@ def fit_stage(
         optimize_vertices: ablation: Adam on vertex offsets instead of the network.
         edge_weight: overrides ``cfg.edge_weight`` (e.g. 0 for the no-edge-loss run).
         snapshot_every: keep a copy of the vertices every this many steps (0: none).
+        warm: a model to continue (same faces as ``faces``), or None for a new one.
 
     Returns:
         :class:`Prior3DResult` of this stage (same faces as the input).
 
     Raises:
-        ValueError: on bad input (shapes, a non-manifold mesh, negative steps).
+        ValueError: on bad input (shapes, a non-manifold mesh, negative steps, a ``warm`` model of
+            other faces).
     """
     start = time.perf_counter()
     points = check_points(points)
@@ -307,9 +363,17 @@ def fit_stage(
     elif target_tree.n != len(points):
         raise ValueError(f"target_tree holds {target_tree.n} points but {len(points)} points were given")
 
-    model = MeshPriorModel(
-        vertices, faces, cfg, seed=seed, device=dev, optimize_vertices=optimize_vertices
-    )
+    if warm is None:
+        model = MeshPriorModel(vertices, faces, cfg, seed=seed, device=dev, optimize_vertices=optimize_vertices)
+    else:
+        if not np.array_equal(warm.faces, faces):
+            raise ValueError(f"the warm model's mesh has other faces ({len(warm.faces)}) than this fit's ({len(faces)})")
+        if warm.optimize_vertices != optimize_vertices:
+            raise ValueError("the warm model's optimize_vertices differs from this fit's")
+        if warm.base.device.type != torch.device(dev).type:
+            raise ValueError(f"the warm model is on {warm.base.device}, this fit runs on {dev}")
+        model = warm
+        model.rebase(vertices)
     target = torch.as_tensor(points, dtype=torch.float32, device=dev)
     faces_t = torch.as_tensor(faces, device=dev)
     edges_t = torch.as_tensor(build_edge_topology(faces, len(vertices)).edges, device=dev)
@@ -360,6 +424,7 @@ def fit_stage(
         history=history,
         snapshots=snapshots,
         seconds=time.perf_counter() - start,
+        model=model,
     )
 
 
@@ -445,4 +510,5 @@ def fit_prior3d(
         history=history,
         snapshots=snapshots,
         seconds=time.perf_counter() - start,
+        model=result.model,
     )
