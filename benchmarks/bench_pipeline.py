@@ -6,12 +6,12 @@ child's ``ru_maxrss``. ``--before DIR`` also runs the same cases with the code o
 checkout (``PYTHONPATH=DIR``, e.g. a ``git worktree`` of an earlier commit), interleaved with
 this checkout's, so that before and after are measured side by side in one run; ``--variant
 KEY=VALUE ...`` runs this checkout once more with those preset settings changed (``with_changes``),
-beside the others. Also runs a
+beside the others (repeat ``--variant`` for several, each its own row). Also runs a
 1M-point input at the ci preset to show that memory stays bounded when a scan has far more points
 than the preset uses. Prints a markdown table and writes it to ``docs/BENCH_PIPELINE.md`` (the
 hand notes below the marker are kept).
 
-    python -m benchmarks.bench_pipeline [--presets ci default] [--threads 1 2] [--before DIR] [--variant KEY=VALUE ...] [--points 25000] [--big 1000000]
+    python -m benchmarks.bench_pipeline [--presets ci default] [--threads 1 2] [--before DIR] [--variant KEY=VALUE ...]... [--points 25000] [--big 1000000]
 """
 
 from __future__ import annotations
@@ -102,9 +102,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--points", type=int, default=25000)
     parser.add_argument("--shape", default="blob")
     parser.add_argument("--big", type=int, default=1_000_000, help="points of the large-input case (0: skip)")
-    parser.add_argument("--variant", nargs="+", default=None, metavar="KEY=VALUE",
+    parser.add_argument("--variant", nargs="+", action="append", default=None, metavar="KEY=VALUE",
                         help="also run this checkout with these preset settings changed, beside it "
-                             "(e.g. prior3d.channels=48)")
+                             "(e.g. prior3d.channels=48); repeat for several variants")
     parser.add_argument("--out", default=str(ROOT / "docs" / "BENCH_PIPELINE.md"))
     args = parser.parse_args(argv)
     if any(t < 1 for t in args.threads):
@@ -117,17 +117,20 @@ def main(argv: list[str] | None = None) -> None:
         codes.insert(0, ("before", before))
     revisions = {name: _revision(code) for name, code in codes}
     labels = {name: f"{name} ({rev})" for name, rev in revisions.items()}
-    variant: dict[str, str] = {}
-    for item in args.variant or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            parser.error(f"--variant {item!r}: expected KEY=VALUE")
-        variant[key] = value
-    if variant:
+    variants: dict[str, dict[str, str]] = {}
+    for number, items in enumerate(args.variant or [], start=1):
+        variant: dict[str, str] = {}
+        for item in items:
+            key, sep, value = item.partition("=")
+            if not sep or not key:
+                parser.error(f"--variant {item!r}: expected KEY=VALUE")
+            variant[key] = value
         for preset in args.presets:
             with_changes(load_preset(preset), variant)  # a bad key fails here, not after an hour
-        codes.append(("variant", ROOT))
-        labels["variant"] = f"after ({revisions['after']}) [{';'.join(f'{k}={v}' for k, v in variant.items())}]"
+        name = f"variant{number}"
+        variants[name] = variant
+        codes.append((name, ROOT))
+        labels[name] = f"after ({revisions['after']}) [{';'.join(f'{k}={v}' for k, v in variant.items())}]"
 
     rows, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
@@ -140,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
                     report, peak = run_case(inp, tmp / f"{preset}-{threads}-{name}", preset,
                                             ["--gt", str(gt), "--threads", str(threads)],
                                             code if name == "before" else None,
-                                            variant if name == "variant" else None)
+                                            variants.get(name))
                     st = {s["stage"]: s["seconds"] for s in report["stages"]}
                     hybrid = sum(v for k, v in st.items() if k.startswith("hybrid"))
                     m, tm = report["metrics"], report.get("texture_metrics", {})
