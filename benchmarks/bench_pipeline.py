@@ -68,6 +68,12 @@ def run_case(
     return json.loads((out / "report.json").read_text()), peak_kib / 1024.0
 
 
+def _split(report: dict) -> str:
+    """The iterations' seconds as ``2D / cleanups`` (their 2D steps, their 3D cleanups) from a run's report."""
+    its = [s for s in report["stages"] if s["stage"].startswith("hybrid")]
+    return f"{sum(s.get('seconds_2d', 0.0) for s in its):.1f} / {sum(s.get('seconds_3d', 0.0) for s in its):.1f}"
+
+
 def paper_fraction(name: str) -> dict:
     """Rough share of the paper's arithmetic that a preset does (steps x size x width^2 per stage)."""
     def work(p):
@@ -149,7 +155,7 @@ def main(argv: list[str] | None = None) -> None:
                     m, tm = report["metrics"], report.get("texture_metrics", {})
                     rows.append((labels[name], preset, threads, args.points, st.get("prior3d", 0.0), hybrid,
                                  st.get("texture", 0.0), report["seconds_total"], peak, m["f1"], tm.get("psnr"),
-                                 tm.get("color_error"), max(load, os.getloadavg()[0])))
+                                 tm.get("color_error"), max(load, os.getloadavg()[0]), _split(report)))
                     print(" | ".join(str(x) for x in rows[-1]), flush=True)
         if args.big:
             pc = sample_colored_points(make_shape(args.shape), args.big, seed=1)
@@ -161,19 +167,19 @@ def main(argv: list[str] | None = None) -> None:
             hybrid = sum(v for k, v in st.items() if k.startswith("hybrid"))
             rows.append((labels["after"], "ci", args.threads[0], args.big, st.get("prior3d", 0.0), hybrid,
                          st.get("texture", 0.0), report["seconds_total"], peak, float("nan"), None, None,
-                         max(load, os.getloadavg()[0])))
+                         max(load, os.getloadavg()[0]), _split(report)))
             notes.append(f"The {args.big:,}-point input is read, checked and subsampled to the preset's "
                          f"{load_preset('ci').n_points:,} points; its peak memory is the row's peak.")
 
-    header = ("| code | preset | threads | input points | 3D prior s | 3D↔2D iterations s | texture s | total s "
-              "| peak MiB | F@1 % | texture PSNR dB | colour error | load |\n"
+    header = ("| code | preset | threads | input points | 3D prior s | 3D↔2D iterations s (2D / cleanups) | texture s "
+              "| total s | peak MiB | F@1 % | texture PSNR dB | colour error | load |\n"
               "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     lines = [header]
     for r in rows:
         psnr = "–" if r[10] is None else f"{r[10]:.2f}"
         err = "–" if r[11] is None else f"{r[11]:.4f}"
         f1 = "–" if np.isnan(r[9]) else f"{r[9]:.1f}"
-        lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:,} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.1f} | {r[7]:.1f} "
+        lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:,} | {r[4]:.1f} | {r[5]:.1f} ({r[13]}) | {r[6]:.1f} | {r[7]:.1f} "
                      f"| {r[8]:.0f} | {f1} | {psnr} | {err} | {r[12]:.1f} |")
     fractions = [f"`{p}`: {100 * f['3d']:.2g} % of the paper's 3D-prior arithmetic, {100 * f['2d']:.2g} % of its "
                  f"2D-prior arithmetic" for p, f in ((p, paper_fraction(p)) for p in args.presets)]
