@@ -17,3 +17,24 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
+
+
+@pytest.fixture
+def tiny_hybrid():
+    """``make(**prior2d_changes)``: the ``ci`` preset shrunk to a seconds-long run of two 3D <-> 2D iterations
+    (1,500 points, one 300-face 3D stage of 10 steps, 5 DIP steps, 3 cleanup steps), with those changes."""
+    import dataclasses
+
+    from dhsp_lite.config import load_preset
+
+    def make(**prior2d_changes):
+        ci = load_preset("ci")
+        return dataclasses.replace(
+            ci, n_points=1500,
+            prior3d=dataclasses.replace(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,),
+                                        n_samples=1500),
+            prior2d=dataclasses.replace(ci.prior2d, dip=dataclasses.replace(ci.prior2d.dip, steps=5), iterations=2,
+                                        cleanup_steps=3, **prior2d_changes),
+        )
+
+    return make

@@ -93,17 +93,11 @@ def test_refine_2d_refuses_max_move_with_subdivision() -> None:
         dataclasses.replace(load_preset("ci").prior2d, max_move=0.0)
 
 
-def test_run_hybrid_gives_the_pipelines_mesh() -> None:
+def test_run_hybrid_gives_the_pipelines_mesh(tiny_hybrid) -> None:
     from data_gen import make_shape, sample_colored_points
     from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_hybrid, run_stages, stage_seed
 
-    ci = load_preset("ci")
-    tiny = dataclasses.replace(
-        ci, n_points=1500,
-        prior3d=dataclasses.replace(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,), n_samples=1500),
-        prior2d=dataclasses.replace(ci.prior2d, dip=dataclasses.replace(ci.prior2d.dip, steps=5), iterations=2,
-                                    cleanup_steps=3),
-    )
+    tiny = tiny_hybrid()
     pc = sample_colored_points(make_shape("blob"), 1500, seed=0)
     settings = RunSettings(preset=tiny, device="cpu", seed=4, texture=False)
     points, _, _ = prepare_input(pc, tiny.n_points, 4)

@@ -84,30 +84,21 @@ def test_warm_cleanup_refuses_a_subdivided_read() -> None:
     assert with_changes(load_preset("ci"), {"prior2d.warm_cleanup": True}).prior2d.warm_cleanup
 
 
-def _tiny(warm: bool):
-    ci = load_preset("ci")
-    return dataclasses.replace(
-        ci, n_points=1500,
-        prior3d=dataclasses.replace(ci.prior3d, init_faces=300, stage_faces=(300,), stage_steps=(10,), n_samples=1500),
-        prior2d=dataclasses.replace(ci.prior2d, dip=dataclasses.replace(ci.prior2d.dip, steps=5), iterations=2,
-                                    cleanup_steps=3, warm_cleanup=warm),
-    )
-
-
-def test_the_network_travels_through_the_checkpoints_and_run_hybrid(tmp_path) -> None:
+def test_the_network_travels_through_the_checkpoints_and_run_hybrid(tmp_path, tiny_hybrid) -> None:
     from data_gen import make_shape, sample_colored_points
     from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_hybrid, run_stages
 
     pc = sample_colored_points(make_shape("blob"), 1500, seed=0)
     points, _, _ = prepare_input(pc, 1500, 4)
     runs = {}
-    for warm in (False, True):
-        settings = RunSettings(preset=_tiny(warm), device="cpu", seed=4, texture=False)
-        runs[warm] = run_stages(State(points=points, colors=None), settings, progress=False)
+    for on in (False, True):
+        settings = RunSettings(preset=tiny_hybrid(warm_cleanup=on), device="cpu", seed=4, texture=False)
+        runs[on] = run_stages(State(points=points, colors=None), settings, progress=False)
     assert runs[True].net is None  # the last iteration passes nothing on
     assert not np.allclose(runs[True].vertices, runs[False].vertices)
 
-    settings = RunSettings(preset=_tiny(True), device="cpu", seed=4, texture=False)
+    warm = tiny_hybrid(warm_cleanup=True)
+    settings = RunSettings(preset=warm, device="cpu", seed=4, texture=False)
     start = run_stages(State(points=points, colors=None), settings, until=2, progress=False)
     assert start.net is not None and "state.base" in start.net
     start.save(tmp_path / "s.npz")  # an interrupted run resumes from its checkpoint
@@ -117,8 +108,7 @@ def test_the_network_travels_through_the_checkpoints_and_run_hybrid(tmp_path) ->
     np.testing.assert_array_equal(resumed.vertices, runs[True].vertices)
 
     prior = run_stages(State(points=points, colors=None), settings, until=1, progress=False)
-    v, _, _ = run_hybrid(prior.vertices, prior.faces, points, _tiny(True), seed=4, device="cpu", progress=False,
-                         net=prior.net)
+    v, _, _ = run_hybrid(prior.vertices, prior.faces, points, warm, seed=4, device="cpu", progress=False, net=prior.net)
     np.testing.assert_array_equal(v, runs[True].vertices)  # run_hybrid with the stage-0 network: the CLI's mesh
-    cold, _, _ = run_hybrid(prior.vertices, prior.faces, points, _tiny(True), seed=4, device="cpu", progress=False)
+    cold, _, _ = run_hybrid(prior.vertices, prior.faces, points, warm, seed=4, device="cpu", progress=False)
     assert not np.array_equal(cold, runs[True].vertices)  # without it the first cleanup starts a new network
