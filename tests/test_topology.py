@@ -19,7 +19,10 @@ def _genus(mesh: trimesh.Trimesh) -> float:
 
 
 @pytest.mark.parametrize("n_points", [5000, 1000])
-def test_torus_keeps_its_hole_at_ci(n_points: int) -> None:
+def test_torus_keeps_its_hole_at_ci(n_points: int, one_torch_thread) -> None:
+    # one torch thread: the hull run's F@1 moves with the thread count (77.7 with one, 84.7 with two at
+    # 5k points) and once came 0.02 short of the margin with two; with one, wrap 93.0 vs hull 77.7 at
+    # 5k points and 88.0 vs 45.4 at 1k, the same on every machine
     preset = load_preset("ci")
     gt = make_shape("torus")
     pc = sample_colored_points(gt, n_points, seed=0)
