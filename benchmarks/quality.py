@@ -7,7 +7,10 @@ as soon as it is scored; a rerun skips the (shape, condition, method) triples al
 a local process pool (whose workers append as they score) or a Dask cluster (each case is one task
 that returns its records, and the client alone appends them, so a worker that dies loses its case
 and nothing else). A method that failed is recorded with an ``error`` field: a resumed grid tries
-it again.
+it again. Every record names the package source that made it (``source``,
+:func:`dhsp_lite.cache.source_fingerprint_now` when the grid started), and a case whose worker finds
+the ``dhsp_lite`` files changed since then (an edit while a grid runs: each worker imports the package
+afresh) writes nothing more and reports the change, so one grid's records never mix two versions.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.records import ROOT, append_record, read_records, shown_command
+from dhsp_lite.cache import source_fingerprint_now
 from dhsp_lite.config import Preset
 from dhsp_lite.evaluation.methods import METHODS, ScoreConfig, cpu_model, run_case
 from dhsp_lite.executors import Executor, open_executor
@@ -96,20 +100,37 @@ def save_meshes(meshes: dict, mesh_dir: Path, preset: str, seed: int, shape: str
     return written
 
 
+def check_source(expected: str | None) -> None:
+    """Raise ``RuntimeError`` when the ``dhsp_lite`` source on disk is no longer ``expected`` (None: no check)."""
+    if expected is None:
+        return
+    now = source_fingerprint_now()
+    if now != expected:
+        raise RuntimeError(
+            f"the dhsp_lite source changed while the grid ran (fingerprint {expected} at its start, {now} now): "
+            "this case writes nothing more; run the grid from a checkout nobody edits (e.g. a git worktree) "
+            "and resume it"
+        )
+
+
 def _case_task(args: tuple) -> tuple[str, str, list[dict], float, str | None]:
     """One case as one task: (shape, condition, its records, seconds, error or None).
 
     ``args`` is the tuple :func:`run_quality` builds. When its results path is set (a worker on this
     machine) every record is also appended there as soon as it is scored; otherwise (Dask) the
     client appends the returned records. Records scored before a failure of the whole case are
-    returned too.
+    returned too. Before it starts and before each record is kept, the package source is checked
+    against ``extra["source"]`` (:func:`check_source`).
     """
     shape, condition, preset, methods, seed, results, score, skip, extra, texture, mesh_dir = args
     t0 = time.perf_counter()
     records: list[dict] = []
     meshes: dict = {}
     try:
+        check_source(extra.get("source"))
+
         def keep(rec: dict) -> None:
+            check_source(extra.get("source"))
             if results is not None:
                 append_record(results, rec)
             records.append(rec)
@@ -181,7 +202,7 @@ def run_quality(
         if scheduler is None else f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run")
     if not todo:
         return 0
-    extra = {"command": shown_command("python -m benchmarks")}
+    extra = {"command": shown_command("python -m benchmarks"), "source": source_fingerprint_now()}
     total = 0
     t_start = time.perf_counter()
     with open_executor(scheduler, jobs, threads=1) as ex:

@@ -24,7 +24,7 @@ import numpy as np
 
 from dhsp_lite.io import atomic_path
 
-__all__ = ["cache_dir", "cached", "source_fingerprint"]
+__all__ = ["cache_dir", "cached", "source_fingerprint", "source_fingerprint_now"]
 
 T = TypeVar("T")
 _OFF = {"off", "0", "no", "false", "none"}
@@ -40,7 +40,14 @@ def cache_dir() -> Path | None:
 
 @functools.lru_cache(maxsize=1)
 def source_fingerprint() -> str:
-    """A hash of every ``.py`` file of the installed ``dhsp_lite`` package (names and contents)."""
+    """A hash of every ``.py`` file of the installed ``dhsp_lite`` package (names and contents), computed
+    once per process (:func:`source_fingerprint_now` reads the files again)."""
+    return source_fingerprint_now()
+
+
+def source_fingerprint_now() -> str:
+    """:func:`source_fingerprint` of the files as they are on disk at this moment (not cached): how a
+    long benchmark notices that the package's source was edited while it ran."""
     root = Path(__file__).resolve().parent
     digest = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):

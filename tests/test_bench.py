@@ -14,6 +14,7 @@ from benchmarks.__main__ import main as bench_main
 from benchmarks.quality import done_keys, run_quality
 from benchmarks.records import read_records
 from benchmarks.report import write_report
+from dhsp_lite.cache import source_fingerprint_now
 from dhsp_lite.evaluation.methods import ScoreConfig
 from dhsp_lite.evaluation.tables import (
     NOTES_MARKER,
@@ -46,6 +47,7 @@ def test_one_case_writes_well_formed_json_lines(bench_run):
     assert set(METHODS) <= set(by_method)
     assert not [r for r in records if "error" in r]
     assert {r["torch_threads"] for r in records} == {1}  # jobs=1 runs with one torch thread too
+    assert {r["source"] for r in records} == {source_fingerprint_now()}  # the code that made them
     for m in ("hull", "poisson", "3d_only", "p2m_s", "hybrid"):
         r = by_method[m]
         assert (r["shape"], r["condition"], r["preset"], r["n_points"]) == ("sphere", "pts1k", "tiny", 1000)
@@ -106,6 +108,19 @@ def test_start_method_follows_the_preset_init(tmp_path: Path) -> None:
     assert by["start"]["init"] == "wrap" and by["start"]["faces"] > 100 and by["start"]["f1"] != by["hull"]["f1"]
     # the torus's hole: the wrap keeps it (Euler number 0), the hull cannot (2)
     assert meshes["start"].euler_number == 0 and meshes["hull"].euler_number == 2
+
+
+def test_a_case_writes_nothing_once_the_source_changed(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import benchmarks.quality as quality
+
+    seen = iter(["0123456789abcdef"])  # the grid's start reads this; every later look finds other files
+    monkeypatch.setattr(quality, "source_fingerprint_now", lambda: next(seen, "fedcba9876543210"))
+    path, logs = tmp_path / "quality.jsonl", []
+    assert run_quality(tiny_preset(), [("sphere", "pts1k")], ("hull",), results=path, score=TINY_SCORE,
+                       log=logs.append) == 0
+    assert not path.exists() or read_records(path) == []
+    assert "ERROR RuntimeError: the dhsp_lite source changed while the grid ran" in logs[-1]
+    assert "0123456789abcdef" in logs[-1] and "fedcba9876543210" in logs[-1]
 
 
 def test_resume_skips_finished_entries(bench_run):
