@@ -62,6 +62,11 @@ class Prior3DConfig:
             paper). The network predicts offsets from the start, and its prior favours smooth
             offsets, so bumps a wrap copies from noisy points tend to stay: smoothing the start
             removes them before the fit.
+        start_project: passes that move the start mesh along its normals into the middle of the
+            cloud (each onto the mean of a vertex's 30 nearest points, after ``start_smooth``; 0: none,
+            as the paper; skipped below 4 points per vertex): see
+            :func:`dhsp_lite.denoise.project_along_normals`. A wrap of a noisy cloud lies outside
+            it, and without this the first stage spends its steps travelling inward.
     """
 
     init: str = "hull"
@@ -81,12 +86,15 @@ class Prior3DConfig:
     watertight_resolution: int = 8000
     wrap_spacing: float = 4.0
     start_smooth: int = 0
+    start_project: int = 0
 
     def __post_init__(self) -> None:
         from dhsp_lite.prior3d.losses import EDGE_LOSSES
 
         if self.start_smooth < 0:
             raise ValueError(f"start_smooth must be >= 0, got {self.start_smooth}")
+        if self.start_project < 0:
+            raise ValueError(f"start_project must be >= 0, got {self.start_project}")
 
         if self.init not in INIT_KINDS:
             raise ValueError(f"unknown init {self.init!r}: choose from {', '.join(INIT_KINDS)}")

@@ -222,6 +222,55 @@ def knn_pass(vertices: np.ndarray, points: np.ndarray, k: int) -> tuple[np.ndarr
     return moved, True
 
 
+def project_along_normals(
+    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, k: int = 30, iterations: int = 3
+) -> tuple[np.ndarray, bool]:
+    """Move each vertex along its normal onto the mean of its ``k`` nearest points, ``iterations`` times.
+
+    A start mesh that wraps a noisy cloud lies outside it (the alpha wrap follows the outermost points
+    and keeps an offset): at 2 % noise its F@1 is about 0 and the 3D prior spends most of its first
+    stage's steps only travelling inward. One pass moves each vertex by the normal component of
+    (k-nearest mean − vertex); the nearest points of a vertex outside the cloud are its outer ones, so
+    one pass stops short, and a few passes, each from inside the cloud, settle in its middle. Moving
+    only along the normal keeps the triangles' spacing (a plain mean would bunch the vertices).
+
+    Args:
+        vertices: (V, 3) mesh vertices.
+        faces: (F, 3) faces (for the vertex normals).
+        points: (N, 3) input points, the same frame.
+        k: neighbours averaged (≥ 1).
+        iterations: passes (≥ 0).
+
+    Returns:
+        The moved vertices (V, 3) and True, or the input vertices and False when the cloud has fewer than
+        :data:`KNN_MIN_POINTS_PER_VERTEX` points per vertex (or fewer than ``k``): a sparse cloud's
+        k nearest points reach across the surface and would pull it inward.
+
+    Raises:
+        ValueError: bad shapes, ``k`` < 1 or ``iterations`` < 0.
+    """
+    import trimesh
+
+    points = as_cloud(points)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"vertices must have shape (V, 3), got {vertices.shape}")
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    if iterations < 0:
+        raise ValueError(f"iterations must be >= 0, got {iterations}")
+    if iterations == 0 or len(points) < max(k, KNN_MIN_POINTS_PER_VERTEX * len(vertices)):
+        return vertices, False
+    tree = cKDTree(points)
+    moved = vertices.copy()
+    for _ in range(iterations):
+        normals = trimesh.Trimesh(moved, faces, process=False).vertex_normals
+        _, idx = tree.query(moved, k=k)
+        mean = points[np.asarray(idx).reshape(len(moved), -1)].mean(axis=1)
+        moved = moved + ((mean - moved) * normals).sum(axis=1, keepdims=True) * normals
+    return moved, True
+
+
 def nearest_indices(vertices: np.ndarray, points: np.ndarray, k: int) -> np.ndarray:
     """(V, k) indices of the ``k`` input points nearest to each vertex, nearest first (no checks)."""
     _, idx = cKDTree(points).query(vertices, k=k, workers=2)

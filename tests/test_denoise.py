@@ -215,3 +215,38 @@ def test_the_pipeline_ends_with_the_knn_pass_where_the_cloud_is_dense() -> None:
             assert "knn" not in runs["off"].log[-1]["denoise"] and "denoise" not in runs["on"].log[-2]
             np.testing.assert_array_equal(runs["on"].vertices, knn_pass(runs["off"].vertices, points, 10)[0])
             assert np.array_equal(runs["on"].vertices, runs["off"].vertices) is not dense
+
+
+def test_projection_moves_a_start_outside_a_noisy_cloud_into_its_middle_and_skips_sparse_clouds():
+    from dhsp_lite.config import Prior3DConfig
+    from dhsp_lite.denoise import project_along_normals
+    from dhsp_lite.prior3d.remesh import initial_mesh
+
+    cloud = _cloud_on_unit_sphere(sigma=0.02)  # 2 % of the sphere's diameter
+    shell = trimesh.creation.icosphere(subdivisions=3)  # 642 vertices: 31 points per vertex
+    outside = np.asarray(shell.vertices) * 1.06  # where a wrap of the noisy points sits
+    moved, ran = project_along_normals(outside, shell.faces, cloud, k=30, iterations=3)
+    assert ran and moved.shape == outside.shape and outside[0, 0] == shell.vertices[0, 0] * 1.06  # input kept
+    radii = np.linalg.norm(moved, axis=1)
+    assert abs(radii.mean() - 1.0) < 0.01 and radii.std() < 0.01, (radii.mean(), radii.std())
+    one = np.linalg.norm(project_along_normals(outside, shell.faces, cloud, k=30, iterations=1)[0], axis=1)
+    assert one.mean() > radii.mean() + 0.005  # one pass stops short: its neighbours are the outer points
+    # the triangles keep their spacing: only moves along the normals (no edge shrinks to nothing)
+    edges = np.linalg.norm(moved[shell.edges_unique[:, 0]] - moved[shell.edges_unique[:, 1]], axis=1)
+    assert edges.min() > 0.5 * np.median(edges)
+    # a sparse cloud (fewer than 4 points per vertex) is left alone
+    same, ran = project_along_normals(outside, shell.faces, cloud[:2000], k=30, iterations=3)
+    assert not ran and same is not None and np.array_equal(same, outside)
+    with pytest.raises(ValueError, match="k must be"):
+        project_along_normals(outside, shell.faces, cloud, k=0)
+    with pytest.raises(ValueError, match="iterations must be"):
+        project_along_normals(outside, shell.faces, cloud, iterations=-1)
+    with pytest.raises(ValueError, match="start_project must be"):
+        Prior3DConfig(start_project=-1)
+    with pytest.raises(ValueError, match="project must be"):
+        initial_mesh(cloud, 500, "wrap", project=-1)
+    # through the start mesh: the wrap of the noisy cloud moves inward onto the sphere
+    wrap_v, wrap_f = initial_mesh(cloud, 1000, "wrap")
+    proj_v, proj_f = initial_mesh(cloud, 1000, "wrap", project=3)
+    assert np.array_equal(wrap_f, proj_f)
+    assert np.linalg.norm(wrap_v, axis=1).mean() > 1.02 and abs(np.linalg.norm(proj_v, axis=1).mean() - 1.0) < 0.01

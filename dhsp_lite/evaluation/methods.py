@@ -363,7 +363,7 @@ def _start_mesh(case: _Case) -> None:
     norm = Normalization.fit(case.pc.points)
     cfg = case.preset.prior3d
     v, f = initial_mesh(norm.apply(case.pc.points), cfg.init_faces, cfg.init, wrap_spacing=cfg.wrap_spacing,
-                        smooth=cfg.start_smooth)
+                        smooth=cfg.start_smooth, project=cfg.start_project)
     mesh = trimesh.Trimesh(norm.invert(v), f, process=False)
     case.emit("start", time.perf_counter() - t0, case.scores(mesh), mesh, faces=len(f), init=cfg.init)
 

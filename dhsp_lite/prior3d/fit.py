@@ -475,7 +475,7 @@ def fit_prior3d(
         )
     if init is None:
         vertices, faces = initial_mesh(points, cfg.init_faces, cfg.init, wrap_spacing=cfg.wrap_spacing,
-                                       smooth=cfg.start_smooth)
+                                       smooth=cfg.start_smooth, project=cfg.start_project)
     else:
         vertices, faces = np.asarray(init[0], dtype=np.float64), np.asarray(init[1], dtype=np.int64)
     tree = cKDTree(points)

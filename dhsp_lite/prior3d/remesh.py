@@ -356,7 +356,8 @@ def drop_nested_shells(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndar
 
 
 def initial_mesh(
-    points: np.ndarray, n_faces: int, kind: str = "hull", wrap_spacing: float = 4.0, smooth: int = 0
+    points: np.ndarray, n_faces: int, kind: str = "hull", wrap_spacing: float = 4.0, smooth: int = 0,
+    project: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The 3D prior's start mesh: ``"hull"`` (the paper's convex hull) or ``"wrap"`` (alpha wrap).
 
@@ -366,6 +367,9 @@ def initial_mesh(
         kind: one of :data:`INIT_KINDS`.
         wrap_spacing: the wrap's ``spacing_factor`` (:func:`alpha_wrap_mesh`).
         smooth: Taubin iterations (λ 0.5, μ −0.53: no shrinking) applied to the mesh (0: none).
+        project: passes of :func:`dhsp_lite.denoise.project_along_normals` (30 neighbours) that move
+            the mesh into the middle of the cloud, after any smoothing (0: none; skipped on a cloud
+            sparser than 4 points per vertex).
 
     Returns:
         (vertices (V, 3) float64, faces (F, 3) int64), closed and manifold.
@@ -375,6 +379,8 @@ def initial_mesh(
     """
     if smooth < 0:
         raise ValueError(f"smooth must be >= 0, got {smooth}")
+    if project < 0:
+        raise ValueError(f"project must be >= 0, got {project}")
     if kind == "hull":
         vertices, faces = convex_hull_mesh(points, n_faces)
     elif kind == "wrap":
@@ -385,6 +391,10 @@ def initial_mesh(
         mesh = trimesh.Trimesh(vertices, faces, process=False)
         trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=int(smooth))
         vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    if project:
+        from dhsp_lite.denoise import project_along_normals
+
+        vertices, _ = project_along_normals(vertices, faces, check_points(points), k=30, iterations=project)
     return vertices, faces
 
 
