@@ -184,6 +184,22 @@ def ball_mean(vertices: np.ndarray, points: np.ndarray, radius: float, prior: fl
 KNN_MIN_POINTS_PER_VERTEX = 4.0
 
 
+def _knn_inputs(vertices: np.ndarray, points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The checked ``(vertices (V, 3), points (N, 3))`` of a k-nearest pass, and whether the cloud is dense
+    enough for it (at least ``k`` points and :data:`KNN_MIN_POINTS_PER_VERTEX` per vertex).
+
+    Raises:
+        ValueError: a bad shape or ``k`` < 1.
+    """
+    points = as_cloud(points)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"vertices must have shape (V, 3), got {vertices.shape}")
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    return vertices, points, len(points) >= max(k, KNN_MIN_POINTS_PER_VERTEX * len(vertices))
+
+
 def knn_pass(vertices: np.ndarray, points: np.ndarray, k: int) -> tuple[np.ndarray, bool]:
     """Each vertex to the mean of its ``k`` nearest points, where the cloud has enough points per vertex.
 
@@ -205,13 +221,8 @@ def knn_pass(vertices: np.ndarray, points: np.ndarray, k: int) -> tuple[np.ndarr
     Raises:
         ValueError: a bad shape or ``k`` < 1.
     """
-    points = as_cloud(points)
-    vertices = np.asarray(vertices, dtype=np.float64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise ValueError(f"vertices must have shape (V, 3), got {vertices.shape}")
-    if k < 1:
-        raise ValueError(f"k must be >= 1, got {k}")
-    if len(points) < max(k, KNN_MIN_POINTS_PER_VERTEX * len(vertices)):
+    vertices, points, dense = _knn_inputs(vertices, points, k)
+    if not dense:
         return vertices, False
     idx = nearest_indices(vertices, points, k)
     moved = points[idx].mean(axis=1)
@@ -251,23 +262,15 @@ def project_along_normals(
     """
     import trimesh
 
-    points = as_cloud(points)
-    vertices = np.asarray(vertices, dtype=np.float64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise ValueError(f"vertices must have shape (V, 3), got {vertices.shape}")
-    if k < 1:
-        raise ValueError(f"k must be >= 1, got {k}")
+    vertices, points, dense = _knn_inputs(vertices, points, k)
     if iterations < 0:
         raise ValueError(f"iterations must be >= 0, got {iterations}")
-    if iterations == 0 or len(points) < max(k, KNN_MIN_POINTS_PER_VERTEX * len(vertices)):
+    if iterations == 0 or not dense:
         return vertices, False
-    tree = cKDTree(points)
-    moved = vertices.copy()
+    moved = vertices
     for _ in range(iterations):
         normals = trimesh.Trimesh(moved, faces, process=False).vertex_normals
-        _, idx = tree.query(moved, k=k)
-        mean = points[np.asarray(idx).reshape(len(moved), -1)].mean(axis=1)
-        moved = moved + ((mean - moved) * normals).sum(axis=1, keepdims=True) * normals
+        moved = moved + ((nearest_mean(moved, points, k) - moved) * normals).sum(axis=1, keepdims=True) * normals
     return moved, True
 
 

@@ -394,7 +394,7 @@ def initial_mesh(
     if project:
         from dhsp_lite.denoise import project_along_normals
 
-        vertices, _ = project_along_normals(vertices, faces, check_points(points), k=30, iterations=project)
+        vertices, _ = project_along_normals(vertices, faces, points, k=30, iterations=project)
     return vertices, faces
 
 
