@@ -68,6 +68,16 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("report", help="write OUT/RESULTS.md and the plots from OUT/results/quality.jsonl")
     r.add_argument("--out", default=str(DOCS))
     r.add_argument("--preset", default=None, help="only results of this preset (default: the most common)")
+    m = sub.add_parser("relabel", help="a preset's setting changed: move the records made under the old value to "
+                                       "'<preset>[SETTING=OLD]' and those of '<preset>[SETTING=NEW]' to '<preset>'")
+    m.add_argument("--file", default=None, help="the results file (default: OUT/results/quality.jsonl)")
+    m.add_argument("--out", default=str(DOCS))
+    m.add_argument("--preset", required=True, help="the base preset whose setting changed (e.g. default)")
+    m.add_argument("--setting", required=True, help="stage.field, e.g. prior2d.cleanup_steps")
+    m.add_argument("--old", required=True, help="its value before, as preset names spell it (e.g. 50)")
+    m.add_argument("--new", required=True, help="its value now (e.g. 25)")
+    m.add_argument("--methods", required=True, help="comma-separated methods the setting reaches (e.g. hybrid,hybrid_knn)")
+    m.add_argument("--dry-run", action="store_true", help="print the counts, write nothing")
     return p
 
 
@@ -117,6 +127,19 @@ def main(argv: list[str] | None = None) -> int:
                         texture=not args.no_texture, scheduler=args.scheduler,
                         mesh_dir=Path(args.keep_meshes).expanduser() if args.keep_meshes else None)
         print(f"{n} new records in {results}")
+        return 0
+    if args.command == "relabel":
+        from benchmarks.relabel import relabel_file
+
+        path = Path(args.file) if args.file else results
+        try:
+            counts = relabel_file(path, args.preset, args.setting, args.old, args.new,
+                                  {m.strip() for m in args.methods.split(",") if m.strip()}, dry_run=args.dry_run)
+        except (OSError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(f"{path}: {counts['moved']} moved, {counts['dropped']} dropped (repeats), {counts['kept']} kept"
+              + (" (dry run: nothing written)" if args.dry_run else ""))
         return 0
     from benchmarks.report import write_report
 

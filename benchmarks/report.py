@@ -425,11 +425,15 @@ def ablation_base(name: str, preset: str, names: set[str]) -> str:
     ``names``), that ablation.
 
     Example: ``default[prior2d.final_knn=none;prior3d.channels=48]`` is the 48-channel variant of the
-    default without its final kNN pass, compared with ``default[prior2d.final_knn=none]``.
+    default without its final kNN pass, compared with ``default[prior2d.final_knn=none]``. Of several
+    such ablations the longest wins: ``preset[A;B;C]`` is compared with ``preset[A;B]`` if that has
+    records, else with ``preset[A]``.
     """
     items = _changes(name, preset)
-    first = f"{preset}[{items[0]}]"
-    return first if len(items) > 1 and first in names else preset
+    for n in range(len(items) - 1, 0, -1):
+        if (candidate := f"{preset}[{';'.join(items[:n])}]") in names:
+            return candidate
+    return preset
 
 
 def _changes(name: str, preset: str) -> list[str]:
@@ -449,8 +453,9 @@ def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: 
         base = res if base_name == preset else Results(
             [r for r in all_records if r.get("preset") == base_name and r.get("seed", 0) == seed])
         items = _changes(name, preset)
-        label = (f"`{';'.join(items)}`" if base_name == preset
-                 else f"`{';'.join(items[1:])}` on `{items[0]}`")  # items[0]: the ablation it was made on
+        made_on = _changes(base_name, preset) if base_name != preset else []
+        label = (f"`{';'.join(items)}`" if not made_on  # else: the ablation it was made on, then the change
+                 else f"`{';'.join(items[len(made_on):])}` on `{';'.join(made_on)}`")
         for method in ("hybrid", "3d_only"):
             cases = [(s, c) for (s, c, m) in abl.by_key if m == method and (s, c, method) in base.by_key]
             if not cases:

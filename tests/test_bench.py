@@ -441,6 +441,12 @@ def test_report_compares_a_stacked_ablation_with_the_one_under_it(tmp_path: Path
     assert ablation_base("default[prior2d.final_knn=none]", "default", names) == "default"
     # two changes made together, the first never run alone: against the preset
     assert ablation_base("default[prior3d.stage_steps=200,100;prior3d.lr=0.002]", "default", names) == "default"
+    # three levels (a change on an ablation that was itself made on one): the longest one with records
+    deeper = names | {"default[prior2d.cleanup_steps=50;prior2d.final_knn=none]", "default[prior2d.cleanup_steps=50]"}
+    assert ablation_base("default[prior2d.cleanup_steps=50;prior2d.final_knn=none;prior3d.channels=48]", "default",
+                         deeper) == "default[prior2d.cleanup_steps=50;prior2d.final_knn=none]"
+    assert ablation_base("default[prior2d.cleanup_steps=50;prior3d.channels=48]", "default", deeper) == \
+        "default[prior2d.cleanup_steps=50]"
     results = tmp_path / "results" / "quality.jsonl"
     results.parent.mkdir()
     _synthetic(results)
