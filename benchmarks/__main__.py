@@ -74,7 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--out", default=str(DOCS))
     m.add_argument("--preset", required=True, help="the base preset whose setting changed (e.g. default)")
     m.add_argument("--setting", required=True, help="stage.field, e.g. prior2d.cleanup_steps")
-    m.add_argument("--old", required=True, help="its value before, as preset names spell it (e.g. 50)")
+    m.add_argument("--old", default=None, help="its value before, as preset names spell it (e.g. 50); leave it out to "
+                                           "fold in only what '<preset>[SETTING=NEW]' runs added since the first relabel")
     m.add_argument("--new", required=True, help="its value now (e.g. 25)")
     m.add_argument("--methods", required=True, help="comma-separated methods the setting reaches (e.g. hybrid,hybrid_knn)")
     m.add_argument("--dry-run", action="store_true", help="print the counts, write nothing")

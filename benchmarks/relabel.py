@@ -21,10 +21,16 @@ Per record of ``preset`` (its base name, :func:`dhsp_lite.config.split_preset_na
   the variant grid re-ran it unchanged;
 - anything else stays as it is.
 
+Without an old value (``old=None``) only the second rule applies: records the variant's runs add
+after the switch are folded in, and the records moved the first time stay where they are (a
+second full pass would move the preset's new records under the old value).
+
 Usage::
 
     python -m benchmarks relabel --preset default --setting prior2d.cleanup_steps --old 50 --new 25 \\
         --methods hybrid,hybrid_knn [--file docs/results/quality.jsonl] [--dry-run]
+    python -m benchmarks relabel --preset default --setting prior2d.cleanup_steps --new 25 --methods hybrid,hybrid_knn
+        # later: fold in what the variant's runs added since
 """
 
 from __future__ import annotations
@@ -45,14 +51,15 @@ def _join(base: str, changes: dict[str, str]) -> str:
     return f"{base}[{';'.join(f'{k}={v}' for k, v in changes.items())}]" if changes else base
 
 
-def relabel_name(name: str, preset: str, setting: str, old: str, new: str, reached: bool) -> str:
+def relabel_name(name: str, preset: str, setting: str, old: str | None, new: str, reached: bool) -> str:
     """The name a record of preset ``name`` takes when ``preset``'s ``setting`` goes ``old`` -> ``new``.
 
     Args:
         name: the record's preset name (``default``, ``default[a=1;b=2]``).
         preset: the base preset whose setting changed.
         setting: ``stage.field`` of the setting.
-        old, new: its value before and after, as preset names spell them (``50``, ``none``).
+        old, new: its value before and after, as preset names spell them (``50``, ``none``); ``old``
+            None: fold in records of the new value only.
         reached: whether the record's method reads the setting.
 
     Returns:
@@ -63,7 +70,7 @@ def relabel_name(name: str, preset: str, setting: str, old: str, new: str, reach
         return name
     if changes.get(setting) == new:
         return _join(base, {k: v for k, v in changes.items() if k != setting})
-    if reached and setting not in changes:
+    if old is not None and reached and setting not in changes:
         return _join(base, {setting: old, **changes})
     return name
 
@@ -76,7 +83,7 @@ def _same(a: dict, b: dict) -> bool:
 
 
 def relabel_records(
-    records: list[dict], preset: str, setting: str, old: str, new: str, methods: set[str] | frozenset[str],
+    records: list[dict], preset: str, setting: str, old: str | None, new: str, methods: set[str] | frozenset[str],
 ) -> tuple[list[dict], Counter]:  # fmt: skip
     """Relabel ``records`` for ``preset``'s ``setting`` going ``old`` -> ``new`` (module docstring).
 
@@ -84,7 +91,8 @@ def relabel_records(
         records: the file's records, in order.
         preset: the base preset name (``default``).
         setting: ``stage.field`` (``prior2d.cleanup_steps``).
-        old, new: the values as preset names spell them.
+        old, new: the values as preset names spell them (``old`` None: fold in the new value's
+            records only).
         methods: the methods the setting reaches.
 
     Returns:
@@ -129,7 +137,7 @@ def relabel_records(
     return out, counts
 
 
-def relabel_file(path: Path, preset: str, setting: str, old: str, new: str, methods: set[str],
+def relabel_file(path: Path, preset: str, setting: str, old: str | None, new: str, methods: set[str],
                  dry_run: bool = False) -> Counter:
     """:func:`relabel_records` on a JSON-lines file, rewritten atomically (not at all with ``dry_run``).
 

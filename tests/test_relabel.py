@@ -75,3 +75,13 @@ def test_the_file_is_rewritten_line_for_line_and_a_torn_line_refused(tmp_path: P
     path.write_text(path.read_text() + '{"shape": "blo')
     with pytest.raises(ValueError, match="still writing"):
         relabel_file(path, **ARGS, methods={"hybrid"})
+
+
+def test_without_an_old_value_only_the_new_values_records_are_folded_in() -> None:
+    first, _ = relabel_records([_rec("default", "hybrid", 90.0), _rec("default[prior2d.cleanup_steps=25]", "hybrid", 91.0)],
+                               **ARGS, methods={"hybrid"})
+    later = first + [_rec("default[prior2d.cleanup_steps=25]", "hybrid", 92.0, shape="mug")]
+    out, counts = relabel_records(later, "default", "prior2d.cleanup_steps", None, "25", {"hybrid"})
+    assert counts == {"kept": 2, "moved": 1}
+    assert [(r["shape"], r["preset"], r["f1"]) for r in out] == [
+        ("blob", "default[prior2d.cleanup_steps=50]", 90.0), ("blob", "default", 91.0), ("mug", "default", 92.0)]
