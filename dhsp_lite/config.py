@@ -372,6 +372,9 @@ def _presets() -> dict[str, Preset]:
     # laid onto the points (4,000 -> 16,000 faces), which puts colour edges where they are in a render
     # (docs/TEXTURE_RESULTS.md, 2026-12-19 late); ci's own-mesh texture rows were not rerun with it.
     # The dataclass defaults are the paper's.
+    # cleanup_steps 25 at default (50 before 2026-12-23): each iteration's fresh 3D cleanup halves its seconds
+    # at the same F@1 (11 shapes x clean / 1 % / 2 % / 1k points at seed 0, and 8 cases x 3 seeds: inside the
+    # seed spread, docs/BENCH_PIPELINE.md "The cleanups"); ci keeps its 20.
     # chamfer_balance only at default: at ci's 500 faces a 1k-point cloud has more points than the
     # mesh has vertices, nothing to dent, and the balanced fit measured worse (blob, star).
     # denoise_gauge only at default: after the last iteration, on heavy noise only (the cloud's noise
@@ -415,7 +418,7 @@ def _presets() -> dict[str, Preset]:
             name="default",
             n_points=25000,
             prior3d=Prior3DConfig(chamfer_balance=1.0, **robust3d),
-            prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, **robust2d),
+            prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, **robust2d),
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
                 holdout=0.1, patience=40, correction_steps=0, subdivide=1,
