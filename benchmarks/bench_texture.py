@@ -210,6 +210,12 @@ def comparable(settings: str, method: str) -> str:
         key.get("texture", {}).pop(name, None)
     if isinstance(key.get("preset"), dict):  # `own` geometry: the mesh does not depend on the texture stage
         key["preset"].pop("texture", None)
+        # settings added after rows were stored, at the value that does what the code did before: the same as absent
+        for stage, before in (("prior3d", PRIOR3D_BEFORE), ("prior2d", PRIOR2D_BEFORE)):
+            fields = key["preset"].get(stage)
+            for name, value in before.items() if isinstance(fields, dict) else ():
+                if name in fields and fields[name] == value:
+                    fields.pop(name)
     return json.dumps(key, sort_keys=True, default=str)
 
 
@@ -227,11 +233,11 @@ REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_m
 
 
 #: 3D-prior settings added after `own`-geometry rows were recorded, at the value that does what the
-#: code did before (no start smoothing): left out of the resume key at that value.
-PRIOR3D_BEFORE = {"start_smooth": 0}
+#: code did before (no start smoothing, no start projection): left out of the resume key at that value.
+PRIOR3D_BEFORE = {"start_smooth": 0, "start_project": 0}
 #: The same for the 2D prior: the final passes (``denoise_gauge`` with its ``denoise_radius``,
-#: ``final_knn``) at the values that run no pass, as before they existed.
-PRIOR2D_BEFORE = {"denoise_gauge": None, "denoise_radius": 1.75, "final_knn": None}
+#: ``final_knn``) at the values that run no pass, and ``warm_cleanup`` off, as before they existed.
+PRIOR2D_BEFORE = {"denoise_gauge": None, "denoise_radius": 1.75, "final_knn": None, "warm_cleanup": False}
 
 
 def _flat(cfg, dropped: dict | None = None) -> dict:

@@ -583,6 +583,29 @@ def test_texture_bench_ceiling_paints_the_ground_truths_own_colours(monkeypatch:
                               "gutter": preset.texture.gutter, "samples": 200_000}
 
 
+def test_texture_bench_own_rows_stay_comparable_when_a_setting_is_added_at_its_no_op_value() -> None:
+    """An `own`-geometry row keys on the whole preset; a setting added later (``prior3d.start_project``,
+    ``prior2d.warm_cleanup``) at the value that does what the code did before must not make the row
+    stale, and a real change of the mesh's settings must."""
+    import dataclasses
+
+    import benchmarks.bench_texture as bt
+    from dhsp_lite.config import load_preset, with_changes
+
+    preset = load_preset("ci")
+    now = json.loads(bt.settings_key(bt.NEAREST, preset, "own"))
+    stored = json.loads(json.dumps(now))
+    for stage, name in (("prior3d", "start_project"), ("prior2d", "warm_cleanup"), ("prior3d", "start_smooth")):
+        stored["preset"][stage].pop(name, None)  # a row stored before the setting existed
+    current = bt.settings_key(bt.NEAREST, preset, "own")
+    assert bt.comparable(json.dumps(stored), bt.NEAREST) == bt.comparable(current, bt.NEAREST)
+    changed = bt.settings_key(bt.NEAREST, with_changes(preset, {"prior2d.cleanup_steps": 10}), "own")
+    assert bt.comparable(json.dumps(stored), bt.NEAREST) != bt.comparable(changed, bt.NEAREST)
+    on = bt.settings_key(bt.NEAREST, dataclasses.replace(preset, prior3d=dataclasses.replace(preset.prior3d, start_project=3)),
+                         "own")
+    assert bt.comparable(json.dumps(stored), bt.NEAREST) != bt.comparable(on, bt.NEAREST)
+
+
 def test_texture_bench_page_keeps_rows_another_process_wrote(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Two bench_texture runs sharing one rows file: each writes the page from the file as it is when
     it writes, so a row the other run appended meanwhile stays on the page (it used to vanish until
