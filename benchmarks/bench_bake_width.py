@@ -3,7 +3,8 @@
 The texture's bake (:func:`dhsp_lite.texture.bake.bake_texture`) colours each texel with a
 Gaussian-weighted mean of its nearest input points; with ``bandwidth=None`` the width is the
 candidate of :data:`dhsp_lite.texture.bake.BANDWIDTHS` whose leave-one-out prediction of the points'
-own colours has the smallest mean absolute error (:func:`dhsp_lite.texture.bake.choose_bandwidth`).
+own colours has the smallest mean absolute error (:func:`dhsp_lite.texture.bake.choose_bandwidth`,
+:func:`dhsp_lite.texture.bake.leave_one_out_errors`).
 This benchmark bakes the ground-truth mesh (as ``bench_texture --geometry gt`` paints it: decimated
 to the preset's final face count, the preset's texture resolution and padding, 16 neighbours) at
 every candidate width and scores each as ``bench_texture`` does (render PSNR / SSIM over 16 views
@@ -24,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from benchmarks.bench_texture import SHARED_MESHES, _colored_gt, paint_mesh, score
@@ -34,28 +34,8 @@ from dhsp_lite.evaluation.conditions import get_condition, make_input
 from dhsp_lite.evaluation.tables import markdown_table
 from dhsp_lite.export import textured_mesh
 from dhsp_lite.prior2d.atlas import make_atlas
-from dhsp_lite.texture.bake import BANDWIDTHS, bake_texture
+from dhsp_lite.texture.bake import BANDWIDTHS, bake_texture, leave_one_out_errors
 from dhsp_lite.texture.fit import fill_gutter
-
-
-def loo_errors(points: np.ndarray, colors: np.ndarray, spacing: float, neighbors: int = 16) -> dict[float, tuple]:
-    """Each candidate width's leave-one-out (mean absolute, mean squared) error of the points' colours.
-
-    Args:
-        points: (N, 3) points; colors: (N, 3) their colours; spacing: the mean point spacing h.
-
-    Returns:
-        width -> (MAE, MSE), the prediction of :func:`dhsp_lite.texture.bake.choose_bandwidth`.
-    """
-    dist, idx = cKDTree(points).query(points, k=neighbors + 1)
-    dist, idx = dist[:, 1:], idx[:, 1:]
-    out = {}
-    for bw in BANDWIDTHS:
-        sigma = bw * spacing
-        weight = np.exp(-0.5 * ((dist / sigma) ** 2 - (dist[:, :1] / sigma) ** 2))
-        pred = np.einsum("nk,nkc->nc", weight, colors[idx]) / weight.sum(axis=1, keepdims=True)
-        out[bw] = (float(np.mean(np.abs(pred - colors))), float(np.mean((pred - colors) ** 2)))
-    return out
 
 
 def run_shape(name: str, condition: str, preset_name: str, args: argparse.Namespace) -> list[dict] | None:
@@ -67,11 +47,10 @@ def run_shape(name: str, condition: str, preset_name: str, args: argparse.Namesp
     cloud = make_input(gt, get_condition(condition), max_points=preset.n_points, seed=args.seed)
     v, f = paint_mesh(gt, preset.prior3d.stage_faces[-1])
     atlas = make_atlas(v, f, preset.texture.resolution, preset.texture.padding)
+    bakes = {bw: bake_texture(v, f, atlas, cloud.points, cloud.colors, neighbors=16, bandwidth=bw) for bw in BANDWIDTHS}
+    loo = leave_one_out_errors(cloud.points, cloud.colors, bakes[BANDWIDTHS[0]].spacing)  # the spacing is the mesh's
     rows = []
-    loo = None
-    for bw in BANDWIDTHS:
-        bake = bake_texture(v, f, atlas, cloud.points, cloud.colors, neighbors=16, bandwidth=bw)
-        loo = loo or loo_errors(cloud.points, cloud.colors, bake.spacing)
+    for bw, bake in bakes.items():
         image = np.clip(fill_gutter(bake.image, bake.mask, None), 0.0, 1.0)
         m = score(textured_mesh(v, f, atlas.vmapping, atlas.faces, atlas.uv, image), gt, args)
         rows.append({"shape": name, "width": bw, "psnr": m["psnr"], "ssim": m["ssim"], "err": m["color_mae"],

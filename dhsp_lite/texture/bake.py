@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from dhsp_lite.prior2d.atlas import Atlas, rasterize_atlas
 from dhsp_lite.prior2d.uvmap import project_points
 
-__all__ = ["BANDWIDTHS", "BakedTexture", "bake_texture", "choose_bandwidth", "texel_density"]
+__all__ = ["BANDWIDTHS", "BakedTexture", "bake_texture", "choose_bandwidth", "leave_one_out_errors", "texel_density"]
 
 #: Kernel widths (in mean point spacings) that :func:`choose_bandwidth` tries.
 BANDWIDTHS: tuple[float, ...] = (0.25, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0)
@@ -63,6 +63,47 @@ def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
+def leave_one_out_errors(
+    points: np.ndarray,
+    colors: np.ndarray,
+    spacing: float,
+    neighbors: int = 16,
+    candidates: tuple[float, ...] = BANDWIDTHS,
+) -> dict[float, tuple[float, float]]:
+    """Each kernel width's error when every point's colour is predicted from its neighbours.
+
+    For every point, its colour is predicted by the Gaussian-weighted mean of its ``neighbors``
+    nearest other points (the bake's weights, without the facing check).
+
+    Args:
+        points: (N, 3) points, N >= 2.
+        colors: (N, 3) their colours.
+        spacing: mean point spacing ``h``.
+        neighbors: neighbours per prediction.
+        candidates: widths to try, in spacings (> 0).
+
+    Returns:
+        width -> (mean absolute, mean squared) error over points and channels.
+
+    Raises:
+        ValueError: fewer than two points, a non-positive spacing or candidate.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    colors = np.asarray(colors, dtype=np.float64)
+    if len(points) < 2 or not spacing > 0 or not candidates or min(candidates) <= 0:
+        raise ValueError("choose_bandwidth needs >= 2 points, a spacing > 0 and candidates > 0")
+    k = min(int(neighbors), len(points) - 1)
+    dist, idx = cKDTree(points).query(points, k=k + 1)
+    dist, idx = dist[:, 1:], idx[:, 1:]  # leave the point itself out
+    errors: dict[float, tuple[float, float]] = {}
+    for bw in candidates:
+        sigma = bw * spacing
+        weight = np.exp(-0.5 * ((dist / sigma) ** 2 - (dist[:, :1] / sigma) ** 2))
+        pred = np.einsum("nk,nkc->nc", weight, colors[idx]) / weight.sum(axis=1, keepdims=True)
+        errors[float(bw)] = (float(np.mean(np.abs(pred - colors))), float(np.mean((pred - colors) ** 2)))
+    return errors
+
+
 def choose_bandwidth(
     points: np.ndarray,
     colors: np.ndarray,
@@ -72,9 +113,8 @@ def choose_bandwidth(
 ) -> tuple[float, dict[float, float]]:
     """The kernel width that predicts each point's colour best from its neighbours (leave-one-out).
 
-    For every point, its colour is predicted by the Gaussian-weighted mean of its ``neighbors``
-    nearest other points (the bake's weights, without the facing check); the width with the
-    smallest mean absolute error over points and channels wins (ties: the narrower).
+    The width with the smallest mean absolute error of :func:`leave_one_out_errors` wins (ties:
+    the narrower).
 
     Args:
         points: (N, 3) points, N >= 2.
@@ -89,19 +129,7 @@ def choose_bandwidth(
     Raises:
         ValueError: fewer than two points, a non-positive spacing or candidate.
     """
-    points = np.asarray(points, dtype=np.float64)
-    colors = np.asarray(colors, dtype=np.float64)
-    if len(points) < 2 or not spacing > 0 or not candidates or min(candidates) <= 0:
-        raise ValueError("choose_bandwidth needs >= 2 points, a spacing > 0 and candidates > 0")
-    k = min(int(neighbors), len(points) - 1)
-    dist, idx = cKDTree(points).query(points, k=k + 1)
-    dist, idx = dist[:, 1:], idx[:, 1:]  # leave the point itself out
-    errors: dict[float, float] = {}
-    for bw in candidates:
-        sigma = bw * spacing
-        weight = np.exp(-0.5 * ((dist / sigma) ** 2 - (dist[:, :1] / sigma) ** 2))
-        pred = np.einsum("nk,nkc->nc", weight, colors[idx]) / weight.sum(axis=1, keepdims=True)
-        errors[float(bw)] = float(np.mean(np.abs(pred - colors)))
+    errors = {bw: mae for bw, (mae, _) in leave_one_out_errors(points, colors, spacing, neighbors, candidates).items()}
     best = min(sorted(errors), key=lambda b: errors[b])
     return best, errors
 
