@@ -66,7 +66,7 @@ from tqdm.auto import tqdm
 from benchmarks.records import append_record, current_command, read_records, shown_command, stamp
 from data_gen import SHAPES
 from dhsp_lite.config import Preset, load_preset, preset_from_name, split_preset_name, with_changes
-from dhsp_lite.evaluation.conditions import DATA_MESHES, get_condition, make_input
+from dhsp_lite.evaluation.conditions import DATA_MESHES, get_condition, make_input, same_points
 from dhsp_lite.evaluation.conditions import load_gt as cases_load_gt
 from dhsp_lite.evaluation.metrics import geometry_metrics
 from dhsp_lite.evaluation.peers import screened_poisson
@@ -157,15 +157,21 @@ def kept_mesh(mesh_dir: Path, preset: Preset, seed: int, shape: str, condition: 
     """The quality grid's kept ``hybrid`` mesh of this case (``--keep-meshes``), seams welded; None if absent.
 
     The grid fits the same input (same ``make_input`` seed) with the same preset and stage seeds, so
-    its hybrid mesh is the pipeline's own mesh without fitting it again. A textured mesh repeats a
-    vertex on every chart it borders: welding by position gives back the mesh's vertices (in another
-    order, so its atlas is made anew, as the pipeline's texture stage makes it) and its faces in order.
+    its hybrid mesh is the pipeline's own mesh without fitting it again. A condition that differs from
+    another in colour only (``color10`` and ``clean``: :func:`~dhsp_lite.evaluation.conditions.same_points`)
+    has the same points and so the same mesh: when its own file is absent, the other's is taken. A
+    textured mesh repeats a vertex on every chart it borders: welding by position gives back the mesh's
+    vertices (in another order, so its atlas is made anew, as the pipeline's texture stage makes it)
+    and its faces in order.
     """
     from benchmarks.quality import mesh_path
 
     # a texture-only change (``--set texture.*``) paints the unchanged preset's mesh
-    path = mesh_path(mesh_dir, split_preset_name(preset.name)[0], seed, shape, condition, "hybrid")
-    if not path.exists():
+    base = split_preset_name(preset.name)[0]
+    paths = [mesh_path(mesh_dir, base, seed, shape, c, "hybrid")
+             for c in [condition, *same_points(condition, preset.n_points)]]
+    path = next((p for p in paths if p.exists()), None)
+    if path is None:
         return None
     with np.load(path) as npz:
         mesh = trimesh.Trimesh(npz["vertices"], npz["faces"], process=False)

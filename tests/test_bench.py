@@ -544,6 +544,27 @@ def test_texture_bench_takes_the_grids_kept_hybrid_mesh(tmp_path: Path, one_torc
     v, f, _, _, norm = own_mesh(cloud, preset, 0)
     assert len(kept.vertices) == len(v) and len(kept.faces) == len(f)
     np.testing.assert_allclose(np.asarray(kept.vertices)[kept.faces], norm.invert(v)[f], atol=1e-9)
+    # colour noise leaves the points, and so the fitted mesh, as they were: color10 (capped at the
+    # preset's 1,000 points) paints pts1k's kept mesh, the mesh its own cloud fits to
+    noisy = make_input(load_gt("sphere"), get_condition("color10"), max_points=preset.n_points, seed=0)
+    assert np.array_equal(noisy.points, cloud.points) and not np.allclose(noisy.colors, cloud.colors)
+    v2, f2, _, _, norm2 = own_mesh(noisy, preset, 0)
+    np.testing.assert_array_equal(f2, f)
+    np.testing.assert_allclose(norm2.invert(v2), norm.invert(v), atol=1e-12)
+    shared = kept_mesh(meshes, preset, 0, "sphere", "color10")
+    np.testing.assert_array_equal(shared.faces, kept.faces)
+    np.testing.assert_array_equal(shared.vertices, kept.vertices)
+    assert kept_mesh(meshes, preset, 0, "sphere", "noise1") is None  # other points: not shared
+
+
+def test_same_points_pairs_conditions_that_differ_in_colour_only() -> None:
+    from dhsp_lite.evaluation.conditions import same_points
+
+    assert same_points("color10") == ["clean"] and same_points("clean") == ["color10"]
+    assert same_points("clean", max_points=5000) == ["color10", "pts5k", "pts10k"]  # ci's cap: 5k points each
+    assert same_points("noise1") == [] and same_points("pts1k", max_points=5000) == []
+    with pytest.raises(ValueError, match="unknown condition"):
+        same_points("noise3")
 
 
 def test_gauge_table_reads_the_inputs_and_marks_where_the_gate_opens() -> None:

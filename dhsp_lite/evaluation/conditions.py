@@ -89,6 +89,33 @@ def get_condition(name: str) -> Condition:
     return CONDITIONS[name]
 
 
+def same_points(name: str, max_points: int | None = None) -> list[str]:
+    """The other conditions whose clouds have the same points as ``name``'s (they differ in colour only).
+
+    :func:`make_input` draws the positions before the colour noise, from the same seed, so two
+    conditions with the same point count (after ``max_points``) and position noise give the same
+    points: ``color10`` has the points of ``clean``, and at a 5k-point preset ``clean`` those of
+    ``pts5k``. The geometry stages read the points only, so these conditions share one mesh.
+
+    Args:
+        name: a condition name.
+        max_points: the preset's point cap (``Preset.n_points``), or None for no cap.
+
+    Returns:
+        The names, in :data:`CONDITIONS` order, ``name`` itself left out.
+
+    Raises:
+        ValueError: unknown condition.
+    """
+    cond = get_condition(name)
+
+    def count(c: Condition) -> int:
+        return c.n_points if max_points is None else min(c.n_points, max_points)
+
+    return [c.name for c in CONDITIONS.values()
+            if c.name != name and count(c) == count(cond) and c.noise == cond.noise]
+
+
 def make_input(gt: trimesh.Trimesh, condition: Condition, max_points: int | None = None, seed: int = 0) -> PointCloud:
     """Sample the input cloud of one case from the ground truth.
 
