@@ -487,7 +487,7 @@ def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
         "- `gt` geometry: texture, plain DIP and nearest-point colours paint the ground-truth mesh (decimated "
         "to the preset's final face count); `own`: the pipeline's own mesh of the same preset (fitted by "
         "this benchmark, or the quality grid's kept hybrid mesh of the same input with `--mesh-dir`: the same "
-        "mesh), refined as the preset's texture stage refines it (`texture.subdivide`) before any colouring "
+        "mesh; `color10` has the points of `clean`, so it paints `clean`'s mesh), refined as the preset's texture stage refines it (`texture.subdivide`) before any colouring "
         "paints it. Poisson (depth 8, k = 10) always builds its own mesh.",
         "- conditions: `pts5k` 5k clean points, `clean` 25k, `color10` 25k with colour noise σ 0.1; at most "
         "the preset's point count (`ci`: 5k, so its `color10` has 5k points).",

@@ -147,5 +147,7 @@ def test_choose_bandwidth_narrow_for_sharp_clean_colours_wide_for_noise() -> Non
     bw, errors = choose_bandwidth(points, noisy, spacing)
     assert bw == max(BANDWIDTHS)
     assert errors[max(BANDWIDTHS)] < errors[min(BANDWIDTHS)]
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"needs >= 2 points \(got 1\)"):
         choose_bandwidth(points[:1], step[:1], spacing)
+    with pytest.raises(ValueError, match=r"a spacing > 0 \(got 0.0\)"):
+        choose_bandwidth(points, step, 0.0)

@@ -91,7 +91,8 @@ def leave_one_out_errors(
     points = np.asarray(points, dtype=np.float64)
     colors = np.asarray(colors, dtype=np.float64)
     if len(points) < 2 or not spacing > 0 or not candidates or min(candidates) <= 0:
-        raise ValueError("choose_bandwidth needs >= 2 points, a spacing > 0 and candidates > 0")
+        raise ValueError(f"the leave-one-out colour error needs >= 2 points (got {len(points)}), a spacing > 0 "
+                         f"(got {spacing}) and candidates > 0 (got {tuple(candidates)})")
     k = min(int(neighbors), len(points) - 1)
     dist, idx = cKDTree(points).query(points, k=k + 1)
     dist, idx = dist[:, 1:], idx[:, 1:]  # leave the point itself out
