@@ -39,6 +39,9 @@ TARGETS: dict[str, tuple[str, float]] = {
     "pts1k": ("min", 90.0),
     "pts300": ("poisson", 0.0),
 }
+#: The conditions of the robust default's acceptance grid (the paper's claim is counted on them; other
+#: conditions, such as 5k points, are shown beside it).
+GRID_CONDITIONS = ("clean", "noise1", "noise2", "noise5", "noise10", "pts1k", "pts300")
 #: A case "collapses" when the hybrid ends this many F@1 points below its own start or 3D-only ablation.
 COLLAPSE_POINTS = 2.0
 #: Seed standard deviation allowed per case (F@1 points).
@@ -404,8 +407,14 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
     share = 100.0 * total[2] / len(both)
     lines = ["## The paper's claim: the 2D prior adds to the 3D prior", "",
              f"Cases (shape, condition, seed 0) where the hybrid's F@1 % is above its own 3D-only ablation, above "
-             f"3D-only + kNN mean, and above both: **{total[2]} of {len(both)} ({share:.0f} %)**.", "",
-             markdown_table(["condition", "cases", "ahead of 3D only", "ahead of 3D + kNN mean", "ahead of both"], rows)]
+             f"3D-only + kNN mean, and above both: **{total[2]} of {len(both)} ({share:.0f} %)**."]
+    outside = [r for r in rows[:-1] if r[0] not in GRID_CONDITIONS]
+    if outside and len(outside) < len(rows) - 1:
+        inside = [r for r in rows[:-1] if r[0] in GRID_CONDITIONS]
+        n, ab = sum(r[1] for r in inside), sum(r[4] for r in inside)
+        lines += ["", f"On the acceptance grid's conditions alone ({', '.join(r[0] for r in inside)}): **{ab} of {n} "
+                      f"({100.0 * ab / n:.0f} %)**; {', '.join(r[0] for r in outside)} measured beside it."]
+    lines += ["", markdown_table(["condition", "cases", "ahead of 3D only", "ahead of 3D + kNN mean", "ahead of both"], rows)]
     paired = [(s, c) for s, c in both if (s, c, "hybrid_knn") in res.by_key]
     if paired:  # the same final pass on both meshes: does the 2D prior still add?
         gain = [res.get(s, c, "hybrid_knn", "f1") - res.get(s, c, "3d_knn", "f1") for s, c in paired]

@@ -411,6 +411,16 @@ def test_report_targets_claim_stability_and_old_default(tmp_path: Path) -> None:
     assert "seed sd above 2: 1 of 1" in stability
     main = text.split("## Main table: clean")[1].split("\n## ")[0]
     assert "| old default: hull start, no seam limit | 65.00 |" in main
+    assert "acceptance grid's conditions alone" not in claim  # every condition is the grid's
+
+    # a condition outside the acceptance grid (5k points) is counted in the total and shown beside it:
+    # there the hybrid is behind its 3D-only ablation on both shapes
+    beside = [{**r, "condition": "pts5k", "f1": r["f1"] - (6.0 if r["method"] == "hybrid" else 0.0)}
+              for r in rows + extra if r["condition"] == "clean" and r.get("seed", 0) == 0]
+    results.write_text("".join(json.dumps(r) + "\n" for r in rows + extra + beside))
+    claim = write_report(results, tmp_path).read_text().split("## The paper's claim")[1].split("\n## ")[0]
+    assert "**4 of 10 (40 %)**" in claim and "| pts5k | 2 | 0 | 0 | 0 |" in claim
+    assert "alone (clean, noise1, noise2, pts1k): **4 of 8 (50 %)**; pts5k measured beside it" in claim
 
 
 def test_report_ablation_section(tmp_path: Path) -> None:
