@@ -218,10 +218,8 @@ def comparable(settings: str, method: str) -> str:
         key["preset"].pop("texture", None)
         # settings added after rows were stored, at the value that does what the code did before: the same as absent
         for stage, before in (("prior3d", PRIOR3D_BEFORE), ("prior2d", PRIOR2D_BEFORE)):
-            fields = key["preset"].get(stage)
-            for name, value in before.items() if isinstance(fields, dict) else ():
-                if name in fields and fields[name] == value:
-                    fields.pop(name)
+            if isinstance(key["preset"].get(stage), dict):
+                _drop_held(key["preset"][stage], before)
     return json.dumps(key, sort_keys=True, default=str)
 
 
@@ -246,15 +244,20 @@ PRIOR3D_BEFORE = {"start_smooth": 0, "start_project": 0}
 PRIOR2D_BEFORE = {"denoise_gauge": None, "denoise_radius": 1.75, "final_knn": None, "warm_cleanup": False}
 
 
+def _drop_held(fields: dict, dropped: dict) -> dict:
+    """``fields`` less (in place) each of the ``dropped`` fields that holds its given value."""
+    for name, value in dropped.items():
+        if name in fields and fields[name] == value:
+            fields.pop(name)
+    return fields
+
+
 def _flat(cfg, dropped: dict | None = None) -> dict:
     """``dataclasses.asdict`` of a stage config with its ``dip`` fields lifted to the top (the stored
     keys' layout), less the ``dropped`` fields that hold their given value."""
     out = dataclasses.asdict(cfg)
     out.update(out.pop("dip", {}))
-    for name, value in (dropped or {}).items():
-        if out.get(name) == value:
-            out.pop(name)
-    return out
+    return _drop_held(out, dropped or {})
 
 
 def settings_key(method: str, preset: Preset, geometry: str) -> str:

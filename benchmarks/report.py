@@ -408,9 +408,9 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
     lines = ["## The paper's claim: the 2D prior adds to the 3D prior", "",
              f"Cases (shape, condition, seed 0) where the hybrid's F@1 % is above its own 3D-only ablation, above "
              f"3D-only + kNN mean, and above both: **{total[2]} of {len(both)} ({share:.0f} %)**."]
+    inside = [r for r in rows[:-1] if r[0] in GRID_CONDITIONS]
     outside = [r for r in rows[:-1] if r[0] not in GRID_CONDITIONS]
-    if outside and len(outside) < len(rows) - 1:
-        inside = [r for r in rows[:-1] if r[0] in GRID_CONDITIONS]
+    if inside and outside:
         n, ab = sum(r[1] for r in inside), sum(r[4] for r in inside)
         lines += ["", f"On the acceptance grid's conditions alone ({', '.join(r[0] for r in inside)}): **{ab} of {n} "
                       f"({100.0 * ab / n:.0f} %)**; {', '.join(r[0] for r in outside)} measured beside it."]

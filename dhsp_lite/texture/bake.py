@@ -115,20 +115,10 @@ def choose_bandwidth(
     """The kernel width that predicts each point's colour best from its neighbours (leave-one-out).
 
     The width with the smallest mean absolute error of :func:`leave_one_out_errors` wins (ties:
-    the narrower).
-
-    Args:
-        points: (N, 3) points, N >= 2.
-        colors: (N, 3) their colours.
-        spacing: mean point spacing ``h``.
-        neighbors: neighbours per prediction.
-        candidates: widths to try, in spacings (> 0).
+    the narrower). Arguments and errors: as :func:`leave_one_out_errors`.
 
     Returns:
-        The chosen width and the error of every candidate.
-
-    Raises:
-        ValueError: fewer than two points, a non-positive spacing or candidate.
+        The chosen width and the mean absolute error of every candidate.
     """
     errors = {bw: mae for bw, (mae, _) in leave_one_out_errors(points, colors, spacing, neighbors, candidates).items()}
     best = min(sorted(errors), key=lambda b: errors[b])
