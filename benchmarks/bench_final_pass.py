@@ -32,6 +32,10 @@ Passes (``--passes``):
   the ``default`` preset's own final pass (``prior2d.denoise_gauge``,
   :func:`dhsp_lite.denoise.final_denoise`), applied here in the ground truth's frame instead of the
   unit box: the same up to rounding (blob, 5 % noise: 35.09 both ways with the plane fit's σ̂).
+- ``proj<R>``: every vertex along its normal by the mean residual of the input points that project
+  onto the faces within R vertex rings of it, twice
+  (:func:`dhsp_lite.evaluation.smoothing.projection_mean`): the points of a thin wall's far side
+  project onto the far side and do not pull it in, as the k-nearest means do.
 
 Usage::
 
@@ -64,11 +68,18 @@ import trimesh
 from benchmarks.quality import mesh_path
 from benchmarks.records import ROOT, append_record, read_records, shown_command, stamp
 from dhsp_lite.config import Preset, load_preset
-from dhsp_lite.denoise import KNN_MIN_POINTS_PER_VERTEX, knn_pass, noise_gauge, noise_sigma
+from dhsp_lite.denoise import (
+    KNN_MIN_POINTS_PER_VERTEX,
+    WIDE_KNN_GAUGE,
+    WIDE_KNN_WALLS,
+    knn_pass,
+    noise_gauge,
+    noise_sigma,
+)
 from dhsp_lite.evaluation.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
 from dhsp_lite.evaluation.metrics import geometry_metrics
-from dhsp_lite.evaluation.smoothing import knn_mean, radius_mean
+from dhsp_lite.evaluation.smoothing import knn_mean, projection_mean, radius_mean
 from dhsp_lite.evaluation.tables import fmt, markdown_table, write_keeping_notes
 
 RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"
@@ -89,6 +100,9 @@ def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trim
     """
     if name == "none":
         return lambda mesh, points: mesh
+    proj = re.fullmatch(r"proj(\d+)", name)
+    if proj and int(proj.group(1)) >= 1:
+        return lambda mesh, points: projection_mean(mesh, points, rings=int(proj.group(1)), iterations=2)
     ball = re.fullmatch(r"([rsq])(\d+(?:\.\d+)?)(h?)", name)
     if ball and float(ball.group(2)) > 0:
         kind, size, heavy_only = ball.group(1), float(ball.group(2)), ball.group(3) == "h"
@@ -104,7 +118,7 @@ def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trim
         return mean_in_ball
     m = re.fullmatch(r"knn(\d+)([ng]?)", name)
     if not m or int(m.group(1)) < 1:
-        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g, r<S>[h], s<C>[h] or q<C>[h]")
+        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g, r<S>[h], s<C>[h], q<C>[h] or proj<R>")
     k, kind = int(m.group(1)), m.group(2)
 
     def apply(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:
@@ -199,30 +213,48 @@ def score_passes(
 
 
 def gauge_table(preset: Preset, cases: list[tuple[str, str]], seeds: list[int], log=print) -> str:
-    """Markdown: the noise gauge of each case's input (min–max over ``seeds``), one row per shape.
+    """Markdown: the gates of the default's final passes on each case's input, one row per shape.
 
     The input is the grid's (:func:`~dhsp_lite.evaluation.conditions.make_input` with the preset's
-    ``n_points``) after :func:`dhsp_lite.pipeline.prepare_input`, as the pipeline reads it; a cell
-    is marked ``**`` where the preset's gate (``prior2d.denoise_gauge``) opens.
+    ``n_points``) after :func:`dhsp_lite.pipeline.prepare_input`, as the pipeline reads it. A cell holds
+    the noise gauge (min–max over ``seeds``), marked ``**`` where the preset's heavy-noise gate
+    (``prior2d.denoise_gauge``) opens, and, where the gauge reaches :data:`~dhsp_lite.denoise.WIDE_KNN_GAUGE`
+    (the only inputs the pipeline reads it on), the :func:`~dhsp_lite.denoise.wall_ratio` after a slash,
+    marked ``*`` where the wider kNN mean (``prior2d.wide_knn``) opens on some seed: gauge in
+    [WIDE_KNN_GAUGE, heavy gate), ratio < :data:`~dhsp_lite.denoise.WIDE_KNN_WALLS` (its density gate,
+    which shuts it at 5k points and fewer, is not marked).
     """
+    from dhsp_lite.denoise import WIDE_KNN_GAUGE, WIDE_KNN_WALLS, wall_ratio
     from dhsp_lite.pipeline import prepare_input
 
     gate = preset.prior2d.denoise_gauge
+    heavy = gate if gate is not None else float("inf")
     shapes, conds = list(dict.fromkeys(s for s, _ in cases)), list(dict.fromkeys(c for _, c in cases))
     cells: dict[tuple[str, str], str] = {}
+
+    def span(values: list[float]) -> str:
+        lo, hi = min(values), max(values)
+        return f"{lo:.2f}" if len(values) == 1 or f"{lo:.2f}" == f"{hi:.2f}" else f"{lo:.2f}–{hi:.2f}"
+
     for shape in shapes:
         gt = load_gt(shape)
         for cond in conds:
             if (shape, cond) not in cases:
                 continue
-            readings = []
+            readings, walls, wide = [], [], False
             for seed in seeds:
                 pc = make_input(gt, get_condition(cond), max_points=preset.n_points, seed=seed)
-                readings.append(noise_gauge(prepare_input(pc, preset.n_points, seed)[0]))
-            lo, hi = min(readings), max(readings)
-            text = "–" if np.isnan(readings).all() else (f"{lo:.2f}" if len(readings) == 1 else f"{lo:.2f}–{hi:.2f}")
-            opened = gate is not None and any(g >= gate for g in readings)
-            cells[(shape, cond)] = f"**{text}**" if opened else text
+                points = prepare_input(pc, preset.n_points, seed)[0]
+                readings.append(g := noise_gauge(points))
+                if g >= WIDE_KNN_GAUGE:
+                    walls.append(w := wall_ratio(points))
+                    wide = wide or (g < heavy and w < WIDE_KNN_WALLS)
+            text = "–" if np.isnan(readings).all() else span(readings)
+            if gate is not None and any(g >= gate for g in readings):
+                text = f"**{text}**"
+            if walls:
+                text += f" / {'*' if wide else ''}{span(walls)}{'*' if wide else ''}"
+            cells[(shape, cond)] = text
             log(f"{shape}/{cond}: {text}")
     rows = [[shape, *(cells.get((shape, c), "") for c in conds)] for shape in shapes]
     return markdown_table(["shape", *conds], rows, 2)
@@ -253,7 +285,10 @@ def main(argv: list[str] | None = None) -> int:
             f"Made by `{command}` (preset `{preset.name}`, {preset.n_points} points). "
             "`dhsp_lite.denoise.noise_gauge` of each input as the pipeline reads it, min–max over the seeds "
             f"{', '.join(map(str, args.seed))}; in bold where the preset's heavy-noise pass runs "
-            f"(gauge ≥ {gate}); – : no ball with 10 points (no reading, no pass).", "",
+            f"(gauge ≥ {gate}); – : no ball with 10 points (no reading, no pass). After the slash, where the "
+            f"gauge reaches {WIDE_KNN_GAUGE}, `dhsp_lite.denoise.wall_ratio` (the two sheets' distance in noise σ), "
+            f"between stars where the wider kNN mean runs (gauge below the heavy gate, ratio < {WIDE_KNN_WALLS}; "
+            "it also needs 4 points per mesh vertex, which 5k points and fewer do not have).", "",
             gauge_table(preset, cases, args.seed, log=lambda m: print(m, flush=True)), ""])
         print(text)
         if args.out != "-":

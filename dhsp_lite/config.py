@@ -196,6 +196,10 @@ class Prior2DConfig:
             as the paper; ``ci`` and ``default``: 10, docs/FINAL_PASS.md: 30 neighbours gave more at
             2 % noise but collapsed the table at 10k points, where the gate is too loose for them).
             ≥ 1.
+        wide_knn: after that pass, a second k-nearest mean with this many neighbours where the cloud
+            reads moderate noise and no thin walls (:func:`dhsp_lite.denoise.final_denoise`: noise gauge
+            ≥ 0.5, 2 % noise and up, wall ratio < 0.85; the same density gate) (None: never, as the
+            paper; ``default``: 30). ≥ 1.
     """
 
     resolution: int = 256
@@ -212,10 +216,13 @@ class Prior2DConfig:
     denoise_gauge: float | None = None
     denoise_radius: float = 1.75
     final_knn: int | None = None
+    wide_knn: int | None = None
 
     def __post_init__(self) -> None:
-        if self.final_knn is not None and not (isinstance(self.final_knn, int) and self.final_knn >= 1):
-            raise ValueError(f"final_knn must be an int >= 1 or None, got {self.final_knn!r}")
+        for name in ("final_knn", "wide_knn"):
+            k = getattr(self, name)
+            if k is not None and not (isinstance(k, int) and k >= 1):
+                raise ValueError(f"{name} must be an int >= 1 or None, got {k!r}")
         gauge = self.denoise_gauge
         if gauge is not None and not (isinstance(gauge, (int, float)) and 0 < gauge <= 1):
             raise ValueError(f"denoise_gauge must lie in (0, 1] or be None, got {self.denoise_gauge}")
@@ -418,7 +425,7 @@ def _presets() -> dict[str, Preset]:
             name="default",
             n_points=25000,
             prior3d=Prior3DConfig(chamfer_balance=1.0, **robust3d),
-            prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, **robust2d),
+            prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, wide_knn=30, **robust2d),
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
                 holdout=0.1, patience=40, correction_steps=0, subdivide=1,
@@ -621,6 +628,7 @@ DEPARTURES: tuple[str, ...] = (
     "prior2d.max_move",
     "prior2d.denoise_gauge",
     "prior2d.final_knn",
+    "prior2d.wide_knn",
     "texture.start",
     "texture.subdivide",
 )

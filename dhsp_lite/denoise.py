@@ -13,7 +13,10 @@ by the noise it measures:
 - :func:`final_denoise`: the pipeline's pass, ``ball_mean`` with a radius of C × σ̂ (quadric fit) when the gauge
   reaches a threshold (``Prior2DConfig.denoise_gauge``; off in the paper), else, when asked
   (``Prior2DConfig.final_knn``: 10 at ``ci`` and ``default``, off in the paper) and the cloud is dense enough, each vertex to the mean
-  of its k nearest points, else nothing.
+  of its k nearest points, and then, at moderate noise on a cloud without thin walls
+  (``Prior2DConfig.wide_knn``: 30 at ``default``), to the mean of more of them; else nothing;
+- :func:`two_sheets` and :func:`wall_ratio`: the cloud's balls read as two noisy sheets, and how far
+  apart the sheets are in noise σ (thin walls; the wider mean's gate).
 """
 
 from __future__ import annotations
@@ -49,8 +52,8 @@ class _Balls:
         return [np.linalg.eigvalsh(np.cov(self.points[ball].T, bias=True))
                 for ball in self.tree.query_ball_point(self.probes, r=radius) if len(ball) >= 10]
 
-    def quadric_residuals(self, radius: float) -> list[float]:
-        """Residual variance of a quadratic height field fitted over each ball of ``radius`` (≥ 20 points).
+    def quadric_fits(self, radius: float) -> list[np.ndarray]:
+        """Residuals of a quadratic height field fitted over each ball of ``radius`` (≥ 20 points).
 
         The height is measured along the ball's smallest principal axis; the fit
         ``h = a + b u + c v + d u² + e uv + f v²`` takes the curvature out of the thickness, which a
@@ -64,9 +67,12 @@ class _Balls:
             axes = np.linalg.eigh(q.T @ q)[1]
             u, v, h = q @ axes[:, 2], q @ axes[:, 1], q @ axes[:, 0]
             design = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=1)
-            residual = h - design @ np.linalg.lstsq(design, h, rcond=None)[0]
-            out.append(float(residual @ residual) / (len(ball) - 6))
+            out.append(h - design @ np.linalg.lstsq(design, h, rcond=None)[0])
         return out
+
+    def quadric_residuals(self, radius: float) -> list[float]:
+        """Residual variance of the quadratic fit (:meth:`quadric_fits`) over each ball of ``radius``."""
+        return [float(r @ r) / (len(r) - 6) for r in self.quadric_fits(radius)]
 
 
 def noise_gauge(points: np.ndarray, scale: float = 0.06, n_probes: int = 400, seed: int = 0) -> float:
@@ -140,6 +146,71 @@ def noise_sigma(
             break
         rho = new
     return sigma
+
+
+def two_sheets(points: np.ndarray, scale: float | None = None, n_probes: int = 400, seed: int = 0) -> tuple[float, float]:
+    """The cloud's balls read as two parallel sheets: their noise σ and their half-distance μ.
+
+    In each ball (≥ 20 points) the residuals of a quadratic height field (:func:`noise_sigma`'s
+    ``"quadric"`` fit) are modelled as a symmetric mixture of two sheets at ±μ, each with noise σ:
+    from their second and fourth moments, μ⁴ = (3 m₂² − m₄) / 2 (0 when m₄ ≥ 3 m₂², as for one
+    noisy sheet) and σ² = m₂ − μ². A plate thinner than the ball (a table's top seen from both sides)
+    reads its half-thickness as μ and its noise as σ, where a single σ̂ would count the thickness as
+    noise. The sample moments of one ball are rough: on a surface without thin parts the median μ̂
+    reads 0.5–0.8 σ̂, not 0.
+
+    Args:
+        points: the input points (N, 3).
+        scale: ball radius as a fraction of the longest side (None: the quadric σ̂'s own ball,
+            max(4 σ̂, 3 %)).
+        n_probes: balls measured (centred on that many points, all when fewer).
+        seed: which points are probed.
+
+    Returns:
+        (σ̂, μ̂), the medians over the balls (the points' units), NaN when no ball holds 20 points.
+    """
+    points = as_cloud(points)
+    if scale is not None and not scale > 0:
+        raise ValueError(f"two_sheets needs scale > 0 or None, got {scale}")
+    balls = _Balls(points, n_probes, seed)
+    if scale is None:
+        sigma = noise_sigma(points, n_probes=n_probes, seed=seed, fit="quadric")
+        if np.isnan(sigma):
+            return float("nan"), float("nan")
+        radius = max(4.0 * sigma, 0.03 * balls.extent)
+    else:
+        radius = scale * balls.extent
+    variances, halves = [], []
+    for r in balls.quadric_fits(radius):
+        m2, m4 = float(np.mean(r * r)), float(np.mean(r**4))
+        half2 = np.sqrt(max(3.0 * m2 * m2 - m4, 0.0) / 2.0)  # μ²
+        variances.append(max(m2 - half2, 0.0))
+        halves.append(np.sqrt(half2))
+    if not variances:
+        return float("nan"), float("nan")
+    return float(np.sqrt(np.median(variances))), float(np.median(halves))
+
+
+def wall_ratio(points: np.ndarray, n_probes: int = 400, seed: int = 0) -> float:
+    """How far apart the two sheets of the cloud's balls are, in noise σ: μ̂ / σ̂ of :func:`two_sheets`.
+
+    Walls thinner than the quadric σ̂'s ball (a table's top, a mug's sides) read high, a surface
+    without them about 0.5–0.8. Measured on 11 shapes × 3 seeds at 25k points (docs/NOISE_GAUGE.md):
+    at 2 % noise 0.46–0.73 but for the table (0.95) and the mug (1.55).
+
+    Args:
+        points: the input points (N, 3).
+        n_probes: balls measured.
+        seed: which points are probed.
+
+    Returns:
+        The ratio; inf when the balls read two sheets without noise (a clean plate), NaN when the
+        cloud is too sparse.
+    """
+    sigma, half = two_sheets(points, n_probes=n_probes, seed=seed)
+    if np.isnan(sigma):
+        return float("nan")
+    return float("inf") if sigma == 0 else half / sigma
 
 
 def ball_mean(vertices: np.ndarray, points: np.ndarray, radius: float, prior: float = 5.0) -> np.ndarray:
@@ -294,11 +365,19 @@ def nearest_mean(vertices: np.ndarray, points: np.ndarray, k: int) -> np.ndarray
     return points[nearest_indices(vertices, points, k)].mean(axis=1)
 
 
+#: The noise gauge from which :func:`final_denoise`'s wider k-nearest mean may run (2 % noise reads 0.52
+#: and more, 1 % noise 0.46 and less, on 11 shapes × 3 seeds at 25k points: docs/NOISE_GAUGE.md).
+WIDE_KNN_GAUGE = 0.5
+#: The :func:`wall_ratio` from which the cloud is taken to have thin walls, which a wider mean would pull
+#: together (at 2 % noise the table 0.95, the mug 1.55; other shapes 0.73 and less).
+WIDE_KNN_WALLS = 0.85
+
+
 def final_denoise(
     vertices: np.ndarray, points: np.ndarray, gauge: float | None, radius: float = 1.75, prior: float = 5.0,
-    knn: int | None = None,
+    knn: int | None = None, wide_knn: int | None = None,
 ) -> tuple[np.ndarray, dict]:
-    """The pipeline's last geometry pass: :func:`ball_mean` of ``radius`` × σ̂ on heavy noise, else optionally a kNN mean.
+    """The pipeline's last geometry pass: :func:`ball_mean` of ``radius`` × σ̂ on heavy noise, else optionally kNN means.
 
     Args:
         vertices: (V, 3) the final mesh's vertices.
@@ -308,21 +387,32 @@ def final_denoise(
             fit's σ̂ overshoots twofold on curved tubes at 5 % noise, and a ball that wide sinks into them).
         prior: :func:`ball_mean`'s damping.
         knn: where the ball mean does not run, :func:`knn_pass` with this many neighbours (None: nothing).
+        wide_knn: after that, a second :func:`knn_pass` with this many neighbours where the cloud reads
+            moderate noise (:func:`noise_gauge` ≥ :data:`WIDE_KNN_GAUGE`) and no thin walls
+            (:func:`wall_ratio` < :data:`WIDE_KNN_WALLS`) (None: never).
 
     Returns:
         The vertices (V, 3) (the input array itself when no pass runs) and a record:
-        ``gauge`` (the reading, absent when ``gauge`` is None), ``sigma``, ``denoised`` (bool: the
-        ball mean ran) and, with ``knn``, ``knn`` (bool: the kNN mean ran).
+        ``gauge`` (the reading, absent when neither ``gauge`` nor ``wide_knn`` is set), ``sigma``,
+        ``denoised`` (bool: the ball mean ran), with ``knn`` ``knn`` (bool: the kNN mean ran) and with
+        ``wide_knn`` ``wide_knn`` (bool: the wider mean ran) and ``walls`` (the wall ratio, when read).
     """
     record: dict = {"denoised": False}
-    if gauge is not None:
+    reading = float("nan")
+    if gauge is not None or wide_knn is not None:
         record["gauge"] = reading = noise_gauge(points)
-        if reading >= gauge:  # not when NaN: too sparse to tell
-            sigma = noise_sigma(points, fit="quadric")
-            record["sigma"] = sigma
-            if sigma > 0:
-                record["denoised"] = True
-                return ball_mean(vertices, points, radius * sigma, prior), record
+    if gauge is not None and reading >= gauge:  # not when NaN: too sparse to tell
+        sigma = noise_sigma(points, fit="quadric")
+        record["sigma"] = sigma
+        if sigma > 0:
+            record["denoised"] = True
+            return ball_mean(vertices, points, radius * sigma, prior), record
     if knn is not None:
         vertices, record["knn"] = knn_pass(vertices, points, knn)
+    if wide_knn is not None:
+        record["wide_knn"] = False
+        if reading >= WIDE_KNN_GAUGE:
+            record["walls"] = walls = wall_ratio(points)
+            if walls < WIDE_KNN_WALLS:
+                vertices, record["wide_knn"] = knn_pass(vertices, points, wide_knn)
     return vertices, record

@@ -244,11 +244,11 @@ def stage_hybrid(state: State, seed: int, settings: RunSettings, k: int, progres
 
 def _final_denoise(vertices: np.ndarray, points: np.ndarray, preset: Preset) -> tuple[np.ndarray, dict]:
     """The final pass after the last iteration (:func:`dhsp_lite.denoise.final_denoise`: the heavy-noise
-    ball mean, else the optional kNN mean of ``prior2d.final_knn``), both branches."""
+    ball mean, else the optional kNN means of ``prior2d.final_knn`` and ``prior2d.wide_knn``), both branches."""
     from dhsp_lite.denoise import final_denoise
 
     cfg = preset.prior2d
-    return final_denoise(vertices, points, cfg.denoise_gauge, cfg.denoise_radius, knn=cfg.final_knn)
+    return final_denoise(vertices, points, cfg.denoise_gauge, cfg.denoise_radius, knn=cfg.final_knn, wide_knn=cfg.wide_knn)
 
 
 def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool = True) -> dict:

@@ -585,10 +585,20 @@ def test_gauge_table_reads_the_inputs_and_marks_where_the_gate_opens() -> None:
     cases = [("sphere", "clean"), ("sphere", "noise10")]
     text = gauge_table(preset, cases, [0, 1], log=lambda m: None)
     assert "| sphere |" in text and "**" not in text
-    clean, noisy = (float(cell.split("–")[0]) for cell in text.splitlines()[-1].strip("| ").split(" | ")[1:])
+    clean, noisy = (float(cell.split("–")[0].split(" ")[0]) for cell in text.splitlines()[-1].strip("| ").split(" | ")[1:])
     assert clean < 0.2 < noisy  # 1,000 points: a low reading even at 10 % noise, but above the clean one
     opened = with_changes(preset, {"prior2d.denoise_gauge": 0.2})
     assert text.count("**") == 0 and gauge_table(opened, cases, [0], log=lambda m: None).count("**") == 2
+    clean_cell, noisy_cell = text.splitlines()[-1].strip("| ").split(" | ")[1:]
+    assert "/" not in clean_cell  # the gauge below the wider mean's gate: no wall ratio read
+    assert "*" not in noisy_cell  # 1,000 points: too sparse for a wall ratio (nan), the wider mean does not run
+    import dataclasses
+
+    dense = dataclasses.replace(preset, n_points=25_000)  # 2 % noise at 25k points reads about 0.52
+    cell = gauge_table(dense, [("sphere", "noise2")], [0], log=lambda m: None).splitlines()[-1].split(" | ")[1]
+    gauge, walls = cell.split(" / ")
+    walls = walls.strip(" |")
+    assert float(gauge) >= 0.5 and walls.startswith("*") and float(walls.strip("*")) < 0.85  # no wall: it runs
 
 
 def test_texture_bench_ceiling_paints_the_ground_truths_own_colours(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -250,3 +250,54 @@ def test_projection_moves_a_start_outside_a_noisy_cloud_into_its_middle_and_skip
     proj_v, proj_f = initial_mesh(cloud, 1000, "wrap", project=3)
     assert np.array_equal(wrap_f, proj_f)
     assert np.linalg.norm(wrap_v, axis=1).mean() > 1.02 and abs(np.linalg.norm(proj_v, axis=1).mean() - 1.0) < 0.01
+
+
+def _plate(thickness: float, sigma: float, n: int = 25_000, seed: int = 6) -> np.ndarray:
+    """A closed box 1 x 1 x ``thickness`` sampled on its surface, with noise σ."""
+    box = trimesh.creation.box(extents=(1.0, 1.0, thickness))
+    pts, _ = sample_with_normals(box, n, seed)
+    return pts + np.random.default_rng(seed).normal(0.0, sigma, pts.shape)
+
+
+def test_two_sheets_reads_a_plate_as_two_sheets_and_wall_ratio_its_walls():
+    from dhsp_lite.denoise import two_sheets, wall_ratio
+
+    plate = _plate(0.04, 0.005)  # a 4 % top, both faces in the quadric's balls
+    assert noise_sigma(plate, fit="quadric") > 0.01  # the thickness counted as noise
+    sigma, half = two_sheets(plate)
+    assert sigma < 0.01 and 0.01 < half < 0.03  # the noise, and about half the thickness
+    assert wall_ratio(plate) > 1.5
+    sphere = _cloud_on_unit_sphere(sigma=0.02)  # no wall
+    sigma, half = two_sheets(sphere)
+    assert 0.5 * 0.02 < sigma < 1.5 * 0.02 and wall_ratio(sphere) < 0.85
+    assert all(np.isnan(two_sheets(np.zeros((5, 3)))))  # no ball of 20 points
+    assert np.isnan(wall_ratio(np.zeros((5, 3))))
+    with pytest.raises(ValueError, match="scale > 0"):
+        two_sheets(sphere, scale=0.0)
+
+
+def test_the_wide_knn_runs_at_moderate_noise_without_thin_walls_only():
+    from dhsp_lite.denoise import WIDE_KNN_GAUGE, WIDE_KNN_WALLS, knn_pass
+
+    mesh = trimesh.creation.icosphere(subdivisions=3)  # 642 vertices, radius 1 (longest side 2)
+    noisy = np.array(mesh.vertices) * (1 + np.random.default_rng(5).normal(0, 0.03, (len(mesh.vertices), 1)))
+    moderate = _cloud_on_unit_sphere(sigma=0.05)  # 2.5 % of the longest side
+    out, rec = final_denoise(noisy, moderate, gauge=0.72, knn=10, wide_knn=30)
+    assert WIDE_KNN_GAUGE <= rec["gauge"] < 0.72 and rec["walls"] < WIDE_KNN_WALLS
+    assert rec["knn"] and rec["wide_knn"] and not rec["denoised"]
+    np.testing.assert_array_equal(out, knn_pass(knn_pass(noisy, moderate, 10)[0], moderate, 30)[0])
+    light = _cloud_on_unit_sphere(sigma=0.01)  # 0.5 %: the gauge is shut, only the 10-neighbour mean
+    out, rec = final_denoise(noisy, light, gauge=0.72, knn=10, wide_knn=30)
+    assert rec["gauge"] < WIDE_KNN_GAUGE and rec["wide_knn"] is False and "walls" not in rec
+    np.testing.assert_array_equal(out, knn_pass(noisy, light, 10)[0])
+    # a noisy 3 % plate: the gauge reads moderate noise, the wall ratio its walls, and the wider mean
+    # (which would pull the two faces together) does not run
+    plate = _plate(0.03, 0.01)
+    box = trimesh.creation.box(extents=(1.0, 1.0, 0.03)).subdivide().subdivide().subdivide()
+    out, rec = final_denoise(box.vertices, plate, gauge=None, knn=10, wide_knn=30)
+    assert rec["gauge"] >= WIDE_KNN_GAUGE and rec["walls"] >= WIDE_KNN_WALLS and rec["wide_knn"] is False
+    np.testing.assert_array_equal(out, knn_pass(box.vertices, plate, 10)[0])
+    with pytest.raises(ValueError, match="wide_knn"):
+        Prior2DConfig(wide_knn=0)
+    assert load_preset("default").prior2d.wide_knn == 30
+    assert load_preset("ci").prior2d.wide_knn is None and load_preset("paper").prior2d.wide_knn is None

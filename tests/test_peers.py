@@ -23,6 +23,7 @@ from dhsp_lite.evaluation.peers import (
 from dhsp_lite.evaluation.smoothing import (
     hc_laplacian,
     knn_mean,
+    projection_mean,
     radius_mean,
     taubin,
 )
@@ -170,6 +171,32 @@ def test_smoothing_input_checks():
         knn_mean(mesh, np.zeros((5, 3)), k=10)
     with pytest.raises(ValueError, match="edges > 0"):
         radius_mean(mesh, np.zeros((5, 3)), edges=0.0)
+    with pytest.raises(ValueError, match="rings"):
+        projection_mean(mesh, np.zeros((5, 3)), rings=0)
+    with pytest.raises(ValueError, match="points must"):
+        projection_mean(mesh, np.zeros((5, 2)))
+
+
+def test_projection_mean_undoes_a_shrink_and_keeps_its_input():
+    # a smooth sphere 3 % too small moves back onto the noisy cloud of the unit sphere
+    small = trimesh.creation.icosphere(subdivisions=4, radius=0.97)
+    before = small.vertices.copy()
+    out = projection_mean(small, _cloud_on_unit_sphere(), rings=2, iterations=2)
+    assert np.array_equal(small.vertices, before) and np.array_equal(out.faces, small.faces)
+    assert _radial_error(small) > 0.029
+    assert _radial_error(out) < 0.002
+
+
+def test_projection_mean_keeps_a_thin_wall_that_the_knn_mean_collapses():
+    # a closed box 1 x 1 x 0.02 sampled on its surface: the 30 nearest points of a vertex on one face
+    # reach the opposite face, the points that project near it do not
+    box = trimesh.creation.box(extents=(1.0, 1.0, 0.02)).subdivide().subdivide().subdivide().subdivide()
+    pts, _ = sample_with_normals(box, 20_000, 3)
+    top = box.vertices[:, 2] > 0.0099
+    knn = knn_mean(box, pts, k=30)
+    proj = projection_mean(box, pts, rings=2)
+    assert np.abs(knn.vertices[top, 2]).mean() < 0.008  # pulled toward the middle plane
+    assert np.abs(proj.vertices[top, 2] - 0.01).max() < 0.001  # stays on its face
 
 
 def test_radius_mean_leaves_vertices_with_an_empty_ball_and_damps_sparse_ones():

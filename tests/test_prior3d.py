@@ -398,7 +398,8 @@ def test_paper_choices_undo_one_departure_each() -> None:
     assert paper_choices(paper) == {}
     choices = paper_choices(default)
     assert choices == {"prior3d.init": "hull", "prior3d.chamfer_balance": 0.0, "prior2d.max_move": None,
-                       "prior2d.denoise_gauge": None, "prior2d.final_knn": None, "texture.start": "plain",
+                       "prior2d.denoise_gauge": None, "prior2d.final_knn": None, "prior2d.wide_knn": None,
+                       "texture.start": "plain",
                        "texture.subdivide": 0}
     assert list(choices) == [k for k in DEPARTURES if k in choices]
     for key, value in choices.items():  # each ablation is valid and moves exactly its own setting back
@@ -407,6 +408,7 @@ def test_paper_choices_undo_one_departure_each() -> None:
     assert "prior3d.chamfer_balance" not in paper_choices(load_preset("ci"))  # ci keeps the symmetric Chamfer
     assert "prior2d.denoise_gauge" not in paper_choices(load_preset("ci"))  # and no heavy-noise pass
     assert paper_choices(load_preset("ci"))["prior2d.final_knn"] is None  # but the kNN pass
+    assert "prior2d.wide_knn" not in paper_choices(load_preset("ci"))  # not the wider one (gauge not calibrated at 5k)
     assert "texture.subdivide" not in paper_choices(load_preset("ci"))  # the texture paints ci's mesh as it is
 
 

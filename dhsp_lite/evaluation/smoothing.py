@@ -119,3 +119,54 @@ def radius_mean(
     if radius is None:
         radius = edges * float(mesh.edges_unique_length.mean())
     return _with_vertices(mesh, ball_mean(mesh.vertices, points, radius, prior))
+
+
+def projection_mean(
+    mesh: trimesh.Trimesh, points: np.ndarray, rings: int = 2, iterations: int = 2
+) -> trimesh.Trimesh:
+    """Move each vertex along its normal by the mean residual of the points that project near it.
+
+    Each input point is projected onto its nearest surface point (face and barycentric
+    coordinates, :func:`point_cloud_utils.closest_points_on_mesh`); its residual (point − surface
+    point) goes to the face's three corners with the barycentric weights; the sums are spread over
+    ``rings`` − 1 further rings of vertex neighbours, and each vertex moves by the normal component of
+    its weighted mean residual. Unlike a k-nearest mean, the points of the far side of a thin wall
+    project onto the far side's faces, so the wall keeps its thickness; a sheet thinner than the noise
+    is the opposite case: the cloud's two halves pull its two sides apart (docs/FINAL_PASS.md).
+
+    Args:
+        mesh: the mesh (V vertices, F faces).
+        points: the input points (N, 3).
+        rings: vertex rings a residual reaches (≥ 1: the faces around the vertex only).
+        iterations: passes, each projecting the points onto the moved mesh again (≥ 0).
+
+    Returns:
+        A copy with vertices (V, 3) moved (vertices that no point projects near stay).
+    """
+    import point_cloud_utils as pcu
+    import scipy.sparse as sparse
+
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+        raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
+    if rings < 1:
+        raise ValueError(f"rings must be >= 1, got {rings}")
+    _check_iterations(iterations)
+    vertices, faces = np.array(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    n = len(vertices)
+    edges = np.asarray(mesh.edges_unique)
+    ring = sparse.coo_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())), shape=(n, n))
+    ring = (ring.tocsr() > 0).astype(np.float64) + sparse.identity(n, format="csr")
+    for _ in range(iterations):
+        _, face, bary = pcu.closest_points_on_mesh(points, vertices, faces)
+        residual = points - np.einsum("nk,nkd->nd", bary, vertices[faces[face]])
+        total, weight = np.zeros((n, 3)), np.zeros(n)
+        for corner in range(3):
+            np.add.at(total, faces[face, corner], bary[:, corner, None] * residual)
+            np.add.at(weight, faces[face, corner], bary[:, corner])
+        for _ in range(rings - 1):
+            total, weight = ring @ total, ring @ weight
+        mean = np.divide(total, weight[:, None], out=np.zeros_like(total), where=weight[:, None] > 0)
+        normals = trimesh.Trimesh(vertices, faces, process=False).vertex_normals
+        vertices = vertices + np.einsum("vd,vd->v", mean, normals)[:, None] * normals
+    return _with_vertices(mesh, vertices)
