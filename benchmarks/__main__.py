@@ -78,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
                                            "fold in only what '<preset>[SETTING=NEW]' runs added since the first relabel")
     m.add_argument("--new", required=True, help="its value now (e.g. 25)")
     m.add_argument("--methods", required=True, help="comma-separated methods the setting reaches (e.g. hybrid,hybrid_knn)")
+    m.add_argument("--rerun-only", action="store_true",
+                   help="a gated setting: it reaches only the cases (and methods) that '<preset>[SETTING=NEW]' ran")
     m.add_argument("--dry-run", action="store_true", help="print the counts, write nothing")
     return p
 
@@ -135,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
         path = Path(args.file) if args.file else results
         try:
             counts = relabel_file(path, args.preset, args.setting, args.old, args.new,
-                                  {m.strip() for m in args.methods.split(",") if m.strip()}, dry_run=args.dry_run)
+                                  {m.strip() for m in args.methods.split(",") if m.strip()}, dry_run=args.dry_run,
+                                  rerun_only=args.rerun_only)
         except (OSError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2

@@ -25,6 +25,12 @@ Without an old value (``old=None``) only the second rule applies: records the va
 after the switch are folded in, and the records moved the first time stay where they are (a
 second full pass would move the preset's new records under the old value).
 
+With ``rerun_only`` (``--rerun-only``), a setting that changes some cases only (a pass behind a gate,
+such as ``prior2d.wide_knn``, which runs where the cloud reads 2 %-level noise) reaches a record only
+where the variant ran its case (shape, condition, seed) and method: the preset's records of the
+cases the variant did not run stay its own, as they are, and a repeat of a case where the gate stayed
+shut is dropped only if it scored the same (the check that it did).
+
 Usage::
 
     python -m benchmarks relabel --preset default --setting prior2d.cleanup_steps --old 50 --new 25 \\
@@ -84,6 +90,7 @@ def _same(a: dict, b: dict) -> bool:
 
 def relabel_records(
     records: list[dict], preset: str, setting: str, old: str | None, new: str, methods: set[str] | frozenset[str],
+    rerun_only: bool = False,
 ) -> tuple[list[dict], Counter]:  # fmt: skip
     """Relabel ``records`` for ``preset``'s ``setting`` going ``old`` -> ``new`` (module docstring).
 
@@ -94,6 +101,8 @@ def relabel_records(
         old, new: the values as preset names spell them (``old`` None: fold in the new value's
             records only).
         methods: the methods the setting reaches.
+        rerun_only: the setting reaches a record only where the new value's records hold its case and
+            method (a gated setting; module docstring).
 
     Returns:
         The records in their order (moved ones renamed, with ``relabelled_from``; repeats dropped)
@@ -109,10 +118,13 @@ def relabel_records(
     if "." not in setting or "=" in setting or ";" in setting:
         raise ValueError(f"setting must read stage.field (e.g. prior2d.cleanup_steps), got {setting!r}")
     key = lambda r, name: (r.get("shape"), r.get("condition"), r.get("seed", 0), r.get("method"), name)  # noqa: E731
+    rerun = {key(r, None) for r in records
+             if split_preset_name(str(r.get("preset", "")))[0] == preset
+             and split_preset_name(str(r.get("preset", "")))[1].get(setting) == new}
     renamed = []
     for r in records:
         name = str(r.get("preset", ""))
-        reached = r.get("method") in methods
+        reached = r.get("method") in methods and (not rerun_only or key(r, None) in rerun)
         new_name = relabel_name(name, preset, setting, old, new, reached)
         renamed.append((r, name, new_name, reached))
     # what stays under its name, so that a renamed record can be seen to repeat it
@@ -138,7 +150,7 @@ def relabel_records(
 
 
 def relabel_file(path: Path, preset: str, setting: str, old: str | None, new: str, methods: set[str],
-                 dry_run: bool = False) -> Counter:
+                 dry_run: bool = False, rerun_only: bool = False) -> Counter:
     """:func:`relabel_records` on a JSON-lines file, rewritten atomically (not at all with ``dry_run``).
 
     Raises:
@@ -154,7 +166,7 @@ def relabel_file(path: Path, preset: str, setting: str, old: str | None, new: st
             records.append(json.loads(line))
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}:{n} is not a JSON record ({exc.msg}); is a run still writing it?") from None
-    out, counts = relabel_records(records, preset, setting, old, new, methods)
+    out, counts = relabel_records(records, preset, setting, old, new, methods, rerun_only)
     if not dry_run:
         with atomic_path(path) as tmp:
             tmp.write_text("".join(json.dumps(r, default=json_default, allow_nan=True) + "\n" for r in out),

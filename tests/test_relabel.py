@@ -85,3 +85,23 @@ def test_without_an_old_value_only_the_new_values_records_are_folded_in() -> Non
     assert counts == {"kept": 2, "moved": 1}
     assert [(r["shape"], r["preset"], r["f1"]) for r in out] == [
         ("blob", "default[prior2d.cleanup_steps=50]", 90.0), ("blob", "default", 91.0), ("mug", "default", 92.0)]
+
+
+def test_a_gated_setting_reaches_only_the_cases_its_variant_ran() -> None:
+    gated = dict(preset="default", setting="prior2d.wide_knn", old="none", new="30")
+    records = [
+        _rec("default", "hybrid", 90.0), _rec("default", "hybrid", 95.0, shape="mug"),
+        _rec("default", "hybrid", 80.0, shape="plane"), _rec("default", "hybrid", 81.0, shape="plane", seed=1),
+        _rec("default[prior2d.wide_knn=30]", "hybrid", 92.0),  # the gate opened on the blob
+        _rec("default[prior2d.wide_knn=30]", "hybrid", 95.0, shape="mug"),  # shut on the mug: the same score
+    ]
+    out, counts = relabel_records(records, **gated, methods={"hybrid"}, rerun_only=True)
+    got = [(r["shape"], r["seed"], r["preset"], r["f1"]) for r in out]
+    assert got == [
+        ("blob", 0, "default[prior2d.wide_knn=none]", 90.0), ("mug", 0, "default[prior2d.wide_knn=none]", 95.0),
+        ("plane", 0, "default", 80.0), ("plane", 1, "default", 81.0),  # not rerun: still the preset's own
+        ("blob", 0, "default", 92.0), ("mug", 0, "default", 95.0),
+    ]
+    assert counts == {"moved": 4, "kept": 2}
+    everything, _ = relabel_records(records, **gated, methods={"hybrid"})  # without it every case moves
+    assert [r["preset"] for r in everything[2:4]] == ["default[prior2d.wide_knn=none]"] * 2
