@@ -48,6 +48,9 @@ def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> 
                    help="after the last iteration (where --denoise did not run), move each vertex to the mean of "
                         "its K nearest points when the cloud has at least 4 points per vertex (ci and default: "
                         "10; off: no such pass, as the paper)")
+    p.add_argument("--wide-knn", default=None, metavar="K|off",
+                   help="after that pass, move each vertex to the mean of its K nearest points where the cloud "
+                        "reads 2 %%-level noise and has no thin walls (default: 30; ci and paper: off)")
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")
@@ -127,6 +130,11 @@ def _settings(args: argparse.Namespace):
             preset = with_changes(preset, {"prior2d.final_knn": args.knn})
         except ValueError as exc:
             raise InputError(f"--knn: {exc}") from None
+    if args.wide_knn is not None:
+        try:
+            preset = with_changes(preset, {"prior2d.wide_knn": args.wide_knn})
+        except ValueError as exc:
+            raise InputError(f"--wide-knn: {exc}") from None
     return RunSettings(
         preset=preset,
         device=args.device,

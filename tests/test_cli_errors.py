@@ -121,6 +121,12 @@ def test_knn_option_reaches_the_preset() -> None:
     for bad in ("0", "2.5", "many"):
         with pytest.raises(InputError, match="--knn"):
             _settings(parse(["reconstruct", "in.ply", "-o", "out", "--knn", bad]))
+    assert _settings(parse(["demo"])).preset.prior2d.wide_knn == 30
+    wide = _settings(parse(["reconstruct", "in.ply", "-o", "out", "--preset", "default", "--wide-knn", "off"]))
+    assert wide.preset.prior2d.wide_knn is None and wide.preset.name == "default[prior2d.wide_knn=none]"
+    assert _settings(parse(["demo", "--preset", "ci", "--wide-knn", "20"])).preset.prior2d.wide_knn == 20
+    with pytest.raises(InputError, match="--wide-knn"):
+        _settings(parse(["reconstruct", "in.ply", "-o", "out", "--wide-knn", "0"]))
 
 
 # ----------------------------------------------------------------------------- past the first matrix: corrupt files, bad paths
