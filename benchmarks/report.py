@@ -394,27 +394,32 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
     both = [(s, c) for s, c in cases if all((s, c, m) in res.by_key for m in ("3d_only", "3d_knn"))]
     if not both:
         return []
-    rows, total = [], [0, 0, 0]
+    rows, total = [], [0, 0, 0, 0]
     for cond in dict.fromkeys(c for _, c in both):
         here = [s for s, c in both if c == cond]
         a = sum(res.get(s, cond, "hybrid", "f1") > res.get(s, cond, "3d_only", "f1") for s in here)
         b = sum(res.get(s, cond, "hybrid", "f1") > res.get(s, cond, "3d_knn", "f1") for s in here)
-        ab = sum(res.get(s, cond, "hybrid", "f1") > max(res.get(s, cond, "3d_only", "f1"), res.get(s, cond, "3d_knn", "f1"))
-                 for s in here)
-        rows.append([cond, len(here), a, b, ab])
-        total = [total[0] + a, total[1] + b, total[2] + ab]
+        best = {s: max(res.get(s, cond, "3d_only", "f1"), res.get(s, cond, "3d_knn", "f1")) for s in here}
+        ab = sum(res.get(s, cond, "hybrid", "f1") > best[s] for s in here)
+        # level: the same F@1 % as the better ablation to the table's two decimals (most of them 100.00)
+        level = sum(res.get(s, cond, "hybrid", "f1") <= best[s] and round(res.get(s, cond, "hybrid", "f1"), 2)
+                    == round(best[s], 2) for s in here)
+        rows.append([cond, len(here), a, b, ab, level])
+        total = [total[0] + a, total[1] + b, total[2] + ab, total[3] + level]
     rows.append(["**all**", len(both), *total])
     share = 100.0 * total[2] / len(both)
     lines = ["## The paper's claim: the 2D prior adds to the 3D prior", "",
              f"Cases (shape, condition, seed 0) where the hybrid's F@1 % is above its own 3D-only ablation, above "
-             f"3D-only + kNN mean, and above both: **{total[2]} of {len(both)} ({share:.0f} %)**."]
+             f"3D-only + kNN mean, and above both: **{total[2]} of {len(both)} ({share:.0f} %)**; level with the "
+             f"better of the two (the same F@1 % to two decimals, not above it) on {total[3]} more."]
     inside = [r for r in rows[:-1] if r[0] in GRID_CONDITIONS]
     outside = [r for r in rows[:-1] if r[0] not in GRID_CONDITIONS]
     if inside and outside:
         n, ab = sum(r[1] for r in inside), sum(r[4] for r in inside)
         lines += ["", f"On the acceptance grid's conditions alone ({', '.join(r[0] for r in inside)}): **{ab} of {n} "
                       f"({100.0 * ab / n:.0f} %)**; {', '.join(r[0] for r in outside)} measured beside it."]
-    lines += ["", markdown_table(["condition", "cases", "ahead of 3D only", "ahead of 3D + kNN mean", "ahead of both"], rows)]
+    lines += ["", markdown_table(["condition", "cases", "ahead of 3D only", "ahead of 3D + kNN mean", "ahead of both",
+                                  "level with the better"], rows)]
     paired = [(s, c) for s, c in both if (s, c, "hybrid_knn") in res.by_key]
     if paired:  # the same final pass on both meshes: does the 2D prior still add?
         gain = [res.get(s, c, "hybrid_knn", "f1") - res.get(s, c, "3d_knn", "f1") for s, c in paired]
