@@ -5,9 +5,9 @@ records made before the change no longer describe the preset of that name. They 
 the name of what they are: the preset with the old value as a change,
 ``default[prior2d.cleanup_steps=50]`` (an ablation row of the report), and the variant records made
 to test the new value, ``default[prior2d.cleanup_steps=25]``, become the preset's own. Only the
-methods the setting reaches are moved (a 3D-prior method does not read a cleanup setting: its
-records stay the preset's), and no number changes: each moved record gains ``relabelled_from``,
-its earlier preset name.
+methods the setting reaches are moved (``start`` and the peers do not read a cleanup setting: their
+records stay the preset's; the 3D-only ablation does, it runs the same cleanups without the 2D
+step), and no number changes: each moved record gains ``relabelled_from``, its earlier preset name.
 
 Per record of ``preset`` (its base name, :func:`dhsp_lite.config.split_preset_name`):
 
