@@ -120,21 +120,14 @@ def _settings(args: argparse.Namespace):
             preset = with_changes(preset, {"prior2d.max_move": args.max_move})
         except ValueError as exc:
             raise InputError(f"--max-move with preset {preset.name!r}: {exc}") from None
-    if args.denoise is not None:
-        try:
-            preset = with_changes(preset, {"prior2d.denoise_gauge": args.denoise})
-        except ValueError as exc:
-            raise InputError(f"--denoise: {exc}") from None
-    if args.knn is not None:
-        try:
-            preset = with_changes(preset, {"prior2d.final_knn": args.knn})
-        except ValueError as exc:
-            raise InputError(f"--knn: {exc}") from None
-    if args.wide_knn is not None:
-        try:
-            preset = with_changes(preset, {"prior2d.wide_knn": args.wide_knn})
-        except ValueError as exc:
-            raise InputError(f"--wide-knn: {exc}") from None
+    # the final passes' switches: one setting each, checked by Prior2DConfig
+    for flag, value, key in (("--denoise", args.denoise, "prior2d.denoise_gauge"), ("--knn", args.knn, "prior2d.final_knn"),
+                             ("--wide-knn", args.wide_knn, "prior2d.wide_knn")):
+        if value is not None:
+            try:
+                preset = with_changes(preset, {key: value})
+            except ValueError as exc:
+                raise InputError(f"{flag}: {exc}") from None
     return RunSettings(
         preset=preset,
         device=args.device,
