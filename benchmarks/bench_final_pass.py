@@ -75,6 +75,7 @@ from dhsp_lite.denoise import (
     knn_pass,
     noise_gauge,
     noise_sigma,
+    wide_knn_gate,
 )
 from dhsp_lite.evaluation.conditions import CONDITIONS, available_shapes, get_condition, load_gt, make_input
 from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
@@ -224,7 +225,6 @@ def gauge_table(preset: Preset, cases: list[tuple[str, str]], seeds: list[int], 
     [WIDE_KNN_GAUGE, heavy gate), ratio < :data:`~dhsp_lite.denoise.WIDE_KNN_WALLS` (its density gate,
     which shuts it at 5k points and fewer, is not marked).
     """
-    from dhsp_lite.denoise import WIDE_KNN_GAUGE, WIDE_KNN_WALLS, wall_ratio
     from dhsp_lite.pipeline import prepare_input
 
     gate = preset.prior2d.denoise_gauge
@@ -246,9 +246,10 @@ def gauge_table(preset: Preset, cases: list[tuple[str, str]], seeds: list[int], 
                 pc = make_input(gt, get_condition(cond), max_points=preset.n_points, seed=seed)
                 points = prepare_input(pc, preset.n_points, seed)[0]
                 readings.append(g := noise_gauge(points))
-                if g >= WIDE_KNN_GAUGE:
-                    walls.append(w := wall_ratio(points))
-                    wide = wide or (g < heavy and w < WIDE_KNN_WALLS)
+                w, opens = wide_knn_gate(points, g)  # the pipeline's own gate (final_denoise)
+                if w is not None:
+                    walls.append(w)
+                    wide = wide or (g < heavy and opens)
             text = "–" if np.isnan(readings).all() else span(readings)
             if gate is not None and any(g >= gate for g in readings):
                 text = f"**{text}**"

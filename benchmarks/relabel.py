@@ -118,9 +118,8 @@ def relabel_records(
     if "." not in setting or "=" in setting or ";" in setting:
         raise ValueError(f"setting must read stage.field (e.g. prior2d.cleanup_steps), got {setting!r}")
     key = lambda r, name: (r.get("shape"), r.get("condition"), r.get("seed", 0), r.get("method"), name)  # noqa: E731
-    rerun = {key(r, None) for r in records
-             if split_preset_name(str(r.get("preset", "")))[0] == preset
-             and split_preset_name(str(r.get("preset", "")))[1].get(setting) == new}
+    named = [(r, *split_preset_name(str(r.get("preset", "")))) for r in records]
+    rerun = {key(r, None) for r, base, changes in named if base == preset and changes.get(setting) == new}
     renamed = []
     for r in records:
         name = str(r.get("preset", ""))

@@ -397,13 +397,13 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
     rows, total = [], [0, 0, 0, 0]
     for cond in dict.fromkeys(c for _, c in both):
         here = [s for s, c in both if c == cond]
-        a = sum(res.get(s, cond, "hybrid", "f1") > res.get(s, cond, "3d_only", "f1") for s in here)
-        b = sum(res.get(s, cond, "hybrid", "f1") > res.get(s, cond, "3d_knn", "f1") for s in here)
+        hyb = {s: res.get(s, cond, "hybrid", "f1") for s in here}
+        a = sum(hyb[s] > res.get(s, cond, "3d_only", "f1") for s in here)
+        b = sum(hyb[s] > res.get(s, cond, "3d_knn", "f1") for s in here)
         best = {s: max(res.get(s, cond, "3d_only", "f1"), res.get(s, cond, "3d_knn", "f1")) for s in here}
-        ab = sum(res.get(s, cond, "hybrid", "f1") > best[s] for s in here)
+        ab = sum(hyb[s] > best[s] for s in here)
         # level: the same F@1 % as the better ablation to the table's two decimals (most of them 100.00)
-        level = sum(res.get(s, cond, "hybrid", "f1") <= best[s] and round(res.get(s, cond, "hybrid", "f1"), 2)
-                    == round(best[s], 2) for s in here)
+        level = sum(hyb[s] <= best[s] and round(hyb[s], 2) == round(best[s], 2) for s in here)
         rows.append([cond, len(here), a, b, ab, level])
         total = [total[0] + a, total[1] + b, total[2] + ab, total[3] + level]
     rows.append(["**all**", len(both), *total])

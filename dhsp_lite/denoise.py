@@ -102,8 +102,12 @@ def noise_gauge(points: np.ndarray, scale: float = 0.06, n_probes: int = 400, se
     return float(np.median(ratios)) if ratios else float("nan")
 
 
+#: Most radius updates of :func:`noise_sigma` (its default).
+SIGMA_ITERATIONS = 8
+
+
 def noise_sigma(
-    points: np.ndarray, n_probes: int = 400, seed: int = 0, iterations: int = 8, fit: str = "plane"
+    points: np.ndarray, n_probes: int = 400, seed: int = 0, iterations: int = SIGMA_ITERATIONS, fit: str = "plane"
 ) -> float:
     """An estimate of the cloud's position noise σ (its units), from the thickness of local plane fits.
 
@@ -130,7 +134,11 @@ def noise_sigma(
     """
     if fit not in ("plane", "quadric"):
         raise ValueError(f"fit must be 'plane' or 'quadric', got {fit!r}")
-    balls = _Balls(as_cloud(points), n_probes, seed)
+    return _sigma_of(_Balls(as_cloud(points), n_probes, seed), iterations, fit)
+
+
+def _sigma_of(balls: _Balls, iterations: int, fit: str) -> float:
+    """:func:`noise_sigma` on balls already drawn (the same probes, no second KD-tree)."""
     extent = balls.extent
     rho, sigma = 0.06 * extent, float("nan")
     for _ in range(iterations):
@@ -174,7 +182,7 @@ def two_sheets(points: np.ndarray, scale: float | None = None, n_probes: int = 4
         raise ValueError(f"two_sheets needs scale > 0 or None, got {scale}")
     balls = _Balls(points, n_probes, seed)
     if scale is None:
-        sigma = noise_sigma(points, n_probes=n_probes, seed=seed, fit="quadric")
+        sigma = _sigma_of(balls, SIGMA_ITERATIONS, "quadric")  # noise_sigma(..., fit="quadric") on these balls
         if np.isnan(sigma):
             return float("nan"), float("nan")
         radius = max(4.0 * sigma, 0.03 * balls.extent)
@@ -373,6 +381,23 @@ WIDE_KNN_GAUGE = 0.5
 WIDE_KNN_WALLS = 0.85
 
 
+def wide_knn_gate(points: np.ndarray, reading: float) -> tuple[float | None, bool]:
+    """Whether :func:`final_denoise`'s wider k-nearest mean opens, given the cloud's :func:`noise_gauge` ``reading``.
+
+    The wall ratio is read only where the gauge reaches :data:`WIDE_KNN_GAUGE` (its cost is a
+    :func:`noise_sigma`); the heavy-noise gate, which runs before, and the density gate, in
+    :func:`knn_pass`, are the caller's.
+
+    Returns:
+        The :func:`wall_ratio` (None when not read) and whether the gate opens (gauge ≥
+        :data:`WIDE_KNN_GAUGE` and ratio < :data:`WIDE_KNN_WALLS`).
+    """
+    if not reading >= WIDE_KNN_GAUGE:  # NaN: too sparse to tell
+        return None, False
+    walls = wall_ratio(points)
+    return walls, bool(walls < WIDE_KNN_WALLS)
+
+
 def final_denoise(
     vertices: np.ndarray, points: np.ndarray, gauge: float | None, radius: float = 1.75, prior: float = 5.0,
     knn: int | None = None, wide_knn: int | None = None,
@@ -411,8 +436,9 @@ def final_denoise(
         vertices, record["knn"] = knn_pass(vertices, points, knn)
     if wide_knn is not None:
         record["wide_knn"] = False
-        if reading >= WIDE_KNN_GAUGE:
-            record["walls"] = walls = wall_ratio(points)
-            if walls < WIDE_KNN_WALLS:
-                vertices, record["wide_knn"] = knn_pass(vertices, points, wide_knn)
+        walls, opens = wide_knn_gate(points, reading)
+        if walls is not None:
+            record["walls"] = walls
+        if opens:
+            vertices, record["wide_knn"] = knn_pass(vertices, points, wide_knn)
     return vertices, record
