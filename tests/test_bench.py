@@ -678,3 +678,42 @@ def test_texture_bench_page_keeps_rows_another_process_wrote(tmp_path: Path, mon
     text = page.read_text()
     assert "| star |" in text and "| torus |" in text
     assert len(read_records(rows_path)) == 2
+
+
+def test_convergence_bench_scores_every_snapshot_and_resumes(tmp_path: Path, one_torch_thread) -> None:
+    import dataclasses
+
+    import benchmarks.bench_convergence as conv
+
+    tiny = tiny_preset()
+    preset = dataclasses.replace(tiny, prior3d=dataclasses.replace(tiny.prior3d, stage_steps=(4,)))
+    rows = conv.run_case("sphere/clean", preset, seed=0, every=2)
+    assert [(r["stage"], r["step"]) for r in rows] == [(0, 0), (0, 2), (0, 4)]
+    assert rows[0]["loss"] is None and all(r["loss"] > 0 for r in rows[1:])
+    assert all(0.0 <= r["f1"] <= 100.0 and r["cd"] > 0 for r in rows)
+    text = conv.tables(rows)
+    assert "Stage 0 (" in text and "sphere/clean" in text and "Summary" in text
+    with pytest.raises(ValueError, match="shape/condition"):
+        conv.run_case("sphere", preset, seed=0, every=2)
+
+
+def test_convergence_bench_cli_resumes_from_its_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import benchmarks.bench_convergence as conv
+
+    calls = []
+
+    def fake(case, preset, seed, every):
+        calls.append(case)
+        return [{"case": case, "shape": case.split("/")[0], "condition": case.split("/")[1], "method": "prior3d",
+                 "preset": preset.name, "seed": seed, "every": every, "stage": 0, "step": s, "faces": 10,
+                 "f1": 50.0 + s, "cd": 0.01, "loss": None if s == 0 else 1e-4, "seconds": 1.0} for s in (0, 5, 10)]
+
+    monkeypatch.setattr(conv, "run_case", fake)
+    rows = tmp_path / "conv.jsonl"
+    args = ["--cases", "blob/clean", "--preset", "ci", "--every", "5", "--rows", str(rows)]
+    assert conv.main(args) == 0
+    assert conv.main(["--cases", "blob/clean", "star/clean", *args[2:]]) == 0
+    assert calls == ["blob/clean", "star/clean"]  # the blob was not fitted twice
+    assert len(read_records(rows)) == 6
+    with pytest.raises(ValueError, match="--every"):
+        conv.main(["--cases", "blob/clean", "--every", "0", "--rows", str(rows)])

@@ -1,0 +1,156 @@
+"""How far the 3D prior's fit has come at each step: F@1 of its mesh every N steps, beside its loss.
+
+Issue 17 asks whether a fit could stop "when its loss has converged instead of at a fixed count".
+This benchmark fits the preset's 3D prior (:func:`dhsp_lite.prior3d.fit.fit_prior3d`, the call the
+pipeline's stage 0 makes, with its input prepared the same way) to grid cases and scores the mesh
+every ``--every`` steps of every stage (``snapshot_every``) against the ground truth, as the quality
+grid scores its meshes (:func:`dhsp_lite.evaluation.metrics.geometry_metrics`, 100k samples, no
+EMD). Beside each snapshot it prints the mean loss of the ``--every`` steps that end there, so the
+two curves can be read together: where F@1 stops rising, and whether the loss says so.
+
+Rows are appended to ``--rows`` (JSON lines, one per snapshot) as each case finishes, and a case
+already there is not fitted again: an interrupted run resumes.
+
+Usage::
+
+    python -m benchmarks.bench_convergence --cases star/noise2 blob/pts1k [--preset default]
+        [--every 25] [--threads 1] [--rows docs/results/convergence.jsonl] [--out FILE.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from tqdm.auto import tqdm
+
+from benchmarks.records import append_record, read_records, shown_command, stamp
+from dhsp_lite.config import Preset, preset_from_name, set_seed
+from dhsp_lite.evaluation.conditions import get_condition, load_gt, make_input
+from dhsp_lite.evaluation.metrics import geometry_metrics
+from dhsp_lite.evaluation.tables import markdown_table
+from dhsp_lite.pipeline import prepare_input
+from dhsp_lite.prior3d.fit import fit_prior3d
+
+DEFAULT_ROWS = Path("docs/results/convergence.jsonl")
+
+
+def run_case(case: str, preset: Preset, seed: int, every: int) -> list[dict]:
+    """Fit one ``shape/condition`` case and score its mesh every ``every`` steps of each stage.
+
+    Args:
+        case: ``shape/condition`` (names of :mod:`dhsp_lite.evaluation.conditions`).
+        preset: whose ``n_points`` and ``prior3d`` settings are fitted.
+        seed: seed of the input sampling and of the fit.
+        every: score the mesh every this many steps of a stage (and at its start and end).
+
+    Returns:
+        One dict per snapshot: ``case`` (and its ``shape``, ``condition``), ``stage``, ``step`` (steps done in that stage), ``f1``,
+        ``cd``, ``loss`` (mean loss of the ``every`` steps before the snapshot; None at step 0) and
+        the fit's ``seconds``.
+
+    Raises:
+        ValueError: a case not written ``shape/condition``, or an unknown shape or condition.
+    """
+    shape, sep, condition = case.partition("/")
+    if not sep or not shape or not condition:
+        raise ValueError(f"a case is written shape/condition, got {case!r}")
+    gt = load_gt(shape)
+    cloud = make_input(gt, get_condition(condition), max_points=preset.n_points, seed=seed)
+    set_seed(seed)
+    points, _, norm = prepare_input(cloud, preset.n_points, seed)
+    result = fit_prior3d(points, preset.prior3d, seed=seed, progress=True, snapshot_every=every)
+    losses: dict[int, list[float]] = {}
+    for h in result.history:
+        losses.setdefault(h["stage"], []).append(h["loss"])
+    rows = []
+    for stage, step, vertices, faces in result.snapshots:
+        mesh = norm.invert_mesh(trimesh.Trimesh(vertices, faces, process=False))
+        scores = geometry_metrics(mesh, gt, emd_samples=0, seed=seed)
+        window = losses.get(stage, [])[max(step - every, 0):step]
+        rows.append({"case": case, "shape": shape, "condition": condition, "method": "prior3d", "preset": preset.name,
+                     "seed": seed, "every": every, "stage": stage, "step": step,
+                     "faces": int(len(faces)), "f1": scores["f1"], "cd": scores["cd"],
+                     "loss": float(np.mean(window)) if window else None, "seconds": result.seconds})
+    return rows
+
+
+def tables(rows: list[dict]) -> str:
+    """Markdown: per stage, each case's F@1 at every snapshot (its loss below it), then a summary."""
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    stages = sorted({r["stage"] for r in rows})
+    out = []
+    for stage in stages:
+        steps = sorted({r["step"] for r in rows if r["stage"] == stage})
+        body = []
+        for case in cases:
+            by = {r["step"]: r for r in rows if r["case"] == case and r["stage"] == stage}
+            if not by:
+                continue
+            body.append([case, *(f"{by[s]['f1']:.1f}" if s in by else "" for s in steps)])
+            body.append(["  loss ×1e4", *(f"{by[s]['loss'] * 1e4:.2f}" if s in by and by[s]["loss"] else ""
+                                          for s in steps)])
+        faces = next(r["faces"] for r in rows if r["stage"] == stage)
+        out += [f"#### Stage {stage} ({faces} faces): F@1 % after each step count", "",
+                markdown_table(["case", *map(str, steps)], body, 1), ""]
+    summary = []
+    for case in cases:
+        mine = [r for r in rows if r["case"] == case]
+        cells = [case]
+        for stage in stages:
+            curve = sorted((r["step"], r["f1"]) for r in mine if r["stage"] == stage)
+            if not curve:
+                cells += ["", "", ""]
+                continue
+            last = curve[-1][1]
+            half = min(curve, key=lambda c: abs(c[0] - curve[-1][0] / 2))[1]
+            tail = [f for s, f in curve if s >= curve[-1][0] / 2]
+            cells += [f"{half:.1f}", f"{last:.1f}", f"{statistics.pstdev(tail):.2f}"]
+        summary.append(cells)
+    head = ["case"]
+    for stage in stages:
+        head += [f"stage {stage}: F@1 at half the steps", f"stage {stage}: at the end",
+                 f"stage {stage}: sd over its second half"]
+    out += ["#### Summary", "", markdown_table(head, summary, 1), ""]
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bench_convergence", description=__doc__.splitlines()[0])
+    p.add_argument("--cases", nargs="+", required=True, help="shape/condition, e.g. star/noise2")
+    p.add_argument("--preset", default="default", help="a preset name, with changes: default[prior3d.channels=48]")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--every", type=int, default=25, help="score the mesh every this many steps of a stage")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--rows", type=Path, default=DEFAULT_ROWS, help="JSON lines of the snapshots (resumes)")
+    p.add_argument("--out", default=None, help="also write the tables to this markdown file")
+    args = p.parse_args(argv)
+    if args.every < 1:
+        raise ValueError(f"--every must be >= 1, got {args.every}")
+    torch.set_num_threads(args.threads)
+    preset = preset_from_name(args.preset)
+    command = shown_command("benchmarks.bench_convergence", argv)
+    key = (preset.name, args.seed, args.every)
+    done = [r for r in (read_records(args.rows) if args.rows.exists() else [])
+            if (r["preset"], r["seed"], r["every"]) == key]
+    for case in tqdm(args.cases, desc="cases"):
+        if any(r["case"] == case for r in done):
+            continue
+        for row in run_case(case, preset, args.seed, args.every):
+            row.update(stamp(command), threads=args.threads)
+            append_record(args.rows, row)
+            done.append(row)
+    rows = [r for r in done if r["case"] in args.cases]
+    text = f"`{command}`\n\n{tables(rows)}"
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
