@@ -14,7 +14,7 @@ already there is not fitted again: an interrupted run resumes.
 Usage::
 
     python -m benchmarks.bench_convergence --cases star/noise2 blob/pts1k [--preset default]
-        [--every 25] [--threads 1] [--rows docs/results/convergence.jsonl] [--out FILE.md]
+        [--every 25] [--threads 1] [--rows docs/results/convergence.jsonl] [--out docs/CONVERGENCE.md]
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from benchmarks.records import append_record, read_records, shown_command, stamp
 from dhsp_lite.config import Preset, preset_from_name, set_seed
 from dhsp_lite.evaluation.conditions import get_condition, load_gt, make_input
 from dhsp_lite.evaluation.metrics import geometry_metrics
-from dhsp_lite.evaluation.tables import markdown_table
+from dhsp_lite.evaluation.tables import markdown_table, write_keeping_notes
 from dhsp_lite.pipeline import prepare_input
 from dhsp_lite.prior3d.fit import fit_prior3d
 
@@ -79,8 +79,26 @@ def run_case(case: str, preset: Preset, seed: int, every: int) -> list[dict]:
     return rows
 
 
-def tables(rows: list[dict]) -> str:
-    """Markdown: per stage, each case's F@1 at every snapshot (its loss below it), then a summary."""
+def plateau_stop(curve: list[tuple[int, float | None, float]], plateau: float) -> tuple[int, float]:
+    """Where a converged-loss rule would end a stage: the first snapshot whose mean loss fell by less than
+    ``plateau`` (a fraction) from the snapshot before, or the stage's last one.
+
+    Args:
+        curve: ``(step, loss, f1)`` of one stage's snapshots in step order (loss None at step 0).
+        plateau: the smallest relative fall of the windowed loss that counts as progress.
+
+    Returns:
+        ``(step, f1)`` of that snapshot.
+    """
+    for (_, before, _), (step, loss, f1) in zip(curve, curve[1:], strict=False):
+        if before is not None and loss is not None and (before - loss) < plateau * before:
+            return step, f1
+    return curve[-1][0], curve[-1][2]
+
+
+def tables(rows: list[dict], plateau: float = 0.01) -> str:
+    """Markdown: per stage, each case's F@1 at every snapshot (its loss below it), then a summary with
+    where a converged-loss rule (:func:`plateau_stop` at ``plateau``) would have stopped."""
     cases = list(dict.fromkeys(r["case"] for r in rows))
     stages = sorted({r["stage"] for r in rows})
     out = []
@@ -102,19 +120,21 @@ def tables(rows: list[dict]) -> str:
         mine = [r for r in rows if r["case"] == case]
         cells = [case]
         for stage in stages:
-            curve = sorted((r["step"], r["f1"]) for r in mine if r["stage"] == stage)
-            if not curve:
-                cells += ["", "", ""]
+            full = sorted((r["step"], r["loss"], r["f1"]) for r in mine if r["stage"] == stage)
+            if not full:
+                cells += ["", "", "", ""]
                 continue
+            curve = [(step, f1) for step, _, f1 in full]
             last = curve[-1][1]
             half = min(curve, key=lambda c: abs(c[0] - curve[-1][0] / 2))[1]
             tail = [f for s, f in curve if s >= curve[-1][0] / 2]
-            cells += [f"{half:.1f}", f"{last:.1f}", f"{statistics.pstdev(tail):.2f}"]
+            stop, at = plateau_stop(full, plateau)
+            cells += [f"{half:.1f}", f"{last:.1f}", f"{statistics.pstdev(tail):.2f}", f"{stop}: {at:.1f}"]
         summary.append(cells)
     head = ["case"]
     for stage in stages:
         head += [f"stage {stage}: F@1 at half the steps", f"stage {stage}: at the end",
-                 f"stage {stage}: sd over its second half"]
+                 f"stage {stage}: sd over its second half", f"stage {stage}: {plateau:.0%} loss-plateau stop: step: F@1"]
     out += ["#### Summary", "", markdown_table(head, summary, 1), ""]
     return "\n".join(out)
 
@@ -126,14 +146,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--every", type=int, default=25, help="score the mesh every this many steps of a stage")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--plateau", type=float, default=0.01,
+                   help="the summary's converged-loss rule: stop once a window's mean loss falls by less than this fraction")
     p.add_argument("--rows", type=Path, default=DEFAULT_ROWS, help="JSON lines of the snapshots (resumes)")
-    p.add_argument("--out", default=None, help="also write the tables to this markdown file")
+    p.add_argument("--out", default=None, help="also write the tables to this markdown file (keeping its notes)")
     args = p.parse_args(argv)
     if args.every < 1:
         raise ValueError(f"--every must be >= 1, got {args.every}")
     torch.set_num_threads(args.threads)
     preset = preset_from_name(args.preset)
-    command = shown_command("benchmarks.bench_convergence", argv)
+    command = shown_command("python -m benchmarks.bench_convergence", argv)
     key = (preset.name, args.seed, args.every)
     done = [r for r in (read_records(args.rows) if args.rows.exists() else [])
             if (r["preset"], r["seed"], r["every"]) == key]
@@ -145,10 +167,14 @@ def main(argv: list[str] | None = None) -> int:
             append_record(args.rows, row)
             done.append(row)
     rows = [r for r in done if r["case"] in args.cases]
-    text = f"`{command}`\n\n{tables(rows)}"
+    dates = sorted(r["date"][:10] for r in rows)
+    machines = ", ".join(sorted({f"{r.get('cpu_model', '?')} ({r.get('cpu_capability', '?')}), {r['torch_threads']} thread(s)"
+                                 for r in rows if "torch_threads" in r}))
+    text = (f"# The 3D prior's convergence: F@1 against its steps\n\n`{command}`"
+            + (f"; rows of {dates[0]} to {dates[-1]}, {machines}" if rows else "") + f"\n\n{tables(rows, args.plateau)}")
     print(text)
     if args.out:
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
+        write_keeping_notes(args.out, text)
     return 0
 
 

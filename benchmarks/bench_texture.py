@@ -237,8 +237,8 @@ REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_m
 
 
 #: 3D-prior settings added after `own`-geometry rows were recorded, at the value that does what the
-#: code did before (no start smoothing, no start projection): left out of the resume key at that value.
-PRIOR3D_BEFORE = {"start_smooth": 0, "start_project": 0}
+#: code did before (no start smoothing, no start projection, the Manifold remesh): left out of the resume key at that value.
+PRIOR3D_BEFORE = {"start_smooth": 0, "start_project": 0, "remesh": "manifold"}
 #: The same for the 2D prior: the final passes (``denoise_gauge`` with its ``denoise_radius``,
 #: ``final_knn``) at the values that run no pass, and ``warm_cleanup`` off, as before they existed.
 PRIOR2D_BEFORE = {"denoise_gauge": None, "denoise_radius": 1.75, "final_knn": None, "warm_cleanup": False}

@@ -20,6 +20,8 @@ PRESET_ENV = "DHSP_PRESET"
 PRESET_NAMES = ("ci", "default", "paper")
 #: Start meshes of the 3D prior (``Prior3DConfig.init``).
 INIT_KINDS: tuple[str, ...] = ("hull", "wrap")
+#: How a 3D-prior stage's mesh becomes the next, finer stage's start (``Prior3DConfig.remesh``).
+REMESH_KINDS: tuple[str, ...] = ("manifold", "subdivide")
 #: Starts of the texture fit (``TextureConfig.start``).
 TEXTURE_STARTS: tuple[str, ...] = ("plain", "baked", "auto")
 
@@ -56,6 +58,12 @@ class Prior3DConfig:
         n_samples: surface points sampled from the mesh at each step.
         max_part_faces: meshes larger than this are fitted in overlapping parts.
         watertight_resolution: octree resolution of the watertight remesh.
+        remesh: how each stage after the first gets its start from the stage before:
+            ``"manifold"`` (the paper: :func:`dhsp_lite.prior3d.remesh.watertight_remesh`, Manifold's
+            outer shell, decimated and projected back; it removes self-intersections, and costs up to 11
+            F@1 points of the fitted surface on a thin-winged shape, ``docs/CONVERGENCE.md``) or
+            ``"subdivide"`` (:func:`dhsp_lite.prior3d.remesh.refine_remesh`: the fitted mesh itself,
+            subdivided and decimated to the face count; it keeps the surface and any self-intersection).
         wrap_spacing: with ``init="wrap"``, the wrap's ball is at least this many mean
             nearest-neighbour spacings of the points (and at least 2 % of the diagonal).
         start_smooth: Taubin smoothing iterations applied to the start mesh (0: none, as the
@@ -84,6 +92,7 @@ class Prior3DConfig:
     n_samples: int = 10000
     max_part_faces: int = 6000
     watertight_resolution: int = 8000
+    remesh: str = "manifold"
     wrap_spacing: float = 4.0
     start_smooth: int = 0
     start_project: int = 0
@@ -96,6 +105,8 @@ class Prior3DConfig:
         if self.start_project < 0:
             raise ValueError(f"start_project must be >= 0, got {self.start_project}")
 
+        if self.remesh not in REMESH_KINDS:
+            raise ValueError(f"unknown remesh {self.remesh!r}: choose from {', '.join(REMESH_KINDS)}")
         if self.init not in INIT_KINDS:
             raise ValueError(f"unknown init {self.init!r}: choose from {', '.join(INIT_KINDS)}")
         if self.edge_loss not in EDGE_LOSSES:

@@ -717,3 +717,12 @@ def test_convergence_bench_cli_resumes_from_its_rows(tmp_path: Path, monkeypatch
     assert len(read_records(rows)) == 6
     with pytest.raises(ValueError, match="--every"):
         conv.main(["--cases", "blob/clean", "--every", "0", "--rows", str(rows)])
+
+
+def test_plateau_stop_ends_at_the_first_window_that_barely_falls() -> None:
+    from benchmarks.bench_convergence import plateau_stop
+
+    curve = [(0, None, 10.0), (5, 10.0, 20.0), (10, 5.0, 30.0), (15, 4.99, 31.0), (20, 1.0, 40.0)]
+    assert plateau_stop(curve, 0.01) == (15, 31.0)  # 5.0 -> 4.99 fell by 0.2 %
+    assert plateau_stop(curve, 0.001) == (20, 40.0)  # never that flat: the stage's end
+    assert plateau_stop([(0, None, 1.0), (5, 2.0, 2.0), (10, 2.5, 3.0)], 0.01) == (10, 3.0)  # a rise stops too

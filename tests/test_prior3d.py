@@ -22,6 +22,7 @@ from dhsp_lite.prior3d.remesh import (
     drop_nested_shells,
     initial_mesh,
     is_closed_manifold,
+    refine_remesh,
     watertight_remesh,
 )
 from dhsp_lite.prior3d.sampling import sample_surface_points
@@ -172,7 +173,7 @@ def test_prior3d_config_refuses_bad_values() -> None:
     from dhsp_lite.config import Prior3DConfig
 
     for bad in ({"edge_loss": "cubic"}, {"lr_final": 0.0}, {"lr_final": 1.5}, {"init": "sphere"}, {"wrap_spacing": 0},
-                {"chamfer_balance": -1.0}, {"chamfer_surface_weight": -0.1}):
+                {"chamfer_balance": -1.0}, {"chamfer_surface_weight": -0.1}, {"remesh": "voxel"}):
         with pytest.raises(ValueError):
             Prior3DConfig(**bad)
 
@@ -210,6 +211,41 @@ def test_convex_hull_and_remeshing_give_closed_manifolds() -> None:
     assert len(f3) == 200 and is_closed_manifold(v3, f3)
     with pytest.raises(ValueError, match="coplanar|degenerate"):
         convex_hull_mesh(np.c_[np.random.default_rng(0).random((50, 2)), np.zeros(50)], 100)
+
+
+def test_refine_remesh_keeps_the_surface_of_a_thin_plate() -> None:
+    # a closed plate 1 x 1 x 0.004
+    plate = trimesh.creation.box(extents=(1.0, 1.0, 0.004))
+    plate = plate.subdivide_to_size(0.1)
+    v, f = decimate(plate.vertices, plate.faces, 400)
+    assert is_closed_manifold(v, f)
+    v2, f2 = refine_remesh(v, f, 1000)
+    assert len(f2) == 1000 and is_closed_manifold(v2, f2)
+    d, _, _ = pcu.closest_points_on_mesh(np.ascontiguousarray(v2), np.ascontiguousarray(v), f.astype(np.int32))
+    assert d.max() < 1e-3  # every vertex on the plate (quadric decimation moves them within its error)
+
+    def off_plate(vv: np.ndarray, ff: np.ndarray) -> np.ndarray:  # distances of surface samples to the plate
+        q = np.ascontiguousarray(_mesh_samples(vv, ff, 5000))
+        return pcu.closest_points_on_mesh(q, np.ascontiguousarray(v), f.astype(np.int32))[0]
+
+    assert off_plate(v2, f2).max() < 1e-3  # the faces between them too
+    v3, f3 = refine_remesh(v, f, 200)  # already finer: only decimated
+    assert len(f3) == 200 and is_closed_manifold(v3, f3)
+    with pytest.raises(ValueError, match="closed 2-manifold"):
+        refine_remesh(v, f[:-1], 1000)
+    with pytest.raises(ValueError, match="n_faces"):
+        refine_remesh(v, f, 10)
+
+
+def test_fit_prior3d_remesh_subdivide_starts_each_stage_on_the_last_fit() -> None:
+    pts = _peanut(3000, seed=0)
+    cfg = _small_cfg(init="wrap", init_faces=300, stage_faces=(300, 800), stage_steps=(5, 0), remesh="subdivide")
+    res = fit_prior3d(pts, cfg, seed=0, progress=False)
+    assert len(res.faces) == 800 and is_closed_manifold(res.vertices, res.faces)
+    one = fit_prior3d(pts, dataclasses.replace(cfg, stage_faces=(300,), stage_steps=(5,)), seed=0, progress=False)
+    d, _, _ = pcu.closest_points_on_mesh(np.ascontiguousarray(res.vertices), np.ascontiguousarray(one.vertices),
+                                         one.faces.astype(np.int32))
+    assert d.max() < 1e-3  # 0 steps at stage 1: the stage-0 surface itself, refined
 
 
 def test_split_into_parts_covers_and_overlaps() -> None:

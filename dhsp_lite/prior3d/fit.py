@@ -40,7 +40,7 @@ from dhsp_lite.prior3d.meshnet import (
     random_edge_input,
     vertex_degrees,
 )
-from dhsp_lite.prior3d.remesh import check_points, initial_mesh, watertight_remesh
+from dhsp_lite.prior3d.remesh import check_points, initial_mesh, refine_remesh, watertight_remesh
 from dhsp_lite.prior3d.sampling import sample_surface_points
 
 __all__ = [
@@ -444,7 +444,8 @@ def fit_prior3d(
     Stage 0 starts from ``init`` or :func:`~dhsp_lite.prior3d.remesh.initial_mesh` of kind
     ``cfg.init`` (the convex hull, or an alpha wrap) with ``cfg.init_faces`` faces; stage ``s > 0`` starts from
     :func:`~dhsp_lite.prior3d.remesh.watertight_remesh` of the previous result to
-    ``cfg.stage_faces[s]`` faces (resolution ``cfg.watertight_resolution``).
+    ``cfg.stage_faces[s]`` faces (resolution ``cfg.watertight_resolution``), or with
+    ``cfg.remesh="subdivide"`` from :func:`~dhsp_lite.prior3d.remesh.refine_remesh` of it.
     Each stage runs :func:`fit_stage` for ``cfg.stage_steps[s]`` steps with a new
     network (seed ``seed + s``). The points' KD-tree is built once.
 
@@ -483,9 +484,12 @@ def fit_prior3d(
     snapshots: list[tuple[int, int, np.ndarray, np.ndarray]] = []
     for stage, steps in enumerate(cfg.stage_steps):
         if stage > 0:
-            vertices, faces = watertight_remesh(
-                vertices, faces, cfg.stage_faces[stage], resolution=cfg.watertight_resolution, seed=seed
-            )
+            if cfg.remesh == "subdivide":
+                vertices, faces = refine_remesh(vertices, faces, cfg.stage_faces[stage])
+            else:
+                vertices, faces = watertight_remesh(
+                    vertices, faces, cfg.stage_faces[stage], resolution=cfg.watertight_resolution, seed=seed
+                )
         result = fit_stage(
             vertices,
             faces,

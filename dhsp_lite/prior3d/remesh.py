@@ -31,6 +31,7 @@ __all__ = [
     "isotropic_remesh",
     "decimate",
     "watertight_remesh",
+    "refine_remesh",
 ]
 
 
@@ -460,6 +461,41 @@ def watertight_remesh(
     if project:
         v = _project_onto(v, vertices, faces)
     return v, f
+
+
+def refine_remesh(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """The same surface with about ``n_faces`` faces: midpoint subdivision until there are at least
+    ``n_faces`` faces, then :func:`decimate` to ``n_faces``.
+
+    Unlike :func:`watertight_remesh` nothing moves off the mesh (midpoint subdivision keeps every
+    point of the surface; the quadric decimation moves vertices within it up to its small error), so
+    a fitted surface enters the next stage as it left this one, and so do its self-intersections
+    and fold-overs, which Manifold would have removed.
+
+    Args:
+        vertices: (V, 3) positions of a closed manifold mesh.
+        faces: (F, 3) vertex indices.
+        n_faces: wanted face count (>= 20).
+
+    Returns:
+        (vertices float64, faces int64), closed and manifold, ``n_faces`` faces (fewer only when the
+        decimation cannot reach it without breaking the manifold).
+
+    Raises:
+        ValueError: on bad input (a mesh that is not closed and manifold included).
+        RuntimeError: if no closed manifold results.
+    """
+    vertices, faces = check_mesh(vertices, faces, min_size=4)
+    if n_faces < 20:
+        raise ValueError(f"n_faces must be >= 20, got {n_faces}")
+    if not is_closed_manifold(vertices, faces):
+        raise ValueError("refine_remesh needs a closed 2-manifold mesh (use watertight_remesh for a soup)")
+    v, f = vertices, faces
+    while len(f) < n_faces:
+        ms = _meshset(v, f)
+        ms.meshing_surface_subdivision_midpoint(iterations=1)
+        v, f = _current(ms)
+    return decimate(v, f, n_faces)
 
 
 def _project_onto(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
