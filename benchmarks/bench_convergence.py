@@ -13,7 +13,7 @@ already there is not fitted again: an interrupted run resumes.
 
 Usage::
 
-    python -m benchmarks.bench_convergence --cases star/noise2 blob/pts1k [--preset default]
+    python -m benchmarks.bench_convergence --cases star/noise2 blob/pts1k [--preset default ...]
         [--every 25] [--threads 1] [--rows docs/results/convergence.jsonl] [--out docs/CONVERGENCE.md]
 """
 
@@ -98,7 +98,9 @@ def plateau_stop(curve: list[tuple[int, float | None, float]], plateau: float) -
 
 def tables(rows: list[dict], plateau: float = 0.01) -> str:
     """Markdown: per stage, each case's F@1 at every snapshot (its loss below it), then a summary with
-    where a converged-loss rule (:func:`plateau_stop` at ``plateau``) would have stopped."""
+    where a converged-loss rule (:func:`plateau_stop` at ``plateau``) would have stopped. A row's
+    ``label`` (case and preset), where it has one, names it instead of its ``case``."""
+    rows = [{**r, "case": r.get("label") or r["case"]} for r in rows]
     cases = list(dict.fromkeys(r["case"] for r in rows))
     stages = sorted({r["stage"] for r in rows})
     out = []
@@ -122,17 +124,21 @@ def tables(rows: list[dict], plateau: float = 0.01) -> str:
         for stage in stages:
             full = sorted((r["step"], r["loss"], r["f1"]) for r in mine if r["stage"] == stage)
             if not full:
-                cells += ["", "", "", ""]
+                cells += [""] * (4 + (stage > stages[0]))
                 continue
             curve = [(step, f1) for step, _, f1 in full]
             last = curve[-1][1]
             half = min(curve, key=lambda c: abs(c[0] - curve[-1][0] / 2))[1]
             tail = [f for s, f in curve if s >= curve[-1][0] / 2]
             stop, at = plateau_stop(full, plateau)
+            if stage > stages[0]:  # what the remesh between the stages kept: this stage's start
+                cells.append(f"{curve[0][1]:.1f}")
             cells += [f"{half:.1f}", f"{last:.1f}", f"{statistics.pstdev(tail):.2f}", f"{stop}: {at:.1f}"]
         summary.append(cells)
     head = ["case"]
     for stage in stages:
+        if stage > stages[0]:
+            head.append(f"stage {stage}: its start (remeshed)")
         head += [f"stage {stage}: F@1 at half the steps", f"stage {stage}: at the end",
                  f"stage {stage}: sd over its second half", f"stage {stage}: {plateau:.0%} loss-plateau stop: step: F@1"]
     out += ["#### Summary", "", markdown_table(head, summary, 1), ""]
@@ -142,7 +148,8 @@ def tables(rows: list[dict], plateau: float = 0.01) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.bench_convergence", description=__doc__.splitlines()[0])
     p.add_argument("--cases", nargs="+", required=True, help="shape/condition, e.g. star/noise2")
-    p.add_argument("--preset", default="default", help="a preset name, with changes: default[prior3d.channels=48]")
+    p.add_argument("--preset", nargs="+", default=["default"],
+                   help="preset names, with changes (default[prior3d.remesh=subdivide]); each runs every case")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--every", type=int, default=25, help="score the mesh every this many steps of a stage")
     p.add_argument("--threads", type=int, default=1)
@@ -154,19 +161,24 @@ def main(argv: list[str] | None = None) -> int:
     if args.every < 1:
         raise ValueError(f"--every must be >= 1, got {args.every}")
     torch.set_num_threads(args.threads)
-    preset = preset_from_name(args.preset)
+    presets = [preset_from_name(name) for name in args.preset]
     command = shown_command("python -m benchmarks.bench_convergence", argv)
-    key = (preset.name, args.seed, args.every)
-    done = [r for r in (read_records(args.rows) if args.rows.exists() else [])
-            if (r["preset"], r["seed"], r["every"]) == key]
-    for case in tqdm(args.cases, desc="cases"):
-        if any(r["case"] == case for r in done):
-            continue
-        for row in run_case(case, preset, args.seed, args.every):
-            row.update(stamp(command), threads=args.threads)
-            append_record(args.rows, row)
-            done.append(row)
-    rows = [r for r in done if r["case"] in args.cases]
+    stored = read_records(args.rows) if args.rows.exists() else []
+    rows = []
+    for rank, preset in enumerate(presets):
+        done = [r for r in stored if (r["preset"], r["seed"], r["every"]) == (preset.name, args.seed, args.every)]
+        for case in tqdm(args.cases, desc=f"cases ({preset.name})"):
+            if any(r["case"] == case for r in done):
+                continue
+            for row in run_case(case, preset, args.seed, args.every):
+                row.update(stamp(command), threads=args.threads)
+                append_record(args.rows, row)
+                done.append(row)
+        for r in done:
+            if r["case"] in args.cases:
+                rows.append({**r, "rank": rank,
+                             "label": r["case"] if len(presets) == 1 else f"{r['case']} {preset.name}"})
+    rows.sort(key=lambda r: (args.cases.index(r["case"]), r["rank"]))  # each case's presets side by side
     dates = sorted(r["date"][:10] for r in rows)
     machines = ", ".join(sorted({f"{r.get('cpu_model', '?')} ({r.get('cpu_capability', '?')}), {r['torch_threads']} thread(s)"
                                  for r in rows if "torch_threads" in r}))

@@ -715,6 +715,12 @@ def test_convergence_bench_cli_resumes_from_its_rows(tmp_path: Path, monkeypatch
     assert conv.main(["--cases", "blob/clean", "star/clean", *args[2:]]) == 0
     assert calls == ["blob/clean", "star/clean"]  # the blob was not fitted twice
     assert len(read_records(rows)) == 6
+    out = tmp_path / "conv.md"
+    assert conv.main(["--cases", "blob/clean", "--preset", "ci", "ci[prior3d.remesh=subdivide]", *args[4:],
+                      "--out", str(out)]) == 0
+    assert calls == ["blob/clean", "star/clean", "blob/clean"]  # only the new preset's case was fitted
+    text = out.read_text()
+    assert "| blob/clean ci |" in text and "| blob/clean ci[prior3d.remesh=subdivide] |" in text
     with pytest.raises(ValueError, match="--every"):
         conv.main(["--cases", "blob/clean", "--every", "0", "--rows", str(rows)])
 
