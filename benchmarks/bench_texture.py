@@ -209,8 +209,15 @@ def _colored_gt(name: str) -> tuple[trimesh.Trimesh | None, str]:
     return gt, ""
 
 
-def comparable(settings: str, method: str) -> str:
-    """A stored resume key without what ``method`` does not read (rows of older keys stay comparable)."""
+#: Conditions whose own-geometry meshes the wider kNN mean (``prior2d.wide_knn``) never reaches: its gate
+#: stays shut on every shape's noise-free input (``docs/NOISE_GAUGE.md``: the gauge is below 0.5 except on
+#: the table, whose wall ratio, 1.4-2.9, shuts it), so rows made before the setting existed still hold.
+WIDE_KNN_SHUT = ("clean", "pts5k", "color10")
+
+
+def comparable(settings: str, method: str, condition: str | None = None) -> str:
+    """A stored resume key without what ``method`` does not read (rows of older keys stay comparable),
+    nor, on a ``condition`` of :data:`WIDE_KNN_SHUT`, the wider kNN mean the mesh never ran."""
     key = json.loads(settings)
     for name in UNREAD.get(method, ()):
         key.get("texture", {}).pop(name, None)
@@ -220,6 +227,8 @@ def comparable(settings: str, method: str) -> str:
         for stage, before in (("prior3d", PRIOR3D_BEFORE), ("prior2d", PRIOR2D_BEFORE)):
             if isinstance(key["preset"].get(stage), dict):
                 _drop_held(key["preset"][stage], before)
+        if condition in WIDE_KNN_SHUT and isinstance(key["preset"].get("prior2d"), dict):
+            key["preset"]["prior2d"].pop("wide_knn", None)
     return json.dumps(key, sort_keys=True, default=str)
 
 
@@ -534,8 +543,9 @@ def current_rows(rows: list[dict], preset: Preset) -> list[dict]:
                if name and split_preset_name(name)[0] in ("ci", "default")}
     current_by_key = {}
     for r in rows:
-        if r.get("preset") in presets and "settings" in r and comparable(r["settings"], r["method"]) == comparable(
-                settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"]):
+        if r.get("preset") in presets and "settings" in r and comparable(
+                r["settings"], r["method"], r["condition"]) == comparable(
+                settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"], r["condition"]):
             current_by_key[(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"])] = r
     return list(current_by_key.values())
 
@@ -580,7 +590,7 @@ def main(argv: list[str] | None = None) -> int:
     rows_path = Path(args.rows)
     rows = read_records(rows_path) if keep else []
     done = {(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"],
-             comparable(r["settings"], r["method"])) for r in rows if "settings" in r}  # fmt: skip
+             comparable(r["settings"], r["method"], r["condition"])) for r in rows if "settings" in r}  # fmt: skip
     current = current_rows(rows, preset)
     cmd = shown_command("python -m benchmarks.bench_texture", argv)
     skipped: dict[str, str] = {}
@@ -591,7 +601,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, condition, geometry in tqdm(cases, desc="cases", disable=None):
         todo = [m for m in args.methods if not (geometry == "own" and m == POISSON)]
         todo = [m for m in todo if (preset.name, geometry, condition, name, m, args.seed,
-                                    comparable(settings_key(m, preset, geometry), m)) not in done]  # fmt: skip
+                                    comparable(settings_key(m, preset, geometry), m, condition)) not in done]  # fmt: skip
         if not todo:
             continue
         gt, why = _colored_gt(name)

@@ -650,6 +650,26 @@ def test_texture_bench_own_rows_stay_comparable_when_a_setting_is_added_at_its_n
     on = bt.settings_key(bt.NEAREST, dataclasses.replace(preset, prior3d=dataclasses.replace(preset.prior3d, start_project=3)),
                          "own")
     assert bt.comparable(json.dumps(stored), bt.NEAREST) != bt.comparable(on, bt.NEAREST)
+    remesh = bt.settings_key(bt.NEAREST, with_changes(preset, {"prior3d.remesh": "subdivide"}), "own")
+    assert bt.comparable(json.dumps(stored), bt.NEAREST) != bt.comparable(remesh, bt.NEAREST)
+
+
+def test_texture_bench_own_rows_of_noise_free_inputs_do_not_key_on_the_wider_knn_mean() -> None:
+    """The default's wider kNN mean (``prior2d.wide_knn``) is gated on the noise gauge and never runs on a
+    noise-free input: rows stored before it existed stay current there, and only there."""
+    import benchmarks.bench_texture as bt
+    from dhsp_lite.config import load_preset, with_changes
+
+    preset = load_preset("default")
+    assert preset.prior2d.wide_knn is not None
+    stored = json.loads(bt.settings_key(bt.NEAREST, preset, "own"))
+    stored["preset"]["prior2d"].pop("wide_knn")  # a row made before the setting existed
+    current = bt.settings_key(bt.NEAREST, preset, "own")
+    for condition in bt.CONDITIONS:
+        assert bt.comparable(json.dumps(stored), bt.NEAREST, condition) == bt.comparable(current, bt.NEAREST, condition)
+    assert bt.comparable(json.dumps(stored), bt.NEAREST, "noise2") != bt.comparable(current, bt.NEAREST, "noise2")
+    other = bt.settings_key(bt.NEAREST, with_changes(preset, {"prior2d.final_knn": 20}), "own")
+    assert bt.comparable(json.dumps(stored), bt.NEAREST, "clean") != bt.comparable(other, bt.NEAREST, "clean")
 
 
 def test_texture_bench_page_keeps_rows_another_process_wrote(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
