@@ -231,6 +231,11 @@ def test_refine_remesh_keeps_the_surface_of_a_thin_plate() -> None:
     assert off_plate(v2, f2).max() < 1e-3  # the faces between them too
     v3, f3 = refine_remesh(v, f, 200)  # already finer: only decimated
     assert len(f3) == 200 and is_closed_manifold(v3, f3)
+    # two balls 100 apart: every edge (~0.16) is under 1 % of the diagonal, where pymeshlab splits none
+    far = trimesh.util.concatenate([trimesh.creation.icosphere(subdivisions=3),
+                                    trimesh.creation.icosphere(subdivisions=3).apply_translation([100.0, 0, 0])])
+    v4, f4 = refine_remesh(far.vertices, far.faces, 3000)
+    assert len(f4) == 3000 and is_closed_manifold(v4, f4)
     with pytest.raises(ValueError, match="closed 2-manifold"):
         refine_remesh(v, f[:-1], 1000)
     with pytest.raises(ValueError, match="n_faces"):

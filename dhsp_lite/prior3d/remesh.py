@@ -465,7 +465,8 @@ def watertight_remesh(
 
 def refine_remesh(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     """The same surface with about ``n_faces`` faces: midpoint subdivision until there are at least
-    ``n_faces`` faces, then :func:`decimate` to ``n_faces``.
+    ``n_faces`` faces, then :func:`decimate` to ``n_faces``. Each pass splits the edges longer than 1 % of
+    the bounding box's diagonal (pymeshlab's default), or every edge once none is that long.
 
     Unlike :func:`watertight_remesh` nothing moves off the mesh (midpoint subdivision keeps every
     point of the surface; the quadric decimation moves vertices within it up to its small error), so
@@ -491,10 +492,17 @@ def refine_remesh(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tupl
     if not is_closed_manifold(vertices, faces):
         raise ValueError("refine_remesh needs a closed 2-manifold mesh (use watertight_remesh for a soup)")
     v, f = vertices, faces
+    threshold = None  # pymeshlab's default: split the edges longer than 1 % of the bounding box's diagonal
     while len(f) < n_faces:
         ms = _meshset(v, f)
-        ms.meshing_surface_subdivision_midpoint(iterations=1)
+        if threshold is None:
+            ms.meshing_surface_subdivision_midpoint(iterations=1)
+        else:
+            ms.meshing_surface_subdivision_midpoint(iterations=1, threshold=threshold)
+        before = len(f)
         v, f = _current(ms)
+        if len(f) == before:  # every edge is under that length: split them all (else this would never end)
+            threshold = pymeshlab.PercentageValue(0.0)
     return decimate(v, f, n_faces)
 
 
