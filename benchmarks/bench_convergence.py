@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             if any(r["case"] == case for r in done):
                 continue
             for row in run_case(case, preset, args.seed, args.every):
-                row.update(stamp(command), threads=args.threads)
+                row.update(stamp(command))  # its torch_threads say the thread count
                 append_record(args.rows, row)
                 done.append(row)
         for r in done:
