@@ -80,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--methods", required=True, help="comma-separated methods the setting reaches (e.g. hybrid,hybrid_knn)")
     m.add_argument("--rerun-only", action="store_true",
                    help="a gated setting: it reaches only the cases (and methods) that '<preset>[SETTING=NEW]' ran")
+    m.add_argument("--before", default=None, metavar="DATE",
+                   help="when the preset's value changed (ISO, e.g. 2026-12-23T12:00): records dated from then on "
+                        "are never moved under the old value")
     m.add_argument("--dry-run", action="store_true", help="print the counts, write nothing")
     return p
 
@@ -138,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             counts = relabel_file(path, args.preset, args.setting, args.old, args.new,
                                   {m.strip() for m in args.methods.split(",") if m.strip()}, dry_run=args.dry_run,
-                                  rerun_only=args.rerun_only)
+                                  rerun_only=args.rerun_only, before=args.before)
         except (OSError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2

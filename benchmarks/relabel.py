@@ -31,10 +31,15 @@ where the variant ran its case (shape, condition, seed) and method: the preset's
 cases the variant did not run stay its own, as they are, and a repeat of a case where the gate stayed
 shut is dropped only if it scored the same (the check that it did).
 
+With ``before`` (``--before 2026-12-23T12:00``, the moment the preset's value changed), the first rule
+reaches only records dated before it: a record made after the switch ran under the new value whatever
+its name says (a variant of the new default, ``default[prior3d.res_blocks=4]``, must not gain the old
+value). A record without a date counts as made before.
+
 Usage::
 
     python -m benchmarks relabel --preset default --setting prior2d.cleanup_steps --old 50 --new 25 \\
-        --methods hybrid,hybrid_knn [--file docs/results/quality.jsonl] [--dry-run]
+        --methods hybrid,hybrid_knn [--before 2026-12-23T12:00] [--file docs/results/quality.jsonl] [--dry-run]
     python -m benchmarks relabel --preset default --setting prior2d.cleanup_steps --new 25 --methods hybrid,hybrid_knn
         # later: fold in what the variant's runs added since
 """
@@ -44,6 +49,7 @@ from __future__ import annotations
 import json
 import math
 from collections import Counter
+from datetime import datetime
 from pathlib import Path
 
 from dhsp_lite.config import split_preset_name
@@ -90,7 +96,7 @@ def _same(a: dict, b: dict) -> bool:
 
 def relabel_records(
     records: list[dict], preset: str, setting: str, old: str | None, new: str, methods: set[str] | frozenset[str],
-    rerun_only: bool = False,
+    rerun_only: bool = False, before: str | None = None,
 ) -> tuple[list[dict], Counter]:  # fmt: skip
     """Relabel ``records`` for ``preset``'s ``setting`` going ``old`` -> ``new`` (module docstring).
 
@@ -103,6 +109,8 @@ def relabel_records(
         methods: the methods the setting reaches.
         rerun_only: the setting reaches a record only where the new value's records hold its case and
             method (a gated setting; module docstring).
+        before: an ISO date (``2026-12-23`` or ``2026-12-23T12:00``): the old value is added only to
+            records whose ``date`` is earlier (undated records count as earlier).
 
     Returns:
         The records in their order (moved ones renamed, with ``relabelled_from``; repeats dropped)
@@ -111,8 +119,13 @@ def relabel_records(
     Raises:
         ValueError: ``old`` equals ``new``, or the setting is not ``stage.field``, or a record that
             would be dropped as a repeat scored differently from the one it repeats (the variant did
-            change that method: it belongs in ``methods``).
+            change that method: it belongs in ``methods``), or ``before`` is not an ISO date.
     """
+    if before is not None:
+        try:
+            datetime.fromisoformat(before)
+        except ValueError:
+            raise ValueError(f"before must be an ISO date such as 2026-12-23T12:00, got {before!r}") from None
     if old == new:
         raise ValueError(f"old and new values of {setting} are the same ({old!r})")
     if "." not in setting or "=" in setting or ";" in setting:
@@ -124,7 +137,8 @@ def relabel_records(
     for r in records:
         name = str(r.get("preset", ""))
         reached = r.get("method") in methods and (not rerun_only or key(r, None) in rerun)
-        new_name = relabel_name(name, preset, setting, old, new, reached)
+        made_before = before is None or not r.get("date") or str(r["date"]) < before
+        new_name = relabel_name(name, preset, setting, old if made_before else None, new, reached)
         renamed.append((r, name, new_name, reached))
     # what stays under its name, so that a renamed record can be seen to repeat it
     standing = {key(r, name): r for r, name, new_name, _ in renamed if new_name == name}
@@ -149,7 +163,7 @@ def relabel_records(
 
 
 def relabel_file(path: Path, preset: str, setting: str, old: str | None, new: str, methods: set[str],
-                 dry_run: bool = False, rerun_only: bool = False) -> Counter:
+                 dry_run: bool = False, rerun_only: bool = False, before: str | None = None) -> Counter:
     """:func:`relabel_records` on a JSON-lines file, rewritten atomically (not at all with ``dry_run``).
 
     Raises:
@@ -165,7 +179,7 @@ def relabel_file(path: Path, preset: str, setting: str, old: str | None, new: st
             records.append(json.loads(line))
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}:{n} is not a JSON record ({exc.msg}); is a run still writing it?") from None
-    out, counts = relabel_records(records, preset, setting, old, new, methods, rerun_only)
+    out, counts = relabel_records(records, preset, setting, old, new, methods, rerun_only, before)
     if not dry_run:
         with atomic_path(path) as tmp:
             tmp.write_text("".join(json.dumps(r, default=json_default, allow_nan=True) + "\n" for r in out),

@@ -105,3 +105,23 @@ def test_a_gated_setting_reaches_only_the_cases_its_variant_ran() -> None:
     assert counts == {"moved": 4, "kept": 2}
     everything, _ = relabel_records(records, **gated, methods={"hybrid"})  # without it every case moves
     assert [r["preset"] for r in everything[2:4]] == ["default[prior2d.wide_knn=none]"] * 2
+
+
+def test_records_made_after_the_switch_never_gain_the_old_value() -> None:
+    # the bug this guards: a variant of the *new* default, run after the switch, was renamed as if it ran
+    # under the old value (default[prior3d.res_blocks=4] -> default[prior2d.cleanup_steps=50;...])
+    old_run = {**_rec("default", "hybrid", 90.0), "date": "2026-12-22T10:00:00"}
+    undated = _rec("default[prior3d.channels=48]", "hybrid", 88.0)
+    new_variant = {**_rec("default[prior3d.res_blocks=4]", "hybrid", 89.0), "date": "2026-12-23T18:00:00"}
+    folded = {**_rec("default[prior2d.cleanup_steps=25]", "hybrid", 91.0, shape="mug"), "date": "2026-12-23T19:00:00"}
+    out, counts = relabel_records([old_run, undated, new_variant, folded], **ARGS, methods={"hybrid"},
+                                  before="2026-12-23T12:00")
+    assert [r["preset"] for r in out] == [
+        "default[prior2d.cleanup_steps=50]", "default[prior2d.cleanup_steps=50;prior3d.channels=48]",
+        "default[prior3d.res_blocks=4]", "default"]
+    assert counts == {"moved": 3, "kept": 1}
+    # without the guard the variant is renamed (what happened by hand before)
+    out, _ = relabel_records([new_variant], **ARGS, methods={"hybrid"})
+    assert out[0]["preset"] == "default[prior2d.cleanup_steps=50;prior3d.res_blocks=4]"
+    with pytest.raises(ValueError, match="ISO date"):
+        relabel_records([old_run], **ARGS, methods={"hybrid"}, before="yesterday")
