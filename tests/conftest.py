@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
 
@@ -15,7 +17,14 @@ def one_torch_thread():
     """
     old = torch.get_num_threads()
     torch.set_num_threads(1)
+    # shown only in a failure's report: the state a full-suite run may differ in from an isolated one
+    # (three of these tests once missed their floats in one full CI run and passed in isolation)
+    print(f"one_torch_thread setup: torch threads {old} -> 1, interop {torch.get_num_interop_threads()}, "
+          f"deterministic {torch.are_deterministic_algorithms_enabled()}, "
+          f"OMP_NUM_THREADS {os.environ.get('OMP_NUM_THREADS')}, load {os.getloadavg()[0]:.2f}")
     yield
+    print(f"one_torch_thread teardown: torch threads {torch.get_num_threads()} (set 1), "
+          f"load {os.getloadavg()[0]:.2f}")
     torch.set_num_threads(old)
 
 
