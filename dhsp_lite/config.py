@@ -21,7 +21,7 @@ PRESET_NAMES = ("ci", "default", "paper")
 #: Start meshes of the 3D prior (``Prior3DConfig.init``).
 INIT_KINDS: tuple[str, ...] = ("hull", "wrap")
 #: How a 3D-prior stage's mesh becomes the next, finer stage's start (``Prior3DConfig.remesh``).
-REMESH_KINDS: tuple[str, ...] = ("manifold", "subdivide")
+REMESH_KINDS: tuple[str, ...] = ("manifold", "manifold_dense", "subdivide")
 #: Starts of the texture fit (``TextureConfig.start``).
 TEXTURE_STARTS: tuple[str, ...] = ("plain", "baked", "auto")
 
@@ -61,7 +61,9 @@ class Prior3DConfig:
         remesh: how each stage after the first gets its start from the stage before:
             ``"manifold"`` (the paper: :func:`dhsp_lite.prior3d.remesh.watertight_remesh`, Manifold's
             outer shell, decimated and projected back; it removes self-intersections, and costs up to 11
-            F@1 points of the fitted surface on a thin-winged shape, ``docs/CONVERGENCE.md``) or
+            F@1 points of the fitted surface on a thin-winged shape, ``docs/CONVERGENCE.md``),
+            ``"manifold_dense"`` (the same shell, projected onto the fitted mesh while it is dense,
+            then decimated and projected again: ``watertight_remesh(project_dense=True)``) or
             ``"subdivide"`` (:func:`dhsp_lite.prior3d.remesh.refine_remesh`: the fitted mesh itself,
             subdivided and decimated to the face count; it keeps the surface and any self-intersection).
         wrap_spacing: with ``init="wrap"``, the wrap's ball is at least this many mean

@@ -492,3 +492,31 @@ def test_decimate_any_reduces_an_open_mesh_without_repairing_it() -> None:
     v, f = decimate_any(sphere.vertices, sphere.faces[keep], 500)
     assert 450 <= len(f) <= 500 and v.dtype == np.float64 and f.dtype == np.int64
     assert not trimesh.Trimesh(v, f, process=False).is_watertight  # still open: nothing was closed
+
+
+def test_the_dense_projection_keeps_the_remesh_closer_to_a_crumpled_surface() -> None:
+    # a crumpled sphere (each vertex moved along its normal by 3 % noise), as a noisy stage-0 fit folds
+    s = trimesh.creation.icosphere(subdivisions=4)
+    v = s.vertices * (1 + 0.03 * np.random.default_rng(0).standard_normal((len(s.vertices), 1)))
+    v, f = decimate(v, s.faces, 2000)
+    deviation = {}
+    for dense in (False, True):
+        v2, f2 = watertight_remesh(v, f, 3000, resolution=8000, project_dense=dense)
+        assert is_closed_manifold(v2, f2) and abs(len(f2) - 3000) <= 150
+        on, _, _ = pcu.closest_points_on_mesh(np.ascontiguousarray(v2), np.ascontiguousarray(v), f.astype(np.int32))
+        assert on.max() < 1e-6  # every vertex on the fitted surface either way
+        pts, _ = trimesh.sample.sample_surface(trimesh.Trimesh(v2, f2, process=False), 20000, seed=0)
+        d, _, _ = pcu.closest_points_on_mesh(np.ascontiguousarray(pts), np.ascontiguousarray(v), f.astype(np.int32))
+        deviation[dense] = d.mean()
+    # decimating the shell first simplifies a surface offset from the fit; measured 0.0092 vs 0.0068
+    assert deviation[True] < 0.85 * deviation[False], deviation
+
+
+def test_a_two_stage_fit_with_the_dense_manifold_remesh(one_torch_thread) -> None:
+    pts = trimesh.creation.icosphere(subdivisions=4).vertices * 0.5
+    cfg = dataclasses.replace(load_preset("ci").prior3d, stage_faces=(300, 600), stage_steps=(3, 3), n_samples=500,
+                              remesh="manifold_dense")
+    res = fit_prior3d(pts, cfg, progress=False)
+    assert is_closed_manifold(res.vertices, res.faces) and abs(len(res.faces) - 600) <= 30
+    with pytest.raises(ValueError, match="unknown remesh"):
+        dataclasses.replace(cfg, remesh="dense")

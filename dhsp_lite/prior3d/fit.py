@@ -445,7 +445,8 @@ def fit_prior3d(
     ``cfg.init`` (the convex hull, or an alpha wrap) with ``cfg.init_faces`` faces; stage ``s > 0`` starts from
     :func:`~dhsp_lite.prior3d.remesh.watertight_remesh` of the previous result to
     ``cfg.stage_faces[s]`` faces (resolution ``cfg.watertight_resolution``), or with
-    ``cfg.remesh="subdivide"`` from :func:`~dhsp_lite.prior3d.remesh.refine_remesh` of it.
+    ``cfg.remesh="subdivide"`` from :func:`~dhsp_lite.prior3d.remesh.refine_remesh` of it
+    (``"manifold_dense"``: the watertight remesh with ``project_dense``).
     Each stage runs :func:`fit_stage` for ``cfg.stage_steps[s]`` steps with a new
     network (seed ``seed + s``). The points' KD-tree is built once.
 
@@ -488,7 +489,8 @@ def fit_prior3d(
                 vertices, faces = refine_remesh(vertices, faces, cfg.stage_faces[stage])
             else:
                 vertices, faces = watertight_remesh(
-                    vertices, faces, cfg.stage_faces[stage], resolution=cfg.watertight_resolution, seed=seed
+                    vertices, faces, cfg.stage_faces[stage], resolution=cfg.watertight_resolution, seed=seed,
+                    project_dense=cfg.remesh == "manifold_dense",
                 )
         result = fit_stage(
             vertices,

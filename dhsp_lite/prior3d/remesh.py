@@ -10,6 +10,8 @@ Manifold algorithm of Huang et al. 2018).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import point_cloud_utils as pcu
 import pymeshlab
@@ -407,6 +409,7 @@ def watertight_remesh(
     isotropic: bool = False,
     seed: int = 0,
     project: bool = True,
+    project_dense: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Watertight manifold remesh, then decimation to ``n_faces`` faces.
 
@@ -432,6 +435,12 @@ def watertight_remesh(
         isotropic: finish with an isotropic remesh to about ``n_faces``.
         seed: Manifold's random seed (deterministic output).
         project: move the output vertices onto the input surface.
+        project_dense: also move the shell's vertices onto the input surface *before* the decimation
+            (then once more after it). The decimation then simplifies the fitted surface itself rather
+            than the shell offset from it, which the projection after it cannot undo (measured on three
+            stage-0 fits at 2,000 faces, to 4,000: F@1 of the start +0.1 to +3.4 at resolution 8000).
+            Falls back to the plain order, with a warning, if the decimation of the projected shell
+            gives no closed manifold.
 
     Returns:
         (vertices float64, faces int64), closed and manifold.
@@ -455,6 +464,15 @@ def watertight_remesh(
     if not is_closed_manifold(v, f):
         _repair(ms)
         v, f = _current(ms)
+    if project_dense:
+        try:
+            vd, fd = decimate(_project_onto(v, vertices, faces), f, n_faces)
+            if isotropic:
+                vd, fd = isotropic_remesh(vd, fd, n_faces)
+            return _project_onto(vd, vertices, faces), fd
+        except RuntimeError as exc:
+            warnings.warn(f"the projected shell did not decimate to a closed manifold ({exc}); "
+                          "decimating the shell first", RuntimeWarning, stacklevel=2)
     v, f = decimate(v, f, n_faces)
     if isotropic:
         v, f = isotropic_remesh(v, f, n_faces)
