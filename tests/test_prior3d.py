@@ -520,3 +520,24 @@ def test_a_two_stage_fit_with_the_dense_manifold_remesh(one_torch_thread) -> Non
     assert is_closed_manifold(res.vertices, res.faces) and abs(len(res.faces) - 600) <= 30
     with pytest.raises(ValueError, match="unknown remesh"):
         dataclasses.replace(cfg, remesh="dense")
+
+
+def test_a_repair_pymeshlab_refuses_is_a_failed_decimation_attempt(monkeypatch) -> None:
+    # seen on a projected Manifold shell (star, 1 % noise): meshing_re_orient_faces_coherently raised
+    # "Orientability requires manifoldness" out of decimate, past watertight_remesh's fallback
+    import pymeshlab
+
+    from dhsp_lite.prior3d import remesh
+
+    s = trimesh.creation.icosphere(subdivisions=3)
+    calls = []
+
+    def refuse(ms) -> None:
+        calls.append(1)
+        raise pymeshlab.PyMeshLabException("Orientability requires manifoldness")
+
+    monkeypatch.setattr(remesh, "_repair", refuse)
+    monkeypatch.setattr(remesh, "is_closed_manifold", lambda v, f: False)
+    with pytest.raises(RuntimeError, match="closed 2-manifold"):
+        remesh.decimate(s.vertices, s.faces, 200)
+    assert len(calls) == 3  # each quality threshold tried

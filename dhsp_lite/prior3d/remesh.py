@@ -192,7 +192,10 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, n_faces: int) -> tuple[np.
         v, f = _current(ms)
         if is_closed_manifold(v, f):
             return v, f
-        _repair(ms)
+        try:
+            _repair(ms)
+        except pymeshlab.PyMeshLabException:  # e.g. faces it cannot orient: try the next quality threshold
+            continue
         v, f = _current(ms)
         if is_closed_manifold(v, f):
             return v, f
