@@ -109,8 +109,9 @@ def relabel_records(
         methods: the methods the setting reaches.
         rerun_only: the setting reaches a record only where the new value's records hold its case and
             method (a gated setting; module docstring).
-        before: an ISO date (``2026-12-23`` or ``2026-12-23T12:00``): the old value is added only to
-            records whose ``date`` is earlier (undated records count as earlier).
+        before: an ISO date (``2026-12-23`` or ``2026-12-23T12:00``, local time like the records' dates):
+            the old value is added only to records whose ``date`` is earlier (undated records count as
+            earlier).
 
     Returns:
         The records in their order (moved ones renamed, with ``relabelled_from``; repeats dropped)
@@ -121,11 +122,14 @@ def relabel_records(
             would be dropped as a repeat scored differently from the one it repeats (the variant did
             change that method: it belongs in ``methods``), or ``before`` is not an ISO date.
     """
+    cutoff = None
     if before is not None:
         try:
-            datetime.fromisoformat(before)
+            cutoff = datetime.fromisoformat(before)
         except ValueError:
             raise ValueError(f"before must be an ISO date such as 2026-12-23T12:00, got {before!r}") from None
+        if cutoff.tzinfo is not None:
+            raise ValueError(f"before must be a local time without a zone, as the records' dates are, got {before!r}")
     if old == new:
         raise ValueError(f"old and new values of {setting} are the same ({old!r})")
     if "." not in setting or "=" in setting or ";" in setting:
@@ -137,7 +141,7 @@ def relabel_records(
     for r in records:
         name = str(r.get("preset", ""))
         reached = r.get("method") in methods and (not rerun_only or key(r, None) in rerun)
-        made_before = before is None or not r.get("date") or str(r["date"]) < before
+        made_before = cutoff is None or not r.get("date") or datetime.fromisoformat(str(r["date"])) < cutoff
         new_name = relabel_name(name, preset, setting, old if made_before else None, new, reached)
         renamed.append((r, name, new_name, reached))
     # what stays under its name, so that a renamed record can be seen to repeat it

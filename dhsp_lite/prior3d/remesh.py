@@ -469,17 +469,16 @@ def watertight_remesh(
         v, f = _current(ms)
     if project_dense:
         try:
-            vd, fd = decimate(_project_onto(v, vertices, faces), f, n_faces)
-            if isotropic:
-                vd, fd = isotropic_remesh(vd, fd, n_faces)
-            return _project_onto(vd, vertices, faces), fd
+            v, f = decimate(_project_onto(v, vertices, faces), f, n_faces)
         except RuntimeError as exc:
             warnings.warn(f"the projected shell did not decimate to a closed manifold ({exc}); "
                           "decimating the shell first", RuntimeWarning, stacklevel=2)
-    v, f = decimate(v, f, n_faces)
+            project_dense = False
+    if not project_dense:
+        v, f = decimate(v, f, n_faces)
     if isotropic:
         v, f = isotropic_remesh(v, f, n_faces)
-    if project:
+    if project or project_dense:
         v = _project_onto(v, vertices, faces)
     return v, f
 
