@@ -127,5 +127,6 @@ def test_records_made_after_the_switch_never_gain_the_old_value() -> None:
         relabel_records([old_run], **ARGS, methods={"hybrid"}, before="yesterday")
     with pytest.raises(ValueError, match="without a zone"):
         relabel_records([old_run], **ARGS, methods={"hybrid"}, before="2026-12-23T12:00+00:00")
-    spaced, _ = relabel_records([old_run, new_variant], **ARGS, methods={"hybrid"}, before="2026-12-23 12:00")
+    morning = {**old_run, "date": "2026-12-23T10:00:00"}  # as strings "...T10" sorts after "... 12"
+    spaced, _ = relabel_records([morning, new_variant], **ARGS, methods={"hybrid"}, before="2026-12-23 12:00")
     assert [r["preset"] for r in spaced] == ["default[prior2d.cleanup_steps=50]", "default[prior3d.res_blocks=4]"]
