@@ -78,7 +78,7 @@ from dhsp_lite.pipeline import prepare_input
 from dhsp_lite.prior2d.atlas import make_atlas
 from dhsp_lite.prior3d.remesh import decimate, decimate_any
 from dhsp_lite.shared_data import data_dir
-from dhsp_lite.texture.bake import bake_texture, texel_density
+from dhsp_lite.texture.bake import bake_side, bake_texture, texel_density
 from dhsp_lite.texture.fit import fill_gutter, fit_texture
 from dhsp_lite.texture.refine import painted_mesh_and_atlas
 from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_mesh
@@ -138,16 +138,20 @@ def own_mesh(cloud: PointCloud, preset: Preset, seed: int) -> tuple[np.ndarray, 
     return np.ascontiguousarray(state.vertices), np.ascontiguousarray(state.faces), points, colors, norm
 
 
-def ceiling_mesh(gt: trimesh.Trimesh, v: np.ndarray, f: np.ndarray, invert, cfg, atlas=None) -> trimesh.Trimesh:
+def ceiling_mesh(gt: trimesh.Trimesh, v: np.ndarray, f: np.ndarray, invert, cfg, atlas=None,
+                 n_points: int | None = None) -> trimesh.Trimesh:
     """The mesh (``v`` (V, 3), ``f`` (F, 3) in the fitted frame; ``invert`` maps to the GT's) textured
     with the ground truth's own colours: each chart texel the colour of the nearest of
     :data:`CEILING_SAMPLES` GT surface samples (``bake_texture`` with one neighbour), every pixel
     outside the charts filled from its nearest chart texel as the texture stage fills a bake
-    (``cfg``: resolution, padding; ``atlas``: the mesh's atlas, made here when None)."""
+    (``cfg``: resolution, padding; ``atlas``: the mesh's atlas, made here when None; with ``cfg.bake_texels``
+    and ``n_points`` the image has the side the texture stage's bake of that many points would have)."""
     samples, face_index, bary = sample_surface_points(gt, CEILING_SAMPLES, seed=1)
     true = surface_colors(gt, face_index, bary)
     gt_frame = invert(v)
-    atlas = make_atlas(v, f, cfg.resolution, cfg.padding) if atlas is None else atlas
+    atlas = make_atlas(v, f, cfg.resolution, cfg.padding, min_coverage=cfg.min_coverage) if atlas is None else atlas
+    if n_points is not None and cfg.bake_texels is not None:
+        atlas = dataclasses.replace(atlas, resolution=bake_side(atlas, n_points, cfg.bake_texels))
     bake = bake_texture(gt_frame, f, atlas, samples, true, neighbors=1, bandwidth=0.0)
     image = np.clip(fill_gutter(bake.image, bake.mask, None), 0.0, 1.0)
     return textured_mesh(gt_frame, f, atlas.vmapping, atlas.faces, atlas.uv, image)
@@ -194,7 +198,7 @@ def method_config(method: str, preset: Preset):
 #: (0 steps) no fitting setting.
 UNREAD: dict[str, tuple[str, ...]] = {
     PLAIN: ("bake_neighbors", "bake_bandwidth", "residual_scale", "residual_support", "holdout", "patience",
-            "correction_steps"),
+            "correction_steps", "bake_texels"),
     BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support", "correction_steps"),
 }
 
@@ -239,7 +243,7 @@ TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scal
 #: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP;
 #: ``subdivide``: 0, the mesh painted as it is).
 TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5,
-                  "refine_min_points": 2.0}
+                  "refine_min_points": 2.0, "min_coverage": 0.0, "bake_texels": None}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`dhsp_lite.texture.refine.painted_mesh_and_atlas`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
 REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_min_points")
@@ -282,10 +286,13 @@ def settings_key(method: str, preset: Preset, geometry: str) -> str:
         # cut the coarse mesh's atlas with it instead of making the refined mesh its own; those without
         # refine_min_points refined at 5k points too
         key["refine"] = {name: getattr(preset.texture, name) for name in REFINE_FIELDS}
+        # the refinement's test reads the atlas's texels, so the atlas's chart fallback too (absent: off)
+        key["refine"] |= _drop_held({"min_coverage": preset.texture.min_coverage}, {"min_coverage": 0.0})
     if method in TEXTURES:
         key["texture"] = tex
     elif method == CEILING:
-        key["texture"] = {k: tex[k] for k in ("resolution", "padding", "gutter")} | {"samples": CEILING_SAMPLES}
+        key["texture"] = {k: tex[k] for k in ("resolution", "padding", "gutter", "min_coverage", "bake_texels") if k in tex}
+        key["texture"] |= {"samples": CEILING_SAMPLES}
     if geometry == "own":
         key["preset"] = {**dataclasses.asdict(preset), "prior3d": _flat(preset.prior3d, PRIOR3D_BEFORE),
                          "prior2d": _flat(preset.prior2d, PRIOR2D_BEFORE if preset.prior2d.denoise_gauge is None else
@@ -334,7 +341,7 @@ def run_case(
         extra: dict = {}
         if method in TEXTURES:
             cfg = method_config(method, preset)
-            atlas = make_atlas(v, f, cfg.resolution, cfg.padding) if painted is None else painted
+            atlas = make_atlas(v, f, cfg.resolution, cfg.padding, min_coverage=cfg.min_coverage) if painted is None else painted
             image, info = fit_texture(v, f, atlas, points, colors, cfg, seed=args.seed, progress=False)
             mesh = textured_mesh(invert(v), f, atlas.vmapping, atlas.faces, atlas.uv, image)
             extra = {k: round(x, 3) for k, x in texel_density(atlas, len(points)).items()}
@@ -345,7 +352,7 @@ def run_case(
         elif method == NEAREST:
             mesh = vertex_colored_mesh(invert(v), f, nearest_point_colors(v, points, colors))
         elif method == CEILING:
-            mesh = ceiling_mesh(gt, v, f, invert, preset.texture, painted)
+            mesh = ceiling_mesh(gt, v, f, invert, preset.texture, painted, n_points=len(points))
         else:
             mesh = screened_poisson(cloud, k_normals=POISSON_SETTINGS["k_normals"], depth=POISSON_SETTINGS["depth"])
         seconds = time.perf_counter() - t0

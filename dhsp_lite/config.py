@@ -300,6 +300,13 @@ class TextureConfig:
         refine_neighbors: input points of each vertex's plane (``subdivide`` > 0); ≥ 3.
         refine_min_texels: the refinement runs only if the final mesh's atlas holds at least this many
             chart texels per input point (below it the texels limit the colours, not the mesh); ≥ 0.
+        min_coverage: the texture's atlas is made again with smaller charts when its charts cover less
+            than this share of the image (:func:`dhsp_lite.prior2d.atlas.make_atlas`; a thin part packs
+            badly as one long chart). 0: xatlas's charts as they are (the paper).
+        bake_texels: the bake is made on an image larger than ``resolution`` (same uvs) when the charts
+            hold fewer than this many texels per input point (:func:`dhsp_lite.texture.bake.bake_side`);
+            a DIP (the plain one, a correction) stays at ``resolution``, a correction is upsampled onto the
+            larger bake. None: the bake at ``resolution``.
         refine_min_points: ... and only if there are at least this many input points per vertex of the
             refined mesh (the planes need points denser than the vertices they place: at 25k points
             and 8,000 refined vertices, 3.1, the refinement helped on 9 of 9 shapes; at 5k, 0.6, it
@@ -322,8 +329,14 @@ class TextureConfig:
     refine_neighbors: int = 10
     refine_min_texels: float = 0.5
     refine_min_points: float = 2.0
+    min_coverage: float = 0.0
+    bake_texels: float | None = None
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.min_coverage < 1.0:
+            raise ValueError(f"min_coverage must lie in [0, 1) (a share of the image), got {self.min_coverage}")
+        if self.bake_texels is not None and not self.bake_texels > 0:
+            raise ValueError(f"bake_texels must be > 0 (texels per point) or None, got {self.bake_texels}")
         if not self.refine_min_points >= 0:
             raise ValueError(f"refine_min_points must be >= 0 (points per vertex), got {self.refine_min_points}")
         if not self.refine_min_texels >= 0:
@@ -391,6 +404,11 @@ def _presets() -> dict[str, Preset]:
     # texture.subdivide only at default (for now): the texture paints the final mesh subdivided once and
     # laid onto the points (4,000 -> 16,000 faces), which puts colour edges where they are in a render
     # (docs/TEXTURE_RESULTS.md, 2026-12-19 late); ci's own-mesh texture rows were not rerun with it.
+    # texture.min_coverage and bake_texels only at default (2026-12-24): a thin part's long charts packed
+    # again smaller (o3d_sword's charts 8 % -> 24 % of the image), and the bake on a larger image where a
+    # 25k-point scan has under 3 texels per point (about 384² for 256²): on the own meshes of 10 shapes the
+    # colour error fell on 10 of 10 (mean -14.5 %) and the render PSNR rose on 10 of 10 (+0.25 dB); ci's 192² already
+    # holds about 3 texels per point of its 5k points.
     # The dataclass defaults are the paper's.
     # cleanup_steps 25 at default (50 before 2026-12-23): each iteration's fresh 3D cleanup halves its seconds
     # at the same F@1 (11 shapes x clean / 1 % / 2 % / 1k points at seed 0, and 8 cases x 3 seeds: inside the
@@ -441,7 +459,7 @@ def _presets() -> dict[str, Preset]:
             prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, wide_knn=30, **robust2d),
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
-                holdout=0.1, patience=40, correction_steps=0, subdivide=1,
+                holdout=0.1, patience=40, correction_steps=0, subdivide=1, min_coverage=0.3, bake_texels=3.0,
             ),
         ),
         "paper": Preset(

@@ -263,7 +263,7 @@ def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool
                               device=pick_device(settings.device), progress=progress)
     state.atlas_vmapping, state.atlas_faces, state.atlas_uv = atlas.vmapping, atlas.faces, atlas.uv
     state.texture = image
-    record = {"losses": info["history"], "resolution": cfg.resolution, "start": info["start"],
+    record = {"losses": info["history"], "resolution": cfg.resolution, "side": int(image.shape[0]), "start": info["start"],
               "best_step": info["best_step"], "bake_bandwidth": info["bandwidth"], "faces": int(len(state.faces)),
               "refined": refined}
     if info["validation"]:  # the auto start: each fit's held-out colour error

@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 from dhsp_lite.config import DIPConfig, TextureConfig, load_preset
 from dhsp_lite.prior2d.atlas import make_atlas
 from dhsp_lite.prior2d.uvmap import points_uv, project_points, sample_map
-from dhsp_lite.texture.bake import bake_texture
+from dhsp_lite.texture.bake import bake_side, bake_texture, texel_density
 from dhsp_lite.texture.fit import fill_gutter, fit_residual_dip, fit_texture
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -248,3 +248,49 @@ def test_correction_steps_zero_enters_the_bake_itself_and_keeps_the_plain_fit() 
     np.testing.assert_array_equal(info["raw"], info["baked"])  # no step taken: the texture is the bake of all points
     with pytest.raises(ValueError, match="correction_steps"):
         TextureConfig(correction_steps=-1)
+
+
+def test_a_larger_bake_keeps_the_uvs_and_predicts_the_points_better() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    points, _ = trimesh.sample.sample_surface(mesh, 6000, seed=0)
+    stripes = (np.sin(9 * points[:, 0]) > 0).astype(float)  # sharp colour edges, so texels matter
+    colors = np.clip(np.stack([stripes, 0.5 + 0.3 * points[:, 1], 1 - stripes], 1), 0, 1)
+    cfg = TextureConfig(resolution=64, padding=2, dip=DIPConfig(channels=8, depth=4, steps=0), gutter=2, start="baked",
+                        bake_bandwidth=0.25)  # fmt: skip
+    atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
+    have = texel_density(atlas, len(points))["texels_per_point"]
+    assert have < 1.0  # 64² is too small for 6k points: the case the option is for
+    assert bake_side(atlas, len(points), None) == 64 and bake_side(atlas, len(points), have / 2) == 64
+    side = bake_side(atlas, len(points), 3.0)
+    assert side % 16 == 0 and side > 64
+    big_atlas = replace(atlas, resolution=side)
+    assert texel_density(big_atlas, len(points))["texels_per_point"] >= 3.0
+    assert bake_side(atlas, len(points), 1e6, max_side=256) == 256
+    with pytest.raises(ValueError, match="texels_per_point"):
+        bake_side(atlas, len(points), 0.0)
+    with pytest.raises(ValueError, match="bake_texels"):
+        TextureConfig(bake_texels=-1.0)
+
+    small, _ = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, progress=False)
+    large, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, replace(cfg, bake_texels=3.0),
+                              progress=False)  # fmt: skip
+    assert small.shape == (64, 64, 3) and large.shape == (side, side, 3) and info["mask"].shape == (side, side)
+    # the same uvs read both images: the larger one is nearer the colours of surface points it never saw
+    test_pts, _ = trimesh.sample.sample_surface(mesh, 3000, seed=5)
+    fid, bary, _ = project_points(mesh.vertices, mesh.faces, test_pts)
+    uv = torch.as_tensor(points_uv(atlas, fid, bary), dtype=torch.float32)
+    truth = np.clip(np.stack([(np.sin(9 * test_pts[:, 0]) > 0), 0.5 + 0.3 * test_pts[:, 1],
+                              1 - (np.sin(9 * test_pts[:, 0]) > 0)], 1).astype(float), 0, 1)  # fmt: skip
+    errors = [np.abs(sample_map(torch.as_tensor(t).permute(2, 0, 1), uv).numpy() - truth).mean() for t in (small, large)]
+    assert errors[1] < 0.85 * errors[0], errors
+
+    # a correction is fitted at cfg.resolution and upsampled onto the larger bake; the auto start scores
+    # the larger image, and the plain DIP stays at cfg.resolution
+    fit = replace(cfg, bake_texels=3.0, dip=replace(cfg.dip, steps=20), residual_scale=0.05)
+    corrected, info2 = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, fit, progress=False)
+    assert corrected.shape == (side, side, 3)
+    assert np.abs(info2["raw"] - info2["baked"]).max() <= 0.05 + 1e-6
+    auto = replace(fit, start="auto", holdout=0.1)
+    texture, info3 = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, auto, progress=False)
+    assert set(info3["validation"]) == {"baked", "plain"}
+    assert texture.shape == ((side, side, 3) if info3["start"] == "baked" else (64, 64, 3))

@@ -10,6 +10,7 @@ import trimesh
 from dhsp_lite.prior2d.atlas import (
     Atlas,
     chart_mask,
+    coverage,
     face_id_image,
     make_atlas,
     min_chart_gap,
@@ -316,3 +317,18 @@ def test_map_to_subdivided_mesh_round_trip() -> None:
     v_sub, f_sub = map_to_subdivided_mesh(image, atlas, mesh.vertices, mesh.faces, levels=2)
     np.testing.assert_array_equal(f_sub, f_ref)
     assert np.abs(v_sub - v_ref).max() < 1e-3 * _size(mesh.vertices)
+
+
+def test_min_coverage_splits_the_long_charts_of_a_thin_part_and_leaves_a_sphere_alone() -> None:
+    sphere = _sphere(3)
+    needle = trimesh.Trimesh(sphere.vertices * [1.0, 1.0, 30.0], sphere.faces, process=False)
+    plain = make_atlas(needle.vertices, needle.faces, 128, 2)
+    split = make_atlas(needle.vertices, needle.faces, 128, 2, min_coverage=0.3)
+    # measured: 0.090 -> 0.145 (xatlas's charts of a 30:1 ellipsoid are long strips no square packs well)
+    assert coverage(plain) < 0.12 and coverage(split) > 1.4 * coverage(plain)
+    assert min_chart_gap(split) >= 2 and (split.vmapping[split.faces] == needle.faces).all()
+    a = make_atlas(sphere.vertices, sphere.faces, 128, 2)
+    b = make_atlas(sphere.vertices, sphere.faces, 128, 2, min_coverage=0.3)
+    assert coverage(a) > 0.3 and np.array_equal(a.uv, b.uv)  # covered enough: xatlas's own charts
+    with pytest.raises(ValueError, match="min_coverage"):
+        make_atlas(sphere.vertices, sphere.faces, 128, 2, min_coverage=1.0)

@@ -29,7 +29,9 @@ from dhsp_lite.meshcheck import check_mesh
 
 __all__ = [
     "Atlas",
+    "CHART_AREA_SPLITS",
     "chart_mask",
+    "coverage",
     "face_id_image",
     "make_atlas",
     "min_chart_gap",
@@ -40,6 +42,10 @@ __all__ = [
     "triangle_barycentrics",
     "uv_to_pixel",
 ]
+
+
+#: Caps on a chart's area (the mesh's area over each) that :func:`make_atlas` tries below ``min_coverage``.
+CHART_AREA_SPLITS: tuple[int, ...] = (8, 16, 32)
 
 
 @dataclass
@@ -127,6 +133,7 @@ def make_atlas(
     padding: int = 4,
     max_repacks: int = 8,
     chart_options: xatlas.ChartOptions | None = None,
+    min_coverage: float = 0.0,
 ) -> Atlas:
     """Build a UV atlas whose charts fit a ``resolution`` x ``resolution`` image.
 
@@ -143,6 +150,14 @@ def make_atlas(
     least ``padding`` pixels (checked by :func:`min_chart_gap`); xatlas's own
     per-chart padding is set to about half of it.
 
+    xatlas grows charts as large as its flatness criteria allow; a long thin part (a sword's
+    blade) then becomes one long chart that no square packs well (o3d_sword's charts cover 8 % of
+    the image, other shapes' 37-49 %). With ``min_coverage`` > 0 and xatlas's default chart options,
+    an atlas whose charts cover less than that share of the image is made again with the charts'
+    area capped at 1/8, 1/16 and 1/32 of the mesh's (:data:`CHART_AREA_SPLITS`), and the atlas
+    with the largest coverage is kept (o3d_sword: 0.08 -> 0.31; capping lowers the coverage of the
+    other shapes, which is why it is only a fallback).
+
     Args:
         vertices: (V, 3) mesh vertex positions.
         faces: (F, 3) mesh triangles (vertex indices).
@@ -150,18 +165,56 @@ def make_atlas(
         padding: gutter in pixels between charts and around the border.
         max_repacks: repacking attempts to hit the size.
         chart_options: xatlas chart segmentation options (default: xatlas's).
+        min_coverage: share of the image the charts should cover, in [0, 1); below it the charts
+            are capped in area and the best of the tries is kept (only with the default
+            ``chart_options``). 0: xatlas's charts as they are.
 
     Returns:
         The atlas; face order and corner order are those of ``faces``.
 
     Raises:
-        ValueError: on malformed input or a resolution too small for the padding.
+        ValueError: on malformed input, a resolution too small for the padding, or a
+            ``min_coverage`` outside [0, 1).
     """
     vertices, faces = check_mesh(vertices, faces)
     if resolution < 8 or padding < 0 or resolution - 2 * padding < 4:
         raise ValueError(
             f"resolution {resolution} is too small for padding {padding} (need res - 2*pad >= 4)"
         )
+    if not 0.0 <= min_coverage < 1.0:
+        raise ValueError(f"min_coverage must lie in [0, 1), got {min_coverage}")
+    atlas = _make_atlas(vertices, faces, resolution, padding, max_repacks, chart_options)
+    if min_coverage <= 0.0 or chart_options is not None:
+        return atlas
+    best, best_cover = atlas, coverage(atlas)
+    if best_cover >= min_coverage:
+        return atlas
+    tri = vertices[faces]
+    area = 0.5 * float(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+    for split in CHART_AREA_SPLITS:
+        options = xatlas.ChartOptions()
+        options.max_chart_area = area / split
+        candidate = _make_atlas(vertices, faces, resolution, padding, max_repacks, options)
+        cover = coverage(candidate)
+        if cover > best_cover:
+            best, best_cover = candidate, cover
+    return best
+
+
+def coverage(atlas: Atlas) -> float:
+    """Share of the atlas image whose texel centres lie inside a uv triangle."""
+    return float(chart_mask(atlas).mean())
+
+
+def _make_atlas(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    resolution: int,
+    padding: int,
+    max_repacks: int,
+    chart_options: xatlas.ChartOptions | None,
+) -> Atlas:
+    """:func:`make_atlas` for checked input and one set of chart options."""
     target = resolution - 2 * padding
     # xatlas pads every chart on each side, and bilinear=True adds one texel more: the gap between two
     # charts is about 2 * q + 2 texels (measured 2 q + 1.7 after conservative rasterisation), so this

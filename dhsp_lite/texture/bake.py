@@ -25,7 +25,9 @@ from scipy.spatial import cKDTree
 from dhsp_lite.prior2d.atlas import Atlas, rasterize_atlas
 from dhsp_lite.prior2d.uvmap import project_points
 
-__all__ = ["BANDWIDTHS", "BakedTexture", "bake_texture", "choose_bandwidth", "leave_one_out_errors", "texel_density"]
+__all__ = [
+    "BANDWIDTHS", "BakedTexture", "bake_side", "bake_texture", "choose_bandwidth", "leave_one_out_errors", "texel_density",
+]
 
 #: Kernel widths (in mean point spacings) that :func:`choose_bandwidth` tries.
 BANDWIDTHS: tuple[float, ...] = (0.25, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0)
@@ -242,3 +244,36 @@ def texel_density(atlas: Atlas, n_points: int) -> dict[str, float]:
         "texels_per_face": inside / len(atlas.faces),
         "texels_per_point": inside / n_points,
     }
+
+
+def bake_side(atlas: Atlas, n_points: int, texels_per_point: float | None, multiple: int = 16, max_side: int = 2048) -> int:
+    """Image side at which the atlas's charts hold at least ``texels_per_point`` texels per input point.
+
+    The uvs stay as they are; only the image is made larger (never smaller), so the count of chart
+    texels grows with the square of the side: side = ``atlas.resolution`` · sqrt(wanted / measured),
+    rounded up to a multiple of ``multiple`` and at most ``max_side``.
+
+    Args:
+        atlas: the atlas at its own resolution.
+        n_points: number of input points.
+        texels_per_point: the wanted chart texels per point (None: the atlas's resolution).
+        multiple: the side is a multiple of this.
+        max_side: largest side returned.
+
+    Returns:
+        The side in pixels, >= ``atlas.resolution`` (or ``atlas.resolution`` itself, when that already
+        holds enough texels or ``texels_per_point`` is None).
+
+    Raises:
+        ValueError: ``n_points`` < 1 or ``texels_per_point`` <= 0.
+    """
+    if texels_per_point is None:
+        return atlas.resolution
+    if not texels_per_point > 0:
+        raise ValueError(f"texels_per_point must be > 0 or None, got {texels_per_point}")
+    have = texel_density(atlas, n_points)["texels_per_point"]
+    if have >= texels_per_point:
+        return atlas.resolution
+    side = atlas.resolution * np.sqrt(texels_per_point / max(have, 1e-12))
+    side = int(np.ceil(side / multiple) * multiple)
+    return int(min(max(side, atlas.resolution), max(max_side, atlas.resolution)))

@@ -39,7 +39,7 @@ from dhsp_lite.config import TextureConfig, pick_device
 from dhsp_lite.prior2d.atlas import Atlas, chart_mask
 from dhsp_lite.prior2d.dip import DIPResult, SkipNet, fit_dip_config, make_input_noise
 from dhsp_lite.prior2d.uvmap import points_uv, project_points, sample_map
-from dhsp_lite.texture.bake import bake_texture
+from dhsp_lite.texture.bake import bake_side, bake_texture
 
 __all__ = ["ResidualDIPResult", "fill_gutter", "fit_residual_dip", "fit_texture"]
 
@@ -270,7 +270,8 @@ def fit_texture(
         progress: show a progress bar.
 
     Returns:
-        texture: (H, W, 3) float32 image in [0, 1].
+        texture: (S, S, 3) float32 image in [0, 1]: S = ``cfg.resolution``, or the bake's larger side
+            (``cfg.bake_texels``) when a bake is kept (its uvs are the atlas's, which are in [0, 1]).
         info: ``history`` (loss per step), ``uv`` (N, 2) point uvs,
             ``distance`` (N,) point-to-surface distances, ``mask`` (H, W)
             chart mask, ``raw`` (H, W, 3) DIP output before the gutter fill,
@@ -307,8 +308,10 @@ def fit_texture(
         fits = fit_cfg.dip.steps > 0 or (cfg.start == "auto" and cfg.dip.steps > 0)
         if fits and 0 < n_held < len(points):
             held[np.random.default_rng(seed + 2).choice(len(points), n_held, replace=False)] = True
+        side = bake_side(atlas, len(points), cfg.bake_texels)  # the bake's image side (>= cfg.resolution)
+        bake_atlas = atlas if side == cfg.resolution else Atlas(atlas.vmapping, atlas.faces, atlas.uv, side)
         bake = bake_texture(
-            mesh_vertices, mesh_faces, atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth, projection
+            mesh_vertices, mesh_faces, bake_atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth, projection
         )
         mask = bake.mask
         baked = fill_gutter(bake.image, mask, None).astype(np.float32)
@@ -317,24 +320,38 @@ def fit_texture(
         if held.any():  # the correction's start must not have seen the held-out points
             keep = ~held
             train_bake = bake_texture(
-                mesh_vertices, mesh_faces, atlas, points[keep], colors[keep], cfg.bake_neighbors, bake.bandwidth,
+                mesh_vertices, mesh_faces, bake_atlas, points[keep], colors[keep], cfg.bake_neighbors, bake.bandwidth,
                 (face_index[keep], bary[keep], closest[keep]),
             )
             start = fill_gutter(train_bake.image, mask, None).astype(np.float32)
+        start_t = torch.as_tensor(start).permute(2, 0, 1)
         support = None
         if cfg.residual_support is not None:
             near = fill_gutter(bake.distance[..., None], mask, None)[..., 0]
             support = torch.as_tensor(np.exp(-0.5 * (near / (cfg.residual_support * bake.spacing)) ** 2))
+        fit_start, fit_support = start_t, support
+        if side != cfg.resolution:  # the correction is fitted at cfg.resolution, on the bake averaged down
+            fit_start = F.adaptive_avg_pool2d(start_t[None], cfg.resolution)[0]
+            if support is not None:
+                fit_support = F.adaptive_avg_pool2d(support[None, None].float(), cfg.resolution)[0, 0]
         result = fit_residual_dip(
-            uv_t, colors_t, torch.as_tensor(start).permute(2, 0, 1), fit_cfg, seed=seed, device=device,
-            progress=progress, support=support, held=held if held.any() else None,
+            uv_t, colors_t, fit_start, fit_cfg, seed=seed, device=device,
+            progress=progress, support=fit_support, held=held if held.any() else None,
         )
         # The correction found against the training bake, added to the bake of all points.
-        correction = result.image - torch.as_tensor(start).permute(2, 0, 1)
-        result.image = torch.as_tensor(baked).permute(2, 0, 1) + correction
+        correction = result.image - fit_start.to(result.image.device)
+        if side != cfg.resolution:
+            correction = F.interpolate(correction[None], size=(side, side), mode="bilinear", align_corners=False)[0]
+        result.image = torch.as_tensor(baked).permute(2, 0, 1).to(correction.device) + correction
         start_used = "baked"
         if cfg.start == "auto" and held.any():
-            validation["baked"] = result.validation[result.best_step]
+            if side == cfg.resolution:
+                validation["baked"] = result.validation[result.best_step]
+            else:  # the kept image is the larger one: score it, not the fit's
+                held_t = torch.as_tensor(held)
+                validation["baked"] = _held_error(start_t.to(correction.device) + correction,
+                                                  uv_t[held_t].to(correction.device),
+                                                  colors_t[held_t].to(correction.device))
             plain, validation["plain"], plain_step = _fit_plain_held(uv_t, colors_t, held, cfg, seed, device, progress)
             if validation["plain"] < validation["baked"]:
                 result, mask, start_used = plain, chart_mask(atlas), "plain"

@@ -141,7 +141,7 @@ def painted_mesh_and_atlas(
     Returns:
         vertices (V', 3), faces (F', 3), their atlas, and whether the mesh was refined.
     """
-    atlas = make_atlas(vertices, faces, cfg.resolution, cfg.padding)
+    atlas = make_atlas(vertices, faces, cfg.resolution, cfg.padding, min_coverage=cfg.min_coverage)
     n_vertices, n_faces = len(vertices), len(faces)
     for _ in range(cfg.subdivide):  # a closed triangle mesh gains a vertex per edge (3F / 2), and F becomes 4F
         n_vertices, n_faces = n_vertices + n_faces * 3 // 2, 4 * n_faces
@@ -150,4 +150,4 @@ def painted_mesh_and_atlas(
             or texel_density(atlas, len(points))["texels_per_point"] < cfg.refine_min_texels):
         return np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), atlas, False
     v, f = refine_mesh(vertices, faces, points, cfg.subdivide, cfg.refine_neighbors)
-    return v, f, make_atlas(v, f, cfg.resolution, cfg.padding), True
+    return v, f, make_atlas(v, f, cfg.resolution, cfg.padding, min_coverage=cfg.min_coverage), True
