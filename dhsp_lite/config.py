@@ -213,6 +213,10 @@ class Prior2DConfig:
             reads moderate noise and no thin walls (:func:`dhsp_lite.denoise.final_denoise`: noise gauge
             ≥ 0.5, 2 % noise and up, wall ratio < 0.85; the same density gate) (None: never, as the
             paper; ``default``: 30). ≥ 1.
+        min_coverage: the XYZ map's atlas is made again with smaller charts when its charts cover less
+            than this share of the image (:func:`dhsp_lite.prior2d.atlas.make_atlas`: a thin part's
+            one long chart packs badly, o3d_sword's charts cover 8 % of the image). 0: xatlas's charts
+            as they are (the paper). In [0, 1).
     """
 
     resolution: int = 256
@@ -230,8 +234,11 @@ class Prior2DConfig:
     denoise_radius: float = 1.75
     final_knn: int | None = None
     wide_knn: int | None = None
+    min_coverage: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.min_coverage < 1.0:
+            raise ValueError(f"min_coverage must lie in [0, 1) (a share of the image), got {self.min_coverage}")
         for name in ("final_knn", "wide_knn"):
             k = getattr(self, name)
             if k is not None and not (isinstance(k, int) and k >= 1):

@@ -113,3 +113,19 @@ def test_run_hybrid_gives_the_pipelines_mesh(tiny_hybrid) -> None:
     v3, _, _ = run_hybrid(start.vertices, start.faces, points, tiny, seed=4, prior2d=False, device="cpu",
                           progress=False)
     assert not np.array_equal(v3, v)  # the 3D-only ablation differs only by the 2D step
+
+
+def test_the_xyz_maps_atlas_packs_a_thin_part_again_below_min_coverage() -> None:
+    from dhsp_lite.config import Prior2DConfig
+    from dhsp_lite.prior2d.atlas import coverage
+    from dhsp_lite.prior2d.hybrid import sparse_xyz_map
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    needle = sphere.vertices * [1.0, 1.0, 30.0]
+    points, _ = trimesh.sample.sample_surface(trimesh.Trimesh(needle, sphere.faces, process=False), 2000, seed=0)
+    plain, uv_plain = sparse_xyz_map(needle, sphere.faces, points, 128, 2)
+    split, uv_split = sparse_xyz_map(needle, sphere.faces, points, 128, 2, min_coverage=0.3)
+    assert coverage(split) > 1.4 * coverage(plain)  # measured 0.090 -> 0.145
+    assert uv_split.shape == uv_plain.shape == (len(points), 2)
+    with pytest.raises(ValueError, match="min_coverage"):
+        Prior2DConfig(min_coverage=-0.1)

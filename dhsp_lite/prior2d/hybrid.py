@@ -72,7 +72,8 @@ class Refine2DResult:
 
 
 def sparse_xyz_map(
-    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, resolution: int, padding: int
+    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, resolution: int, padding: int,
+    min_coverage: float = 0.0,
 ) -> tuple[Atlas, np.ndarray]:
     """Atlas of the mesh and the sub-pixel uv of every input point.
 
@@ -82,11 +83,13 @@ def sparse_xyz_map(
         points: (N, 3) input points.
         resolution: atlas side in pixels.
         padding: gutter between charts in pixels.
+        min_coverage: below this share of the image covered by charts, the atlas is made again with
+            smaller charts (:func:`~dhsp_lite.prior2d.atlas.make_atlas`; 0: xatlas's charts).
 
     Returns:
         The atlas and the points' uv (N, 2); the sparse XYZ map is ``(uv, points)``.
     """
-    atlas = make_atlas(vertices, faces, resolution, padding)
+    atlas = make_atlas(vertices, faces, resolution, padding, min_coverage=min_coverage)
     face_index, bary, _ = project_points(vertices, faces, points)
     return atlas, points_uv(atlas, face_index, bary)
 
@@ -122,7 +125,7 @@ def refine_2d(
     """
     t0 = time.perf_counter()
     dev = pick_device(device)
-    atlas, uv = sparse_xyz_map(vertices, faces, points, cfg.resolution, cfg.padding)
+    atlas, uv = sparse_xyz_map(vertices, faces, points, cfg.resolution, cfg.padding, cfg.min_coverage)
     base = torch.as_tensor(mesh_to_map(vertices, atlas), dtype=torch.float32).permute(2, 0, 1).contiguous()
     extra = {"base": base.to(dev), "output_scale": cfg.output_scale} if cfg.residual else {}
     dip = fit_dip_config(
