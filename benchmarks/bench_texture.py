@@ -347,6 +347,7 @@ def run_case(
             mesh = textured_mesh(invert(v), f, atlas.vmapping, atlas.faces, atlas.uv, image)
             extra = {k: round(x, 3) for k, x in texel_density(atlas, len(points)).items()}
             extra["final_loss"] = info["history"][-1] if info["history"] else None
+            extra["texture_side"] = int(image.shape[0])  # > cfg.resolution where a larger bake was kept
             extra["best_step"], extra["bandwidth"] = info.get("best_step"), info.get("bandwidth")
             if info.get("validation"):  # the auto start: which fit was kept, and both held-out errors
                 extra["start"], extra["validation"] = info["start"], info["validation"]
