@@ -411,11 +411,12 @@ def _presets() -> dict[str, Preset]:
     # texture.subdivide only at default (for now): the texture paints the final mesh subdivided once and
     # laid onto the points (4,000 -> 16,000 faces), which puts colour edges where they are in a render
     # (docs/TEXTURE_RESULTS.md, 2026-12-19 late); ci's own-mesh texture rows were not rerun with it.
-    # texture.min_coverage and bake_texels only at default (2026-12-24): a thin part's long charts packed
-    # again smaller (o3d_sword's charts 8 % -> 24 % of the image), and the bake on a larger image where a
-    # 25k-point scan has under 3 texels per point (about 384² for 256²): on the own meshes of 10 shapes the
-    # colour error fell on 10 of 10 (mean -14.5 %) and the render PSNR rose on 10 of 10 (+0.25 dB); ci's 192² already
-    # holds about 3 texels per point of its 5k points.
+    # texture.bake_texels only at default (2026-12-24): the bake on a larger image where a 25k-point scan
+    # has under 3 texels per point (400-464² for 256²): on the own meshes of 10 shapes the colour error fell
+    # on 10 of 10 (mean -14.5 %) and the render PSNR rose on 10 of 10 (+0.25 dB); ci's 192² already holds
+    # about 3 texels per point of its 5k points. texture.min_coverage stays off: it only ever changed
+    # o3d_sword's atlas (8 % -> 24 % covered), whose render PSNR then fell on 5 of 6 cases
+    # (docs/TEXTURE_RESULTS.md, 2026-12-24).
     # The dataclass defaults are the paper's.
     # cleanup_steps 25 at default (50 before 2026-12-23): each iteration's fresh 3D cleanup halves its seconds
     # at the same F@1 (11 shapes x clean / 1 % / 2 % / 1k points at seed 0, and 8 cases x 3 seeds: inside the
@@ -466,7 +467,7 @@ def _presets() -> dict[str, Preset]:
             prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, wide_knn=30, **robust2d),
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
-                holdout=0.1, patience=40, correction_steps=0, subdivide=1, min_coverage=0.3, bake_texels=3.0,
+                holdout=0.1, patience=40, correction_steps=0, subdivide=1, bake_texels=3.0,
             ),
         ),
         "paper": Preset(
