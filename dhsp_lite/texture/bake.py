@@ -274,6 +274,5 @@ def bake_side(atlas: Atlas, n_points: int, texels_per_point: float | None, multi
     have = texel_density(atlas, n_points)["texels_per_point"]
     if have >= texels_per_point:
         return atlas.resolution
-    side = atlas.resolution * np.sqrt(texels_per_point / max(have, 1e-12))
-    side = int(np.ceil(side / multiple) * multiple)
-    return int(min(max(side, atlas.resolution), max(max_side, atlas.resolution)))
+    side = atlas.resolution * np.sqrt(texels_per_point / max(have, 1e-12))  # > resolution: have < wanted
+    return int(min(np.ceil(side / multiple) * multiple, max(max_side, atlas.resolution)))
