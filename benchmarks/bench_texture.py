@@ -86,7 +86,9 @@ from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_
 ROWS = Path("docs/results/texture_colourings.jsonl")
 #: Shared meshes scored beside the data_gen shapes (ut_fandisk has no colours: skipped).
 SHARED_MESHES = ("kc_spot", "kc_bob", "o3d_sword", "ut_fandisk")
-CONDITIONS = ("pts5k", "clean", "color10")
+CONDITIONS = ("pts5k", "clean", "color3", "color5", "color10")
+#: What a run scores when ``--conditions`` is not given (``color3`` / ``color5``: on request).
+DEFAULT_CONDITIONS = ("pts5k", "clean", "color10")
 TEXTURE, PLAIN, BAKE = "texture", "plain DIP", "bake only"
 NEAREST, POISSON = "nearest-point vertex colours", "Poisson vertex colours"
 CEILING = "GT colours (ceiling)"
@@ -216,7 +218,7 @@ def _colored_gt(name: str) -> tuple[trimesh.Trimesh | None, str]:
 #: Conditions whose own-geometry meshes the wider kNN mean (``prior2d.wide_knn``) never reaches: its gate
 #: stays shut on every shape's noise-free input (``docs/NOISE_GAUGE.md``: the gauge is below 0.5 except on
 #: the table, whose wall ratio, 1.4-2.9, shuts it), so rows made before the setting existed still hold.
-WIDE_KNN_SHUT = ("clean", "pts5k", "color10")
+WIDE_KNN_SHUT = ("clean", "pts5k", "color3", "color5", "color10")
 
 
 def comparable(settings: str, method: str, condition: str | None = None) -> str:
@@ -510,7 +512,7 @@ def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
         "this benchmark, or the quality grid's kept hybrid mesh of the same input with `--mesh-dir`: the same "
         "mesh; `color10` has the points of `clean`, so it paints `clean`'s mesh), refined as the preset's texture stage refines it (`texture.subdivide`) before any colouring "
         "paints it. Poisson (depth 8, k = 10) always builds its own mesh.",
-        "- conditions: `pts5k` 5k clean points, `clean` 25k, `color10` 25k with colour noise σ 0.1; at most "
+        "- conditions: `pts5k` 5k clean points, `clean` 25k, `color10` 25k with colour noise σ 0.1 (`color3`, `color5`: σ 0.03, 0.05, where run); at most "
         "the preset's point count (`ci`: 5k, so its `color10` has 5k points).",
         "- runs (date, command, CPU, torch threads, highest load average seen):",
     ]
@@ -564,7 +566,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--preset", default="default", choices=("ci", "default"))
     parser.add_argument("--shapes", nargs="*", default=[*SHAPES, *SHARED_MESHES])
     parser.add_argument("--conditions", nargs="*", default=None, choices=CONDITIONS,
-                        help="default: all three; at ci pts5k and color10 (ci uses 5k points, so clean = pts5k)")
+                        help="default: pts5k, clean and color10; at ci pts5k and color10 (ci uses 5k points, so clean = pts5k)")
     parser.add_argument("--geometry", nargs="*", default=["gt"], choices=("gt", "own"))
     parser.add_argument("--methods", nargs="*", default=list(METHODS), choices=METHODS)
     parser.add_argument("--size", type=int, default=256, help="render side")
@@ -594,7 +596,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--set takes texture.FIELD=VALUE (the mesh must stay the preset's), got {args.set}")
     preset = with_changes(preset, changes)
     if args.conditions is None:
-        args.conditions = ["pts5k", "color10"] if preset.n_points <= 5000 else list(CONDITIONS)
+        args.conditions = ["pts5k", "color10"] if preset.n_points <= 5000 else list(DEFAULT_CONDITIONS)
     keep = args.out != "-"
     rows_path = Path(args.rows)
     rows = read_records(rows_path) if keep else []
