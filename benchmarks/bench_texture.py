@@ -200,8 +200,8 @@ def method_config(method: str, preset: Preset):
 #: (0 steps) no fitting setting.
 UNREAD: dict[str, tuple[str, ...]] = {
     PLAIN: ("bake_neighbors", "bake_bandwidth", "residual_scale", "residual_support", "holdout", "patience",
-            "correction_steps", "bake_texels"),
-    BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support", "correction_steps"),
+            "correction_steps", "bake_texels", "plain_gate"),
+    BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support", "correction_steps", "plain_gate"),
 }
 
 
@@ -245,7 +245,8 @@ TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scal
 #: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP;
 #: ``subdivide``: 0, the mesh painted as it is).
 TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5,
-                  "refine_min_points": 2.0, "min_coverage": 0.0, "bake_texels": None}
+                  "refine_min_points": 2.0, "min_coverage": 0.0, "bake_texels": None,
+                  "plain_gate": None}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`dhsp_lite.texture.refine.painted_mesh_and_atlas`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
 REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_min_points")
@@ -353,6 +354,8 @@ def run_case(
             extra["best_step"], extra["bandwidth"] = info.get("best_step"), info.get("bandwidth")
             if info.get("validation"):  # the auto start: which fit was kept, and both held-out errors
                 extra["start"], extra["validation"] = info["start"], info["validation"]
+            if info.get("color_gauge") is not None:  # texture.plain_gate read the gauge
+                extra["color_gauge"], extra["plain_skipped"] = info["color_gauge"], info["plain_skipped"]
         elif method == NEAREST:
             mesh = vertex_colored_mesh(invert(v), f, nearest_point_colors(v, points, colors))
         elif method == CEILING:

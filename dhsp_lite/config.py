@@ -314,6 +314,10 @@ class TextureConfig:
             hold fewer than this many texels per input point (:func:`dhsp_lite.texture.bake.bake_side`);
             a DIP (the plain one, a correction) stays at ``resolution``, a correction is upsampled onto the
             larger bake. None: the bake at ``resolution``.
+        plain_gate: with ``start="auto"``, the plain DIP is not fitted, and the bake is kept, where the
+            bake is larger than ``resolution`` (``bake_texels``: the points hold more than the DIP's image)
+            and the points' colour-noise gauge (:func:`dhsp_lite.texture.gauge.color_noise_gauge`, an
+            estimate of the colours' noise σ) is below this. None: ``"auto"`` always fits both.
         refine_min_points: ... and only if there are at least this many input points per vertex of the
             refined mesh (the planes need points denser than the vertices they place: at 25k points
             and 8,000 refined vertices, 3.1, the refinement helped on 9 of 9 shapes; at 5k, 0.6, it
@@ -338,8 +342,11 @@ class TextureConfig:
     refine_min_points: float = 2.0
     min_coverage: float = 0.0
     bake_texels: float | None = None
+    plain_gate: float | None = None
 
     def __post_init__(self) -> None:
+        if self.plain_gate is not None and not self.plain_gate > 0:
+            raise ValueError(f"plain_gate must be > 0 (a colour noise sigma) or None, got {self.plain_gate}")
         if not 0.0 <= self.min_coverage < 1.0:
             raise ValueError(f"min_coverage must lie in [0, 1) (a share of the image), got {self.min_coverage}")
         if self.bake_texels is not None and not self.bake_texels > 0:
@@ -417,6 +424,11 @@ def _presets() -> dict[str, Preset]:
     # about 3 texels per point of its 5k points. texture.min_coverage stays off: it only ever changed
     # o3d_sword's atlas (8 % -> 24 % covered), whose render PSNR then fell on 5 of 6 cases
     # (docs/TEXTURE_RESULTS.md, 2026-12-24).
+    # texture.plain_gate only at default (2026-12-24): "auto" keeps a larger bake without fitting the plain DIP
+    # (about 38 of the stage's 43 s) where the points' colour-noise gauge reads under 0.02. Clean 25k-point
+    # inputs read 0.000-0.003 (blob, whose texture varies at the point spacing: 0.031), the shared Kinect
+    # scan 0.012; with colour noise σ 0.03 they read 0.024-0.064, and there the plain DIP won on 3 of 10
+    # shapes (kc_spot at 0.028); on clean 25k inputs the bake won 20 of 20 (docs/TEXTURE_RESULTS.md).
     # The dataclass defaults are the paper's.
     # cleanup_steps 25 at default (50 before 2026-12-23): each iteration's fresh 3D cleanup halves its seconds
     # at the same F@1 (11 shapes x clean / 1 % / 2 % / 1k points at seed 0, and 8 cases x 3 seeds: inside the
@@ -467,7 +479,7 @@ def _presets() -> dict[str, Preset]:
             prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, wide_knn=30, **robust2d),
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
-                holdout=0.1, patience=40, correction_steps=0, subdivide=1, bake_texels=3.0,
+                holdout=0.1, patience=40, correction_steps=0, subdivide=1, bake_texels=3.0, plain_gate=0.02,
             ),
         ),
         "paper": Preset(

@@ -265,7 +265,7 @@ def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool
     state.texture = image
     record = {"losses": info["history"], "resolution": cfg.resolution, "side": int(image.shape[0]), "start": info["start"],
               "best_step": info["best_step"], "bake_bandwidth": info["bandwidth"], "faces": int(len(state.faces)),
-              "refined": refined}
+              "refined": refined, "color_gauge": info["color_gauge"], "plain_skipped": info["plain_skipped"]}
     if info["validation"]:  # the auto start: each fit's held-out colour error
         record["held_out_error"] = info["validation"]
     return record

@@ -294,3 +294,35 @@ def test_a_larger_bake_keeps_the_uvs_and_predicts_the_points_better() -> None:
     texture, info3 = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, auto, progress=False)
     assert set(info3["validation"]) == {"baked", "plain"}
     assert texture.shape == ((side, side, 3) if info3["start"] == "baked" else (64, 64, 3))
+
+
+def test_plain_gate_keeps_a_dense_clean_bake_without_fitting_the_plain_dip() -> None:
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    points, _ = trimesh.sample.sample_surface(mesh, 6000, seed=0)
+    stripes = (np.sin(9 * points[:, 0]) > 0).astype(float)
+    clean = np.clip(np.stack([stripes, 0.5 + 0.3 * points[:, 1], 1 - stripes], 1), 0, 1)
+    cfg = TextureConfig(resolution=64, padding=2, dip=DIPConfig(channels=8, depth=4, steps=20, lr=5e-3), gutter=2,
+                        start="auto", bake_bandwidth=0.25, holdout=0.1, correction_steps=0, bake_texels=3.0)  # fmt: skip
+    atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
+    assert bake_side(atlas, len(points), cfg.bake_texels) > cfg.resolution  # the points hold more than 64²
+    contest, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, clean, cfg, progress=False)
+    assert info["start"] == "baked" and info["color_gauge"] is None and not info["plain_skipped"]
+    gated, ginfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, clean, replace(cfg, plain_gate=0.05),
+                               progress=False)  # fmt: skip
+    # clean colours: the gauge is far below the gate, no plain DIP is fitted, and the texture is the one
+    # the contest kept
+    assert ginfo["color_gauge"] < 0.01 and ginfo["plain_skipped"] and ginfo["start"] == "baked"
+    assert ginfo["validation"] == {} and ginfo["history"] == []
+    np.testing.assert_array_equal(gated, contest)
+    # noisy colours: the gauge reads the noise, the gate stays open and both fits are scored
+    noisy = np.clip(0.2 + 0.6 * clean + 0.1 * np.random.default_rng(3).standard_normal(clean.shape), 0, 1)
+    _, ninfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, noisy, replace(cfg, plain_gate=0.05),
+                           progress=False)  # fmt: skip
+    assert 0.08 < ninfo["color_gauge"] < 0.12 and not ninfo["plain_skipped"]
+    assert set(ninfo["validation"]) == {"baked", "plain"}
+    # a bake at cfg.resolution (no bake_texels): the gate does not read the points
+    _, sinfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, clean,
+                           replace(cfg, plain_gate=0.05, bake_texels=None), progress=False)  # fmt: skip
+    assert sinfo["color_gauge"] is None and set(sinfo["validation"]) == {"baked", "plain"}
+    with pytest.raises(ValueError, match="plain_gate"):
+        TextureConfig(plain_gate=0.0)

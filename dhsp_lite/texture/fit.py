@@ -17,6 +17,8 @@ Two starts (``TextureConfig.start``):
 * ``"auto"``: both of the above, fitted to the same points; the one that predicts
   the held-out points' colours better is kept (the plain DIP's steps are the price;
   with ``correction_steps = 0`` the bake enters as it is, without a correction).
+  ``TextureConfig.plain_gate`` skips the contest where it is not one: dense points (a bake larger than
+  the DIP's image) with clean colours (:func:`dhsp_lite.texture.gauge.color_noise_gauge`).
   A bake is a local average and keeps
   sharp colour edges of clean scans; under colour noise the plain DIP, which fits
   the image's structure before its noise, denoises far better than any local
@@ -40,6 +42,7 @@ from dhsp_lite.prior2d.atlas import Atlas, chart_mask
 from dhsp_lite.prior2d.dip import DIPResult, SkipNet, fit_dip_config, make_input_noise
 from dhsp_lite.prior2d.uvmap import points_uv, project_points, sample_map
 from dhsp_lite.texture.bake import bake_side, bake_texture
+from dhsp_lite.texture.gauge import color_noise_gauge
 
 __all__ = ["ResidualDIPResult", "fill_gutter", "fit_residual_dip", "fit_texture"]
 
@@ -256,7 +259,8 @@ def fit_texture(
     ``cfg.residual_support`` where no projected point lies near a texel:
     with 0 steps (``cfg.correction_steps``, else ``cfg.dip.steps``) the result is the baked texture
     itself. With ``"auto"`` both are fitted to the points not held out and the one with the smaller
-    held-out error is kept.
+    held-out error is kept, unless ``cfg.plain_gate`` leaves the plain DIP out: a bake larger than
+    ``cfg.resolution`` of points whose colour-noise gauge is below the gate is kept without a contest.
 
     Args:
         mesh_vertices: (V, 3) mesh vertices.
@@ -278,7 +282,9 @@ def fit_texture(
             ``baked`` (H, W, 3) the start image, ``bandwidth`` the bake's kernel width
             in point spacings, ``best_step`` the step of the returned fit (``"baked"`` /
             ``"auto"``, else None), ``start`` the start whose fit was kept and ``validation``
-            (``"auto"``) the held-out mean absolute error of each start's kept fit.
+            (``"auto"``) the held-out mean absolute error of each start's kept fit, ``color_gauge`` the
+            points' colour-noise gauge where ``cfg.plain_gate`` read it (else None) and ``plain_skipped``
+            whether the plain DIP was left out by that gate.
 
     Raises:
         ValueError: for mismatched inputs or an atlas at another resolution.
@@ -296,19 +302,23 @@ def fit_texture(
     uv = points_uv(atlas, face_index, bary)
     uv_t = torch.as_tensor(uv, dtype=torch.float32)
     colors_t = torch.as_tensor(colors, dtype=torch.float32)
-    baked = bandwidth = None
+    baked = bandwidth = gauge = None
+    plain_skipped = False
     validation: dict[str, float] = {}
     start_used = cfg.start
     if cfg.start in ("baked", "auto"):
         fit_cfg = cfg  # the correction's fit: cfg.correction_steps steps (None: dip.steps)
         if cfg.correction_steps is not None:
             fit_cfg = dataclasses.replace(cfg, dip=dataclasses.replace(cfg.dip, steps=cfg.correction_steps))
+        side = bake_side(atlas, len(points), cfg.bake_texels)  # the bake's image side (>= cfg.resolution)
+        if cfg.start == "auto" and cfg.plain_gate is not None and side > cfg.resolution:
+            gauge = color_noise_gauge(points, colors)
+            plain_skipped = gauge < cfg.plain_gate  # dense points, clean colours: the bake, no plain DIP
         held = np.zeros(len(points), dtype=bool)
         n_held = int(round(cfg.holdout * len(points)))
-        fits = fit_cfg.dip.steps > 0 or (cfg.start == "auto" and cfg.dip.steps > 0)
+        fits = fit_cfg.dip.steps > 0 or (cfg.start == "auto" and cfg.dip.steps > 0 and not plain_skipped)
         if fits and 0 < n_held < len(points):
             held[np.random.default_rng(seed + 2).choice(len(points), n_held, replace=False)] = True
-        side = bake_side(atlas, len(points), cfg.bake_texels)  # the bake's image side (>= cfg.resolution)
         bake_atlas = atlas if side == cfg.resolution else Atlas(atlas.vmapping, atlas.faces, atlas.uv, side)
         bake = bake_texture(
             mesh_vertices, mesh_faces, bake_atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth, projection
@@ -344,7 +354,7 @@ def fit_texture(
             correction = F.interpolate(correction[None], size=(side, side), mode="bilinear", align_corners=False)[0]
         result.image = torch.as_tensor(baked).permute(2, 0, 1).to(correction.device) + correction
         start_used = "baked"
-        if cfg.start == "auto" and held.any():
+        if cfg.start == "auto" and held.any() and not plain_skipped:
             if side == cfg.resolution:
                 validation["baked"] = result.validation[result.best_step]
             else:  # the kept image is the larger one: score it, not the fit's
@@ -372,6 +382,8 @@ def fit_texture(
         "best_step": getattr(result, "best_step", None),
         "start": start_used,
         "validation": validation,
+        "color_gauge": gauge,
+        "plain_skipped": plain_skipped,
     }
     return texture, info
 
