@@ -352,8 +352,8 @@ def run_case(
             extra["final_loss"] = info["history"][-1] if info["history"] else None
             extra["texture_side"] = int(image.shape[0])  # > cfg.resolution where a larger bake was kept
             extra["best_step"], extra["bandwidth"] = info.get("best_step"), info.get("bandwidth")
-            if info.get("validation"):  # the auto start: which fit was kept, and both held-out errors
-                extra["start"], extra["validation"] = info["start"], info["validation"]
+            if info.get("validation") or info.get("plain_skipped"):  # the auto start: which fit was kept,
+                extra["start"], extra["validation"] = info["start"], info["validation"]  # and their held-out errors
             if info.get("color_gauge") is not None:  # texture.plain_gate read the gauge
                 extra["color_gauge"], extra["plain_skipped"] = info["color_gauge"], info["plain_skipped"]
         elif method == NEAREST:

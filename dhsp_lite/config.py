@@ -425,10 +425,10 @@ def _presets() -> dict[str, Preset]:
     # o3d_sword's atlas (8 % -> 24 % covered), whose render PSNR then fell on 5 of 6 cases
     # (docs/TEXTURE_RESULTS.md, 2026-12-24).
     # texture.plain_gate only at default (2026-12-24): "auto" keeps a larger bake without fitting the plain DIP
-    # (about 38 of the stage's 43 s) where the points' colour-noise gauge reads under 0.02. Clean 25k-point
-    # inputs read 0.000-0.003 (blob, whose texture varies at the point spacing: 0.031), the shared Kinect
-    # scan 0.012; with colour noise σ 0.03 they read 0.024-0.064, and there the plain DIP won on 3 of 10
-    # shapes (kc_spot at 0.028); on clean 25k inputs the bake won 20 of 20 (docs/TEXTURE_RESULTS.md).
+    # (about 38 of the stage's 43 s on one thread) where the points' colour-noise gauge reads under 0.015.
+    # Clean 25k-point inputs of 10 shapes read 0.000-0.002, the shared Kinect scan 0.009; with colour noise
+    # σ 0.03 they read 0.025-0.056, and there the plain DIP won on 3 of 10 shapes (kc_spot at 0.028); on the
+    # clean 25k inputs the bake won 20 of 20 (docs/TEXTURE_RESULTS.md).
     # The dataclass defaults are the paper's.
     # cleanup_steps 25 at default (50 before 2026-12-23): each iteration's fresh 3D cleanup halves its seconds
     # at the same F@1 (11 shapes x clean / 1 % / 2 % / 1k points at seed 0, and 8 cases x 3 seeds: inside the
@@ -479,7 +479,7 @@ def _presets() -> dict[str, Preset]:
             prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, wide_knn=30, **robust2d),
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
-                holdout=0.1, patience=40, correction_steps=0, subdivide=1, bake_texels=3.0, plain_gate=0.02,
+                holdout=0.1, patience=40, correction_steps=0, subdivide=1, bake_texels=3.0, plain_gate=0.015,
             ),
         ),
         "paper": Preset(

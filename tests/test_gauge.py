@@ -25,6 +25,16 @@ def test_gauge_reads_the_colour_noise_sigma() -> None:
     for sigma in (0.03, 0.05, 0.1):
         noisy = np.clip(clean + sigma * rng.standard_normal(clean.shape), 0, 1)
         assert abs(color_noise_gauge(points, noisy) - sigma) < 0.15 * sigma
+        assert abs(color_noise_gauge(points, noisy, quantile=0.5) - sigma) < 0.15 * sigma
+
+
+def test_fine_colour_detail_reads_clean_in_the_lower_quartile() -> None:
+    points, _ = _cloud()
+    # stripes about three point spacings wide: most points have a neighbour across an edge, so the
+    # median reads them as strong noise; the quarter of points farthest from an edge do not
+    stripes = np.clip(0.5 + 0.3 * np.sign(np.sin(40 * points[:, :1])) * np.ones((1, 3)), 0, 1)
+    assert color_noise_gauge(points, stripes, quantile=0.5) > 0.05
+    assert color_noise_gauge(points, stripes) < 0.005
 
 
 def test_gauge_checks_its_input() -> None:
@@ -35,5 +45,7 @@ def test_gauge_checks_its_input() -> None:
         color_noise_gauge(points, colors * 300)
     with pytest.raises(ValueError, match="more than 8 points"):
         color_noise_gauge(points[:8], colors[:8])
+    with pytest.raises(ValueError, match="quantile"):
+        color_noise_gauge(points, colors, quantile=1.0)
     with pytest.raises(ValueError, match="neighbors"):
         color_noise_gauge(points, colors, neighbors=0)

@@ -307,7 +307,7 @@ def test_plain_gate_keeps_a_dense_clean_bake_without_fitting_the_plain_dip() -> 
     assert bake_side(atlas, len(points), cfg.bake_texels) > cfg.resolution  # the points hold more than 64²
     contest, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, clean, cfg, progress=False)
     assert info["start"] == "baked" and info["color_gauge"] is None and not info["plain_skipped"]
-    gated, ginfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, clean, replace(cfg, plain_gate=0.05),
+    gated, ginfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, clean, replace(cfg, plain_gate=0.015),
                                progress=False)  # fmt: skip
     # clean colours: the gauge is far below the gate, no plain DIP is fitted, and the texture is the one
     # the contest kept
@@ -316,13 +316,13 @@ def test_plain_gate_keeps_a_dense_clean_bake_without_fitting_the_plain_dip() -> 
     np.testing.assert_array_equal(gated, contest)
     # noisy colours: the gauge reads the noise, the gate stays open and both fits are scored
     noisy = np.clip(0.2 + 0.6 * clean + 0.1 * np.random.default_rng(3).standard_normal(clean.shape), 0, 1)
-    _, ninfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, noisy, replace(cfg, plain_gate=0.05),
+    _, ninfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, noisy, replace(cfg, plain_gate=0.015),
                            progress=False)  # fmt: skip
     assert 0.08 < ninfo["color_gauge"] < 0.12 and not ninfo["plain_skipped"]
     assert set(ninfo["validation"]) == {"baked", "plain"}
     # a bake at cfg.resolution (no bake_texels): the gate does not read the points
     _, sinfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, clean,
-                           replace(cfg, plain_gate=0.05, bake_texels=None), progress=False)  # fmt: skip
+                           replace(cfg, plain_gate=0.015, bake_texels=None), progress=False)  # fmt: skip
     assert sinfo["color_gauge"] is None and set(sinfo["validation"]) == {"baked", "plain"}
     with pytest.raises(ValueError, match="plain_gate"):
         TextureConfig(plain_gate=0.0)
