@@ -86,7 +86,7 @@ from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_
 ROWS = Path("docs/results/texture_colourings.jsonl")
 #: Shared meshes scored beside the data_gen shapes (ut_fandisk has no colours: skipped).
 SHARED_MESHES = ("kc_spot", "kc_bob", "o3d_sword", "ut_fandisk")
-CONDITIONS = ("pts5k", "clean", "color3", "color5", "color10")
+CONDITIONS = ("pts5k", "pts10k", "clean", "color3", "color5", "color10")
 #: What a run scores when ``--conditions`` is not given (``color3`` / ``color5``: on request).
 DEFAULT_CONDITIONS = ("pts5k", "clean", "color10")
 TEXTURE, PLAIN, BAKE = "texture", "plain DIP", "bake only"
@@ -200,8 +200,9 @@ def method_config(method: str, preset: Preset):
 #: (0 steps) no fitting setting.
 UNREAD: dict[str, tuple[str, ...]] = {
     PLAIN: ("bake_neighbors", "bake_bandwidth", "residual_scale", "residual_support", "holdout", "patience",
-            "correction_steps", "bake_texels", "plain_gate"),
-    BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support", "correction_steps", "plain_gate"),
+            "correction_steps", "bake_texels", "plain_gate", "plain_gate_points"),
+    BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support", "correction_steps", "plain_gate",
+           "plain_gate_points"),
 }
 
 
@@ -223,10 +224,16 @@ WIDE_KNN_SHUT = ("clean", "pts5k", "color3", "color5", "color10")
 
 def comparable(settings: str, method: str, condition: str | None = None) -> str:
     """A stored resume key without what ``method`` does not read (rows of older keys stay comparable),
-    nor, on a ``condition`` of :data:`WIDE_KNN_SHUT`, the wider kNN mean the mesh never ran."""
+    nor, on a ``condition`` of :data:`WIDE_KNN_SHUT`, the wider kNN mean the mesh never ran, nor the
+    texture gate's point floor where it does not act (no gate, or a cloud of at least that many points)."""
     key = json.loads(settings)
     for name in UNREAD.get(method, ()):
         key.get("texture", {}).pop(name, None)
+    tex = key.get("texture", {})
+    if condition is not None and "plain_gate_points" in tex and (
+            tex.get("plain_gate") is None
+            or min(get_condition(condition).n_points, key.get("n_points", 10**9)) >= tex["plain_gate_points"]):
+        tex.pop("plain_gate_points")  # no gate, or a cloud at or above the floor: the floor does not act
     if isinstance(key.get("preset"), dict):  # `own` geometry: the mesh does not depend on the texture stage
         key["preset"].pop("texture", None)
         # settings added after rows were stored, at the value that does what the code did before: the same as absent
@@ -246,7 +253,7 @@ TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scal
 #: ``subdivide``: 0, the mesh painted as it is).
 TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5,
                   "refine_min_points": 2.0, "min_coverage": 0.0, "bake_texels": None,
-                  "plain_gate": None}
+                  "plain_gate": None, "plain_gate_points": 0}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`dhsp_lite.texture.refine.painted_mesh_and_atlas`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
 REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_min_points")
@@ -515,7 +522,7 @@ def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
         "this benchmark, or the quality grid's kept hybrid mesh of the same input with `--mesh-dir`: the same "
         "mesh; `color10` has the points of `clean`, so it paints `clean`'s mesh), refined as the preset's texture stage refines it (`texture.subdivide`) before any colouring "
         "paints it. Poisson (depth 8, k = 10) always builds its own mesh.",
-        "- conditions: `pts5k` 5k clean points, `clean` 25k, `color10` 25k with colour noise σ 0.1 (`color3`, `color5`: σ 0.03, 0.05, where run); at most "
+        "- conditions: `pts5k` 5k clean points, `clean` 25k, `color10` 25k with colour noise σ 0.1 (`color3`, `color5`: σ 0.03, 0.05, and `pts10k`, 10k clean points, where run); at most "
         "the preset's point count (`ci`: 5k, so its `color10` has 5k points).",
         "- runs (date, command, CPU, torch threads, highest load average seen):",
     ]

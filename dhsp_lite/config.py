@@ -317,7 +317,10 @@ class TextureConfig:
         plain_gate: with ``start="auto"``, the plain DIP is not fitted, and the bake is kept, where the
             bake is larger than ``resolution`` (``bake_texels``: the points hold more than the DIP's image)
             and the points' colour-noise gauge (:func:`dhsp_lite.texture.gauge.color_noise_gauge`, an
-            estimate of the colours' noise σ) is below this. None: ``"auto"`` always fits both.
+            estimate of the colours' noise σ) is below this, on a cloud of at least ``plain_gate_points``
+            points. None: ``"auto"`` always fits both.
+        plain_gate_points: the fewest input points ``plain_gate`` acts on (on sparser points the plain
+            DIP can win with clean colours: o3d_sword at 5k points, whose thin charts enlarge the bake).
         refine_min_points: ... and only if there are at least this many input points per vertex of the
             refined mesh (the planes need points denser than the vertices they place: at 25k points
             and 8,000 refined vertices, 3.1, the refinement helped on 9 of 9 shapes; at 5k, 0.6, it
@@ -343,10 +346,13 @@ class TextureConfig:
     min_coverage: float = 0.0
     bake_texels: float | None = None
     plain_gate: float | None = None
+    plain_gate_points: int = 10000
 
     def __post_init__(self) -> None:
         if self.plain_gate is not None and not self.plain_gate > 0:
             raise ValueError(f"plain_gate must be > 0 (a colour noise sigma) or None, got {self.plain_gate}")
+        if self.plain_gate_points < 0:
+            raise ValueError(f"plain_gate_points must be >= 0, got {self.plain_gate_points}")
         if not 0.0 <= self.min_coverage < 1.0:
             raise ValueError(f"min_coverage must lie in [0, 1) (a share of the image), got {self.min_coverage}")
         if self.bake_texels is not None and not self.bake_texels > 0:

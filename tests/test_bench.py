@@ -655,6 +655,28 @@ def test_texture_bench_own_rows_stay_comparable_when_a_setting_is_added_at_its_n
     assert bt.comparable(json.dumps(stored), bt.NEAREST) != bt.comparable(remesh, bt.NEAREST)
 
 
+def test_texture_bench_keys_on_the_gate_floor_only_where_it_acts() -> None:
+    """``texture.plain_gate_points`` came after rows made with the gate and no floor: at 25k points the
+    floor does not act and those rows stay current; at 5k points it does, and they are stale."""
+    import benchmarks.bench_texture as bt
+    from dhsp_lite.config import load_preset, with_changes
+
+    preset = load_preset("default")
+    assert preset.texture.plain_gate is not None and 5000 < preset.texture.plain_gate_points <= 25000
+    current = bt.settings_key(bt.TEXTURE, preset, "gt")
+    stored = json.loads(current)
+    stored["texture"].pop("plain_gate_points")  # a row made before the floor existed: no floor
+    for condition, same in (("clean", True), ("color10", True), ("pts5k", False)):
+        assert (bt.comparable(json.dumps(stored), bt.TEXTURE, condition) == bt.comparable(current, bt.TEXTURE, condition)) is same
+    no_floor = bt.settings_key(bt.TEXTURE, with_changes(preset, {"texture.plain_gate_points": 0}), "gt")
+    assert bt.comparable(json.dumps(stored), bt.TEXTURE, "pts5k") == bt.comparable(no_floor, bt.TEXTURE, "pts5k")
+    # without the gate the floor is never read
+    off = bt.settings_key(bt.TEXTURE, with_changes(preset, {"texture.plain_gate": "none"}), "gt")
+    off_other = bt.settings_key(bt.TEXTURE, with_changes(preset, {"texture.plain_gate": "none",
+                                                                  "texture.plain_gate_points": 500}), "gt")
+    assert bt.comparable(off, bt.TEXTURE, "pts5k") == bt.comparable(off_other, bt.TEXTURE, "pts5k")
+
+
 def test_texture_bench_own_rows_of_noise_free_inputs_do_not_key_on_the_wider_knn_mean() -> None:
     """The default's wider kNN mean (``prior2d.wide_knn``) is gated on the noise gauge and never runs on a
     noise-free input: rows stored before it existed stay current there, and only there."""
@@ -666,8 +688,11 @@ def test_texture_bench_own_rows_of_noise_free_inputs_do_not_key_on_the_wider_knn
     stored = json.loads(bt.settings_key(bt.NEAREST, preset, "own"))
     stored["preset"]["prior2d"].pop("wide_knn")  # a row made before the setting existed
     current = bt.settings_key(bt.NEAREST, preset, "own")
-    for condition in bt.CONDITIONS:
+    assert set(bt.DEFAULT_CONDITIONS) <= set(bt.WIDE_KNN_SHUT) <= set(bt.CONDITIONS)
+    for condition in bt.WIDE_KNN_SHUT:
         assert bt.comparable(json.dumps(stored), bt.NEAREST, condition) == bt.comparable(current, bt.NEAREST, condition)
+    for condition in ("noise2", "pts10k"):  # pts10k: no own rows were made before the setting, none is kept
+        assert bt.comparable(json.dumps(stored), bt.NEAREST, condition) != bt.comparable(current, bt.NEAREST, condition)
     assert bt.comparable(json.dumps(stored), bt.NEAREST, "noise2") != bt.comparable(current, bt.NEAREST, "noise2")
     other = bt.settings_key(bt.NEAREST, with_changes(preset, {"prior2d.final_knn": 20}), "own")
     assert bt.comparable(json.dumps(stored), bt.NEAREST, "clean") != bt.comparable(other, bt.NEAREST, "clean")

@@ -302,7 +302,8 @@ def test_plain_gate_keeps_a_dense_clean_bake_without_fitting_the_plain_dip() -> 
     stripes = (np.sin(9 * points[:, 0]) > 0).astype(float)
     clean = np.clip(np.stack([stripes, 0.5 + 0.3 * points[:, 1], 1 - stripes], 1), 0, 1)
     cfg = TextureConfig(resolution=64, padding=2, dip=DIPConfig(channels=8, depth=4, steps=20, lr=5e-3), gutter=2,
-                        start="auto", bake_bandwidth=0.25, holdout=0.1, correction_steps=0, bake_texels=3.0)  # fmt: skip
+                        start="auto", bake_bandwidth=0.25, holdout=0.1, correction_steps=0, bake_texels=3.0,
+                        plain_gate_points=5000)  # fmt: skip
     atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
     assert bake_side(atlas, len(points), cfg.bake_texels) > cfg.resolution  # the points hold more than 64²
     contest, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, clean, cfg, progress=False)
@@ -324,5 +325,11 @@ def test_plain_gate_keeps_a_dense_clean_bake_without_fitting_the_plain_dip() -> 
     _, sinfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, clean,
                            replace(cfg, plain_gate=0.015, bake_texels=None), progress=False)  # fmt: skip
     assert sinfo["color_gauge"] is None and set(sinfo["validation"]) == {"baked", "plain"}
+    # fewer points than the gate's floor: not read either
+    _, finfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, clean,
+                           replace(cfg, plain_gate=0.015, plain_gate_points=len(points) + 1), progress=False)  # fmt: skip
+    assert finfo["color_gauge"] is None and set(finfo["validation"]) == {"baked", "plain"}
     with pytest.raises(ValueError, match="plain_gate"):
         TextureConfig(plain_gate=0.0)
+    with pytest.raises(ValueError, match="plain_gate_points"):
+        TextureConfig(plain_gate_points=-1)

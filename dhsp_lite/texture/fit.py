@@ -17,8 +17,8 @@ Two starts (``TextureConfig.start``):
 * ``"auto"``: both of the above, fitted to the same points; the one that predicts
   the held-out points' colours better is kept (the plain DIP's steps are the price;
   with ``correction_steps = 0`` the bake enters as it is, without a correction).
-  ``TextureConfig.plain_gate`` skips the contest where it is not one: dense points (a bake larger than
-  the DIP's image) with clean colours (:func:`dhsp_lite.texture.gauge.color_noise_gauge`).
+  ``TextureConfig.plain_gate`` skips the contest where it is not one: many points (a bake larger than
+  the DIP's image, ``plain_gate_points``) with clean colours (:func:`dhsp_lite.texture.gauge.color_noise_gauge`).
   A bake is a local average and keeps
   sharp colour edges of clean scans; under colour noise the plain DIP, which fits
   the image's structure before its noise, denoises far better than any local
@@ -260,7 +260,8 @@ def fit_texture(
     with 0 steps (``cfg.correction_steps``, else ``cfg.dip.steps``) the result is the baked texture
     itself. With ``"auto"`` both are fitted to the points not held out and the one with the smaller
     held-out error is kept, unless ``cfg.plain_gate`` leaves the plain DIP out: a bake larger than
-    ``cfg.resolution`` of points whose colour-noise gauge is below the gate is kept without a contest.
+    ``cfg.resolution`` of at least ``cfg.plain_gate_points`` points whose colour-noise gauge is below the
+    gate is kept without a contest.
 
     Args:
         mesh_vertices: (V, 3) mesh vertices.
@@ -311,7 +312,8 @@ def fit_texture(
         if cfg.correction_steps is not None:
             fit_cfg = dataclasses.replace(cfg, dip=dataclasses.replace(cfg.dip, steps=cfg.correction_steps))
         side = bake_side(atlas, len(points), cfg.bake_texels)  # the bake's image side (>= cfg.resolution)
-        if cfg.start == "auto" and cfg.plain_gate is not None and side > cfg.resolution:
+        if (cfg.start == "auto" and cfg.plain_gate is not None and side > cfg.resolution
+                and len(points) >= cfg.plain_gate_points):
             gauge = color_noise_gauge(points, colors)
             plain_skipped = gauge < cfg.plain_gate  # dense points, clean colours: the bake, no plain DIP
         held = np.zeros(len(points), dtype=bool)
