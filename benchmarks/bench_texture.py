@@ -86,7 +86,7 @@ from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_
 ROWS = Path("docs/results/texture_colourings.jsonl")
 #: Shared meshes scored beside the data_gen shapes (ut_fandisk has no colours: skipped).
 SHARED_MESHES = ("kc_spot", "kc_bob", "o3d_sword", "ut_fandisk")
-CONDITIONS = ("pts5k", "pts10k", "clean", "color3", "color5", "color10")
+CONDITIONS = ("pts5k", "pts10k", "pts20k", "clean", "color3", "color5", "color10")
 #: What a run scores when ``--conditions`` is not given (``color3`` / ``color5``: on request).
 DEFAULT_CONDITIONS = ("pts5k", "clean", "color10")
 TEXTURE, PLAIN, BAKE = "texture", "plain DIP", "bake only"
@@ -522,7 +522,7 @@ def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
         "this benchmark, or the quality grid's kept hybrid mesh of the same input with `--mesh-dir`: the same "
         "mesh; `color10` has the points of `clean`, so it paints `clean`'s mesh), refined as the preset's texture stage refines it (`texture.subdivide`) before any colouring "
         "paints it. Poisson (depth 8, k = 10) always builds its own mesh.",
-        "- conditions: `pts5k` 5k clean points, `clean` 25k, `color10` 25k with colour noise σ 0.1 (`color3`, `color5`: σ 0.03, 0.05, and `pts10k`, 10k clean points, where run); at most "
+        "- conditions: `pts5k` 5k clean points, `clean` 25k, `color10` 25k with colour noise σ 0.1 (`color3`, `color5`: σ 0.03, 0.05, and `pts10k` / `pts20k`, 10k / 20k clean points, where run); at most "
         "the preset's point count (`ci`: 5k, so its `color10` has 5k points).",
         "- runs (date, command, CPU, torch threads, highest load average seen):",
     ]

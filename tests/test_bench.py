@@ -577,7 +577,7 @@ def test_same_points_pairs_conditions_that_differ_in_colour_only() -> None:
 
     assert same_points("color10") == ["clean", "color3", "color5"]
     assert same_points("clean") == ["color3", "color5", "color10"]
-    assert same_points("clean", max_points=5000) == ["color3", "color5", "color10", "pts5k", "pts10k"]  # ci's cap: 5k each
+    assert same_points("clean", max_points=5000) == ["color3", "color5", "color10", "pts5k", "pts10k", "pts20k"]  # 5k each
     assert same_points("noise1") == [] and same_points("pts1k", max_points=5000) == []
     with pytest.raises(ValueError, match="unknown condition"):
         same_points("noise3")

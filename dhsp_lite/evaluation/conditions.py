@@ -54,6 +54,7 @@ CONDITIONS: dict[str, Condition] = {
         Condition("pts1k", n_points=1000),
         Condition("pts5k", n_points=5000),
         Condition("pts10k", n_points=10000),
+        Condition("pts20k", n_points=20000),
     )
 }
 
