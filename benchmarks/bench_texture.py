@@ -225,15 +225,17 @@ WIDE_KNN_SHUT = ("clean", "pts5k", "color3", "color5", "color10")
 def comparable(settings: str, method: str, condition: str | None = None) -> str:
     """A stored resume key without what ``method`` does not read (rows of older keys stay comparable),
     nor, on a ``condition`` of :data:`WIDE_KNN_SHUT`, the wider kNN mean the mesh never ran, nor the
-    texture gate's point floor where it does not act (no gate, or a cloud of at least that many points)."""
+    texture gate's point floor beyond what it decides (no gate: nothing; else whether the condition's
+    cloud reaches it)."""
     key = json.loads(settings)
     for name in UNREAD.get(method, ()):
         key.get("texture", {}).pop(name, None)
     tex = key.get("texture", {})
-    if condition is not None and "plain_gate_points" in tex and (
-            tex.get("plain_gate") is None
-            or min(get_condition(condition).n_points, key.get("n_points", 10**9)) >= tex["plain_gate_points"]):
-        tex.pop("plain_gate_points")  # no gate, or a cloud at or above the floor: the floor does not act
+    if tex.get("plain_gate") is None:
+        tex.pop("plain_gate_points", None)  # no gate: its floor is not read
+    elif condition is not None:  # the floor only decides whether the gate reads this cloud (absent: no floor)
+        points = min(get_condition(condition).n_points, key.get("n_points", 10**9))
+        tex["plain_gate_reads"] = points >= tex.pop("plain_gate_points", 0)
     if isinstance(key.get("preset"), dict):  # `own` geometry: the mesh does not depend on the texture stage
         key["preset"].pop("texture", None)
         # settings added after rows were stored, at the value that does what the code did before: the same as absent
@@ -253,7 +255,7 @@ TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scal
 #: ``subdivide``: 0, the mesh painted as it is).
 TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5,
                   "refine_min_points": 2.0, "min_coverage": 0.0, "bake_texels": None,
-                  "plain_gate": None, "plain_gate_points": 0}
+                  "plain_gate": None}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`dhsp_lite.texture.refine.painted_mesh_and_atlas`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
 REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_min_points")

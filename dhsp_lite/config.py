@@ -320,7 +320,7 @@ class TextureConfig:
             estimate of the colours' noise σ) is below this, on a cloud of at least ``plain_gate_points``
             points. None: ``"auto"`` always fits both.
         plain_gate_points: the fewest input points ``plain_gate`` acts on (on sparser points the plain
-            DIP can win with clean colours: o3d_sword at 5k points, whose thin charts enlarge the bake).
+            DIP can win with clean colours: the torus at 10k points, o3d_sword at 5k).
         refine_min_points: ... and only if there are at least this many input points per vertex of the
             refined mesh (the planes need points denser than the vertices they place: at 25k points
             and 8,000 refined vertices, 3.1, the refinement helped on 9 of 9 shapes; at 5k, 0.6, it
@@ -346,7 +346,7 @@ class TextureConfig:
     min_coverage: float = 0.0
     bake_texels: float | None = None
     plain_gate: float | None = None
-    plain_gate_points: int = 10000
+    plain_gate_points: int = 20000
 
     def __post_init__(self) -> None:
         if self.plain_gate is not None and not self.plain_gate > 0:
@@ -431,10 +431,11 @@ def _presets() -> dict[str, Preset]:
     # o3d_sword's atlas (8 % -> 24 % covered), whose render PSNR then fell on 5 of 6 cases
     # (docs/TEXTURE_RESULTS.md, 2026-12-24).
     # texture.plain_gate only at default (2026-12-24): "auto" keeps a larger bake without fitting the plain DIP
-    # (about 38 of the stage's 43 s on one thread) where the points' colour-noise gauge reads under 0.015.
-    # Clean 25k-point inputs of 10 shapes read 0.000-0.002, the shared Kinect scan 0.009; with colour noise
-    # σ 0.03 they read 0.025-0.056, and there the plain DIP won on 3 of 10 shapes (kc_spot at 0.028); on the
-    # clean 25k inputs the bake won 20 of 20 (docs/TEXTURE_RESULTS.md).
+    # (about 38 of the stage's 43 s on one thread) on clouds of at least 20,000 points whose colour-noise gauge
+    # reads under 0.015. Clean inputs of 10 shapes read 0.000-0.002 at 20k and 25k points, the shared Kinect scan
+    # 0.009; with colour noise σ 0.03 they read 0.025-0.056, and there the plain DIP won on 3 of 10 shapes
+    # (kc_spot at 0.028). With clean colours the bake won 20 of 20 at 25k points, 10 of 10 at 20k, 9 of 10 at 10k
+    # (the torus: the plain DIP's held-out error 0.85 x the bake's) and 16 of 20 at 5k (docs/TEXTURE_RESULTS.md).
     # The dataclass defaults are the paper's.
     # cleanup_steps 25 at default (50 before 2026-12-23): each iteration's fresh 3D cleanup halves its seconds
     # at the same F@1 (11 shapes x clean / 1 % / 2 % / 1k points at seed 0, and 8 cases x 3 seeds: inside the

@@ -670,6 +670,9 @@ def test_texture_bench_keys_on_the_gate_floor_only_where_it_acts() -> None:
         assert (bt.comparable(json.dumps(stored), bt.TEXTURE, condition) == bt.comparable(current, bt.TEXTURE, condition)) is same
     no_floor = bt.settings_key(bt.TEXTURE, with_changes(preset, {"texture.plain_gate_points": 0}), "gt")
     assert bt.comparable(json.dumps(stored), bt.TEXTURE, "pts5k") == bt.comparable(no_floor, bt.TEXTURE, "pts5k")
+    # two floors above the cloud's points decide the same: rows made under either stay current
+    lower = bt.settings_key(bt.TEXTURE, with_changes(preset, {"texture.plain_gate_points": 10000}), "gt")
+    assert bt.comparable(lower, bt.TEXTURE, "pts5k") == bt.comparable(current, bt.TEXTURE, "pts5k")
     # without the gate the floor is never read
     off = bt.settings_key(bt.TEXTURE, with_changes(preset, {"texture.plain_gate": "none"}), "gt")
     off_other = bt.settings_key(bt.TEXTURE, with_changes(preset, {"texture.plain_gate": "none",
