@@ -487,11 +487,11 @@ def target_lines(rows: dict[tuple, dict]) -> list[str]:
             if tex is None or near is None:
                 continue
             cells["near"].append(tex["color_mae"] <= 0.8 * near["color_mae"])
-            peers = [p for p in (near, poi) if p is not None]
-            if poi is not None:
-                cells["poisson"].append(tex["color_mae"] <= limit * poi["color_mae"])
-            cells["psnr"].append(all(tex["psnr"] > p["psnr"] for p in peers))
-            cells["ssim"].append(all(tex["ssim"] > p["ssim"] for p in peers))
+            if poi is None:  # no Poisson row of this condition: "above both peers" cannot be told
+                continue
+            cells["poisson"].append(tex["color_mae"] <= limit * poi["color_mae"])
+            cells["psnr"].append(all(tex["psnr"] > p["psnr"] for p in (near, poi)))
+            cells["ssim"].append(all(tex["ssim"] > p["ssim"] for p in (near, poi)))
         n = len(cells["near"])
         if not n:
             continue
