@@ -200,9 +200,9 @@ def method_config(method: str, preset: Preset):
 #: (0 steps) no fitting setting.
 UNREAD: dict[str, tuple[str, ...]] = {
     PLAIN: ("bake_neighbors", "bake_bandwidth", "residual_scale", "residual_support", "holdout", "patience",
-            "correction_steps", "bake_texels", "plain_gate", "plain_gate_points"),
+            "correction_steps", "bake_texels", "plain_gate", "plain_gate_points", "plain_refit"),
     BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support", "correction_steps", "plain_gate",
-           "plain_gate_points"),
+           "plain_gate_points", "plain_refit"),
 }
 
 
@@ -255,7 +255,7 @@ TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scal
 #: ``subdivide``: 0, the mesh painted as it is).
 TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5,
                   "refine_min_points": 2.0, "min_coverage": 0.0, "bake_texels": None,
-                  "plain_gate": None}
+                  "plain_gate": None, "plain_refit": False}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`dhsp_lite.texture.refine.painted_mesh_and_atlas`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
 REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_min_points")

@@ -321,6 +321,9 @@ class TextureConfig:
             points. None: ``"auto"`` always fits both.
         plain_gate_points: the fewest input points ``plain_gate`` acts on (on sparser points the plain
             DIP can win with clean colours: the torus at 10k points, o3d_sword at 5k).
+        plain_refit: with ``start="auto"``, when the plain DIP wins it is fitted again on all the points
+            (same seed, as many steps as its best held-out check) instead of keeping its fit to the points
+            not held out (False). Costs one more plain fit where the plain DIP wins.
         refine_min_points: ... and only if there are at least this many input points per vertex of the
             refined mesh (the planes need points denser than the vertices they place: at 25k points
             and 8,000 refined vertices, 3.1, the refinement helped on 9 of 9 shapes; at 5k, 0.6, it
@@ -347,6 +350,7 @@ class TextureConfig:
     bake_texels: float | None = None
     plain_gate: float | None = None
     plain_gate_points: int = 20000
+    plain_refit: bool = False
 
     def __post_init__(self) -> None:
         if self.plain_gate is not None and not self.plain_gate > 0:

@@ -333,3 +333,27 @@ def test_plain_gate_keeps_a_dense_clean_bake_without_fitting_the_plain_dip() -> 
         TextureConfig(plain_gate=0.0)
     with pytest.raises(ValueError, match="plain_gate_points"):
         TextureConfig(plain_gate_points=-1)
+
+
+def test_plain_refit_keeps_the_plain_start_fitted_to_every_point() -> None:
+    mesh = trimesh.creation.icosphere(2)
+    points, _ = trimesh.sample.sample_surface(mesh, 2000, seed=0)
+    noisy = np.clip(0.5 + 0.2 * np.random.default_rng(0).standard_normal(points.shape), 0, 1)
+    cfg = TextureConfig(resolution=64, dip=DIPConfig(channels=8, depth=4, steps=30, lr=5e-3), start="auto",
+                        bake_neighbors=1, bake_bandwidth=0.0, holdout=0.2, correction_steps=0)  # fmt: skip
+    atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
+    held_fit, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, noisy, cfg, progress=False)
+    refit, rinfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, noisy, replace(cfg, plain_refit=True),
+                               progress=False)  # fmt: skip
+    assert info["start"] == rinfo["start"] == "plain" and rinfo["validation"] == info["validation"]
+    step = rinfo["best_step"]
+    plain, _ = fit_texture(mesh.vertices, mesh.faces, atlas, points, noisy,
+                           replace(cfg, start="plain", dip=replace(cfg.dip, steps=step)), progress=False)  # fmt: skip
+    np.testing.assert_array_equal(refit, plain)  # the plain start itself, on all the points
+    assert not np.array_equal(refit, held_fit)  # not the fit that never saw the held-out points
+    # where the bake wins there is nothing to refit
+    sharp = np.where(points[:, :1] > 0, 0.8, 0.2) * np.ones((1, 3))
+    a, ainfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, sharp, cfg, progress=False)
+    b, _ = fit_texture(mesh.vertices, mesh.faces, atlas, points, sharp, replace(cfg, plain_refit=True), progress=False)
+    assert ainfo["start"] == "baked"
+    np.testing.assert_array_equal(a, b)

@@ -261,7 +261,8 @@ def fit_texture(
     itself. With ``"auto"`` both are fitted to the points not held out and the one with the smaller
     held-out error is kept, unless ``cfg.plain_gate`` leaves the plain DIP out: a bake larger than
     ``cfg.resolution`` of at least ``cfg.plain_gate_points`` points whose colour-noise gauge is below the
-    gate is kept without a contest.
+    gate is kept without a contest. With ``cfg.plain_refit`` a winning plain DIP is fitted again on all
+    the points for as many steps as its best held-out check.
 
     Args:
         mesh_vertices: (V, 3) mesh vertices.
@@ -366,7 +367,12 @@ def fit_texture(
                                                   colors_t[held_t].to(correction.device))
             plain, validation["plain"], plain_step = _fit_plain_held(uv_t, colors_t, held, cfg, seed, device, progress)
             if validation["plain"] < validation["baked"]:
-                result, mask, start_used = plain, chart_mask(atlas), "plain"
+                mask, start_used = chart_mask(atlas), "plain"
+                if cfg.plain_refit:  # the winner, fitted to every point: the first plain_step steps of the plain start
+                    refit = dataclasses.replace(cfg, dip=dataclasses.replace(cfg.dip, steps=plain_step))
+                    plain = fit_dip_config(uv_t, colors_t, refit, output="sigmoid", seed=seed, device=device,
+                                           progress=progress)
+                result = plain
                 result.best_step = plain_step
     else:
         mask = chart_mask(atlas)
