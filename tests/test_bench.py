@@ -694,9 +694,9 @@ def test_texture_bench_own_rows_of_noise_free_inputs_do_not_key_on_the_wider_knn
     assert set(bt.DEFAULT_CONDITIONS) <= set(bt.WIDE_KNN_SHUT) <= set(bt.CONDITIONS)
     for condition in bt.WIDE_KNN_SHUT:
         assert bt.comparable(json.dumps(stored), bt.NEAREST, condition) == bt.comparable(current, bt.NEAREST, condition)
-    for condition in ("noise2", "pts10k"):  # pts10k: no own rows were made before the setting, none is kept
-        assert bt.comparable(json.dumps(stored), bt.NEAREST, condition) != bt.comparable(current, bt.NEAREST, condition)
     assert bt.comparable(json.dumps(stored), bt.NEAREST, "noise2") != bt.comparable(current, bt.NEAREST, "noise2")
+    # pts10k: not shown to keep the gate shut, and no own rows of it were made before the setting
+    assert bt.comparable(json.dumps(stored), bt.NEAREST, "pts10k") != bt.comparable(current, bt.NEAREST, "pts10k")
     other = bt.settings_key(bt.NEAREST, with_changes(preset, {"prior2d.final_knn": 20}), "own")
     assert bt.comparable(json.dumps(stored), bt.NEAREST, "clean") != bt.comparable(other, bt.NEAREST, "clean")
 
