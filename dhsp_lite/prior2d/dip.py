@@ -25,6 +25,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from dhsp_lite.config import Prior2DConfig, TextureConfig, pick_device
+from dhsp_lite.memory import keep_freed_memory
 from dhsp_lite.prior2d.uvmap import sample_map
 
 __all__ = ["DIPResult", "SkipNet", "fit_dip", "fit_dip_config", "make_input_noise"]
@@ -303,6 +304,7 @@ def fit_dip(
     if 0 in wanted:
         snapshots[0] = clean_image()
     net.train()
+    keep_freed_memory()  # each step's tensors reuse the last step's memory (no page faults)
     for step in tqdm(range(1, steps + 1), disable=not progress, desc="DIP", leave=False):
         opt.zero_grad(set_to_none=True)
         zin = z + perturb_std * torch.randn(z.shape, generator=gen, device=device) if perturb_std > 0 else z

@@ -32,6 +32,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from dhsp_lite.config import Prior3DConfig, pick_device
+from dhsp_lite.memory import keep_freed_memory
 from dhsp_lite.prior3d.losses import chamfer_kdtree, edge_loss
 from dhsp_lite.prior3d.meshnet import (
     PriorNet,
@@ -385,6 +386,7 @@ def fit_stage(
     history: list[dict] = []
     snapshots: list[tuple[int, int, np.ndarray, np.ndarray]] = []
 
+    keep_freed_memory()  # each step's tensors reuse the last step's memory (no page faults)
     bar = tqdm(
         range(steps), desc=f"3D prior stage {stage} ({len(faces)} faces)", disable=not progress, leave=False
     )

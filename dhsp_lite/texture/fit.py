@@ -38,6 +38,7 @@ from scipy import ndimage
 from tqdm.auto import tqdm
 
 from dhsp_lite.config import TextureConfig, pick_device
+from dhsp_lite.memory import keep_freed_memory
 from dhsp_lite.prior2d.atlas import Atlas, chart_mask
 from dhsp_lite.prior2d.dip import DIPResult, SkipNet, fit_dip_config, make_input_noise
 from dhsp_lite.prior2d.uvmap import points_uv, project_points, sample_map
@@ -209,6 +210,7 @@ def fit_residual_dip(
     validation: dict[int, float] = {0: _held_error(base, held_uv, held_values)} if held_uv is not None else {}
     best_step, best_image = 0, base.clone()
     net.train()
+    keep_freed_memory()  # each step's tensors reuse the last step's memory (no page faults)
     for step in tqdm(range(1, dip.steps + 1), disable=not progress, desc="texture", leave=False):
         opt.zero_grad(set_to_none=True)
         zin = z + dip.perturb_std * torch.randn(z.shape, generator=gen, device=device) if dip.perturb_std > 0 else z
