@@ -14,6 +14,12 @@ Usage::
     python -m benchmarks.bench_prior3d                 # table to stdout and docs/BENCH_PRIOR3D.md
     python -m benchmarks.bench_prior3d --threads 1 2   # one table per thread count
     python -m benchmarks.bench_prior3d --faces 500 2000 --no-write
+
+``--malloc`` picks how the child processes' heap behaves: ``kept`` (what the fits do,
+:func:`dhsp_lite.memory.keep_freed_memory`), ``default`` (glibc's own thresholds) or ``both`` (one
+row each, every size in a fresh process). The system-time and page-fault columns show what
+``default`` costs: the pages of each step's freed tensors handed back to the kernel and faulted in
+again.
 """
 
 from __future__ import annotations
@@ -50,8 +56,12 @@ def run_one(
     n_samples: int,
     n_points: int,
     max_part_faces: int,
+    keep_memory: bool = True,
 ) -> dict:
-    """Time ``steps`` steps at ``n_faces`` faces in this process; returns a result dict."""
+    """Time ``steps`` steps at ``n_faces`` faces in this process; returns a result dict.
+
+    ``keep_memory``: call :func:`dhsp_lite.memory.keep_freed_memory` first, as the fits do.
+    """
     import dataclasses
 
     import numpy as np
@@ -60,6 +70,7 @@ def run_one(
     from scipy.spatial import cKDTree
 
     from dhsp_lite.config import Prior3DConfig
+    from dhsp_lite.memory import keep_freed_memory
     from dhsp_lite.prior3d.fit import MeshPriorModel
     from dhsp_lite.prior3d.losses import chamfer_kdtree, edge_loss
     from dhsp_lite.prior3d.meshnet import build_edge_topology
@@ -67,6 +78,7 @@ def run_one(
     from dhsp_lite.prior3d.sampling import sample_surface_points
 
     torch.set_num_threads(threads)
+    kept = keep_freed_memory() if keep_memory else False
     sphere = trimesh.creation.icosphere(subdivisions=6)  # 81920 faces
     vertices, faces = decimate(sphere.vertices * 0.5, sphere.faces, n_faces)
     # Target near the mesh, as in the middle of a fit: KD-tree queries from far-away points
@@ -91,6 +103,8 @@ def run_one(
     gen = torch.Generator().manual_seed(0)
     step_times, chamfer_times, cpu_times = [], [], []
     for i in range(warmup + steps):
+        if i == warmup:
+            usage0 = resource.getrusage(resource.RUSAGE_SELF)
         c0 = time.process_time()
         t0 = time.perf_counter()
         opt.zero_grad(set_to_none=True)
@@ -107,6 +121,7 @@ def run_one(
             step_times.append(t3 - t0)
             chamfer_times.append(t2 - t1)
             cpu_times.append(time.process_time() - c0)
+    usage1 = resource.getrusage(resource.RUSAGE_SELF)
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     from benchmarks.flops import gemm_gflops, step_gflop
     from dhsp_lite.evaluation.methods import cpu_capability
@@ -127,6 +142,9 @@ def run_one(
         "step_s": statistics.median(step_times),
         "chamfer_s": statistics.median(chamfer_times),
         "cpu_s": statistics.median(cpu_times),
+        "sys_s": (usage1.ru_stime - usage0.ru_stime) / steps,
+        "faults": (usage1.ru_minflt - usage0.ru_minflt) / steps,
+        "malloc": "kept" if kept else "default",
         "peak_mb": (rss1 - rss0) / 1024.0,
         "threads": torch.get_num_threads(),
         "torch": torch.__version__,
@@ -219,7 +237,10 @@ def main(argv: list[str] | None = None) -> None:
         help="instead of timing steps, fit these presets to a torus and score them",
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--malloc", choices=("kept", "default", "both"), default="both",
+                        help="the heap of the timed processes: kept as the fits keep it, glibc's default, or one row each")
     parser.add_argument("--_child", type=str, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--_malloc", type=str, default="kept", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
     if args._child is not None:
@@ -234,6 +255,7 @@ def main(argv: list[str] | None = None) -> None:
             args.samples,
             args.points,
             args.max_part_faces,
+            keep_memory=args._malloc == "kept",
         )
         print(json.dumps(res))
         return
@@ -277,9 +299,10 @@ def main(argv: list[str] | None = None) -> None:
 
     tables = []
     torch_version = "?"
+    mallocs = ("kept", "default") if args.malloc == "both" else (args.malloc,)
     for threads in args.threads:
         rows = []
-        for n_faces in args.faces:
+        for n_faces, malloc in ((n, m) for n in args.faces for m in mallocs):
             cmd = [
                 sys.executable,
                 "-m",
@@ -300,14 +323,17 @@ def main(argv: list[str] | None = None) -> None:
                 str(args.points),
                 "--max-part-faces",
                 str(args.max_part_faces),
+                "--_malloc",
+                malloc,
             ]
             out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=DOC.parents[1]).stdout
             res = json.loads(out.strip().splitlines()[-1])
             torch_version = res["torch"]
             ref = EARLIER_REFERENCE.get(n_faces)
             rows.append(
-                f"| {n_faces} | {res['faces']} | {res['edges']} | {res['parts']} | {res['step_s']:.3f} | "
-                f"{res['cpu_s']:.3f} | {res['chamfer_s']:.3f} | {res['gflop']:.2f} | "
+                f"| {n_faces} | {res['faces']} | {res['edges']} | {res['parts']} | {res['malloc']} | "
+                f"{res['step_s']:.3f} | {res['cpu_s']:.3f} | {res['sys_s']:.3f} | {res['faults']:,.0f} | "
+                f"{res['chamfer_s']:.3f} | {res['gflop']:.2f} | "
                 f"{efficiency(res['gflop'], res['step_s'], res['gemm_gflops'])} | {res['peak_mb']:.0f} | "
                 f"{ref if ref is not None else '-'} |"
             )
@@ -316,9 +342,10 @@ def main(argv: list[str] | None = None) -> None:
             f"### {threads} torch thread(s)\n\n"
             f"float32 GEMM ceiling (1024² matrix product): {res['gemm_gflops']:.1f} GFLOP/s; torch kernels "
             f"{res['capability']}\n\n"
-            "| target faces | faces | edges | parts | s / step (median) | CPU s / step | of which Chamfer s "
-            "| GFLOP / step | rate, share of GEMM | peak RSS added (MB) | earlier reference s / step |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|"
+            "| target faces | faces | edges | parts | heap | s / step (median) | CPU s / step | of which system s "
+            "| page faults / step | of which Chamfer s | GFLOP / step | rate, share of GEMM | peak RSS added (MB) "
+            "| earlier reference s / step |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
         )
         tables.append(header + "\n" + "\n".join(rows))
     load_after = os.getloadavg()
@@ -338,6 +365,9 @@ def main(argv: list[str] | None = None) -> None:
         "- GFLOP / step: the matrix products and convolutions of one step's forward and backward pass "
         "(`torch.utils.flop_counter`; gathers, the KD-tree and Adam are not arithmetic it counts); rate = "
         "GFLOP / s per step, and its share of the float32 GEMM ceiling at the same thread count.\n"
+        "- heap: `kept` = the fits' `dhsp_lite.memory.keep_freed_memory` (glibc keeps freed blocks for "
+        "reuse), `default` = glibc's thresholds; system s and page faults: `getrusage` over the timed steps, "
+        "per step (the kernel's time, mostly faulting in and zeroing the pages of freed tensors).\n"
         "- memory: `ru_maxrss` after the steps minus before the model was built (peak resident set "
         "added by the model, its activations and gradients, and the KD-trees; includes torch's CPU "
         "allocator, which tracemalloc does not see).\n"
