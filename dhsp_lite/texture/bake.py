@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dhsp_lite.prior2d.atlas import Atlas, rasterize_atlas
+from dhsp_lite.prior2d.atlas import Atlas, chart_mask, rasterize_atlas
 from dhsp_lite.prior2d.uvmap import project_points
 
 __all__ = [
@@ -237,7 +237,7 @@ def texel_density(atlas: Atlas, n_points: int) -> dict[str, float]:
     """
     if n_points < 1:
         raise ValueError(f"n_points must be >= 1, got {n_points}")
-    inside = int((rasterize_atlas(atlas)[0] >= 0).sum())
+    inside = int(chart_mask(atlas).sum())  # coverage(atlas) is inside / resolution²
     return {
         "chart_texels": float(inside),
         "coverage": inside / atlas.resolution**2,
