@@ -38,6 +38,7 @@ from benchmarks.flops import efficiency, gemm_gflops, step_gflop
 from benchmarks.records import shown_command
 from dhsp_lite.evaluation.methods import cpu_capability, cpu_model
 from dhsp_lite.evaluation.tables import write_keeping_notes
+from dhsp_lite.memory import keep_freed_memory
 from dhsp_lite.prior2d.atlas import make_atlas, pixels_per_triangle, subdivide_with_atlas
 from dhsp_lite.prior2d.dip import SkipNet, make_input_noise
 from dhsp_lite.prior2d.uvmap import map_to_subdivided_mesh, map_to_vertices, mesh_to_map, sample_map
@@ -47,7 +48,11 @@ from dhsp_lite.shared_data import shared_file
 def time_dip(
     resolution: int, width: int, depth: int, n_points: int, warmup: int, steps: int, bf16: bool = False
 ) -> float:
-    """Median seconds per DIP step (fwd + grid_sample + bwd + Adam); ``bf16``: autocast + channels_last."""
+    """Median seconds per DIP step (fwd + grid_sample + bwd + Adam); ``bf16``: autocast + channels_last.
+
+    The heap keeps freed memory, as in the fits (:func:`dhsp_lite.memory.keep_freed_memory`).
+    """
+    keep_freed_memory()
     torch.manual_seed(0)
     gen = torch.Generator().manual_seed(0)
     net = SkipNet(32, 3, width, depth)
