@@ -97,9 +97,9 @@ def _settings(args: argparse.Namespace):
     from dhsp_lite.pipeline import RunSettings
 
     if args.threads == "auto":
-        threads = auto_threads()
-        cores, load = free_cores()
-        why = f"auto: {cores} cores, load {load:.1f}"
+        cores, busy = free_cores()
+        threads = auto_threads((cores, busy))
+        why = f"auto: {cores} cores, {busy:.1f} busy now"
     else:
         try:
             threads = int(args.threads)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import random
+import time
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 import numpy as np
@@ -730,26 +731,69 @@ def set_seed(seed: int) -> None:
     torch.use_deterministic_algorithms(True, warn_only=True)
 
 
-def free_cores() -> tuple[int, float]:
-    """The cores this process may use and the machine's 1-minute load average (0 where unknown)."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+#: Seconds over which :func:`busy_cores` watches the CPUs.
+BUSY_SAMPLE_S = 0.3
+
+
+def busy_cores(sample_s: float = BUSY_SAMPLE_S) -> float | None:
+    """How many CPUs the machine's other work keeps busy now, from ``/proc/stat`` over ``sample_s`` seconds.
+
+    This process sleeps while it watches, so what it sees is everything else. Unlike the load
+    average, which trails by about a minute (after a ``pip install`` or a test run it still reads
+    0.6-1 on a machine that has gone quiet), it answers for the moment the run starts.
+
+    Args:
+        sample_s: the watch, in seconds (> 0).
+
+    Returns:
+        Busy CPUs in [0, CPU count], or None where ``/proc/stat`` cannot be read (not Linux).
+    """
+
+    def totals() -> tuple[int, int]:  # (all jiffies, idle + iowait) of the "cpu" line
+        with open("/proc/stat", encoding="ascii") as stat:
+            values = [int(v) for v in stat.readline().split()[1:9]]
+        return sum(values), values[3] + values[4]
+
     try:
-        load = os.getloadavg()[0]
-    except (AttributeError, OSError):
-        load = 0.0
-    return cores, load
+        total0, idle0 = totals()
+        time.sleep(sample_s)
+        total1, idle1 = totals()
+    except (OSError, ValueError, IndexError):
+        return None
+    if total1 <= total0:
+        return None
+    share = 1.0 - (idle1 - idle0) / (total1 - total0)
+    return min(max(share, 0.0), 1.0) * (os.cpu_count() or 1)
 
 
-def auto_threads() -> int:
-    """Torch CPU threads for the cores that are free now: the usable cores minus the load, at least 1.
+def free_cores() -> tuple[int, float]:
+    """The cores this process may use and how many CPUs other work keeps busy now.
+
+    Busy CPUs are :func:`busy_cores` where it reads, else the 1-minute load average (0 where unknown).
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    busy = busy_cores()
+    if busy is None:
+        try:
+            busy = os.getloadavg()[0]
+        except (AttributeError, OSError):
+            busy = 0.0
+    return cores, busy
+
+
+def auto_threads(free: tuple[int, float] | None = None) -> int:
+    """Torch CPU threads for the cores that are free now: the usable cores minus the busy ones, at least 1.
 
     Torch's own default uses every core; on a 2-core machine that is doing anything else its
     threads then wait on each other (measured here: a 3D-prior step 0.30 s with one thread, 0.68-1.02 s
     with two under load). Results on the CPU are exactly repeatable for one thread count; another
     count changes the last bits of the sums and so, after many steps, the result slightly.
+
+    Args:
+        free: :func:`free_cores`'s answer when the caller has it (read here when None).
     """
-    cores, load = free_cores()
-    return max(1, min(cores, int(cores - load + 0.5)))
+    cores, busy = free_cores() if free is None else free
+    return max(1, min(cores, int(cores - busy + 0.5)))
 
 
 def pick_device(device: str | torch.device = "auto") -> torch.device:

@@ -247,9 +247,33 @@ def test_auto_threads_follow_the_free_cores(monkeypatch) -> None:
     from dhsp_lite import config
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
-    for load, want in ((0.0, 2), (0.4, 2), (0.6, 1), (1.7, 1), (9.0, 1)):
+    # what is busy now decides; the load average only where /proc/stat does not read
+    for busy, load, want in ((0.0, 0.0, 2), (0.4, 0.0, 2), (0.05, 0.9, 2), (0.6, 0.0, 1), (1.7, 1.7, 1),
+                             (None, 0.4, 2), (None, 0.6, 1), (None, 9.0, 1)):
+        monkeypatch.setattr(config, "busy_cores", lambda busy=busy: busy)
         monkeypatch.setattr(os, "getloadavg", lambda load=load: (load, 0.0, 0.0))
-        assert config.auto_threads() == want, load
+        assert config.auto_threads() == want, (busy, load)
+        assert config.free_cores() == (2, load if busy is None else busy)
+
+
+def test_busy_cores_sees_a_busy_process() -> None:
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from dhsp_lite.config import busy_cores
+
+    if busy_cores(0.05) is None:
+        pytest.skip("no /proc/stat here")
+    burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.5)
+        busy = busy_cores(0.3)
+    finally:
+        burner.kill()
+        burner.wait()
+    assert 0.7 <= busy <= os.cpu_count()  # one CPU kept busy, whatever else runs
 
 
 def test_threads_option_is_checked_said_and_restored(tmp_path, capsys) -> None:
