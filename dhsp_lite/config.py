@@ -722,13 +722,23 @@ def paper_choices(preset: Preset) -> dict[str, object]:
 def set_seed(seed: int) -> None:
     """Seed Python, NumPy and PyTorch (CPU and CUDA) and make CPU kernels deterministic.
 
+    Deterministic mode also fills every new uninitialised tensor with NaN (torch's
+    ``fill_uninitialized_memory``), a write of each activation buffer before its kernel writes it:
+    13.9 % of a profiled 3D-prior step (2,000 faces, one thread) went to those fills. Only a
+    program that reads memory it never wrote needs them, so they are switched off, as torch's
+    documentation allows for valid programs; the pipeline's results are the same to every digit
+    either way (``docs/BENCH_PIPELINE.md``).
+
     Args:
         seed: the seed.
     """
+    import torch.utils.deterministic
+
     random.seed(seed)
     np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.utils.deterministic.fill_uninitialized_memory = False
 
 
 #: Seconds over which :func:`busy_cores` watches the CPUs.

@@ -93,6 +93,15 @@ def test_set_seed_makes_draws_repeat():
     assert torch.equal(a[1], b[1])
 
 
+def test_set_seed_turns_deterministic_kernels_on_without_the_nan_fill():
+    import torch.utils.deterministic
+
+    set_seed(0)
+    assert torch.are_deterministic_algorithms_enabled()
+    assert torch.is_deterministic_algorithms_warn_only_enabled()
+    assert not torch.utils.deterministic.fill_uninitialized_memory  # no NaN write of every new buffer
+
+
 def test_pick_device():
     assert pick_device("cpu").type == "cpu"
     assert pick_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
