@@ -58,7 +58,7 @@ def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> 
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--threads", default="auto",
                    help="torch CPU threads: a number, or auto (default: the cores that are free now, the "
-                        "usable cores minus the load average, at least 1)")
+                        "usable cores minus the CPUs busy over 0.3 s, at least 1)")
 
 
 def build_parser() -> argparse.ArgumentParser:
