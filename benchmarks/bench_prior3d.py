@@ -122,7 +122,7 @@ def run_one(
             chamfer_times.append(t2 - t1)
             cpu_times.append(time.process_time() - c0)
     usage1 = resource.getrusage(resource.RUSAGE_SELF)
-    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    rss1 = usage1.ru_maxrss
     from benchmarks.flops import gemm_gflops, step_gflop
     from dhsp_lite.evaluation.methods import cpu_capability
 

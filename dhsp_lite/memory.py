@@ -5,9 +5,10 @@ Each step of the 3D prior and of the DIPs allocates its activations and gradient
 blocks back to the kernel when the top of its heap holds more than its trim threshold (twice the
 largest block it has seen, by default), and takes them again on the next step: each of the 4 KiB
 pages is then faulted in and zeroed by the kernel again. Measured on a 3D-prior step (64 channels,
-6 blocks): 4,700-6,700 page faults and 11-21 ms of system time per step at 2,000 faces with one
-thread, 12,000-19,000 faults and 39-57 ms at 4,000 faces with two, against about 200 faults and
-0-4 ms once the heap keeps what it frees (``docs/BENCH_PIPELINE.md``).
+6 blocks, ``python -m benchmarks.bench_prior3d --malloc both``): 2,000-7,900 page faults and
+0.006-0.027 s of system time per step at 2,000-6,000 faces, against 300-900 faults and
+0.001-0.005 s once the heap keeps what it frees (``docs/BENCH_PRIOR3D.md``; a DIP step at 128², 32
+channels: 11-14 ms of system time per step before, none after, ``docs/BENCH_DIP.md``).
 
 :func:`keep_freed_memory` sets glibc's two thresholds with ``mallopt`` (what the environment
 variables ``MALLOC_TRIM_THRESHOLD_`` and ``MALLOC_MMAP_THRESHOLD_`` do when a process starts): blocks
