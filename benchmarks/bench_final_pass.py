@@ -36,6 +36,12 @@ Passes (``--passes``):
   onto the faces within R vertex rings of it, twice
   (:func:`dhsp_lite.evaluation.smoothing.projection_mean`): the points of a thin wall's far side
   project onto the far side and do not pull it in, as the k-nearest means do.
+- ``quad<K>``: every vertex along its normal onto the quadric fitted to its K nearest input points
+  that lie on its side of the surface (:func:`dhsp_lite.quadric.quadric_projection`);
+- ``quad``: the ``default`` preset's quadric pass (``prior2d.final_quadric``,
+  :func:`dhsp_lite.quadric.quadric_pass`): K, and whether to move at all, chosen by a
+  cross-validation on the points, at least 2 points per vertex, not on heavy noise (there the
+  pipeline's ball mean runs instead).
 
 Usage::
 
@@ -82,6 +88,7 @@ from dhsp_lite.evaluation.methods import ScoreConfig, score_config_for
 from dhsp_lite.evaluation.metrics import geometry_metrics
 from dhsp_lite.evaluation.smoothing import knn_mean, projection_mean, radius_mean
 from dhsp_lite.evaluation.tables import fmt, markdown_table, write_keeping_notes
+from dhsp_lite.quadric import MIN_FIT_POINTS, quadric_pass, quadric_projection
 
 RESULTS = ROOT / "docs" / "results" / "final_pass.jsonl"
 DOC = ROOT / "docs" / "FINAL_PASS.md"
@@ -117,9 +124,16 @@ def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trim
             return mesh if not sigma > 0 else radius_mean(mesh, points, radius=size * sigma)
 
         return mean_in_ball
+    if name == "quad":  # the pipeline's own pass (prior2d.final_quadric), its gates included
+        return lambda mesh, points: (mesh if noise_gauge(points) >= HEAVY_NOISE_GAUGE
+                                     else _moved(mesh, quadric_pass(mesh.vertices, mesh.faces, points)[0]))
+    quad = re.fullmatch(r"quad(\d+)", name)
+    if quad and int(quad.group(1)) >= MIN_FIT_POINTS:
+        return lambda mesh, points: _moved(mesh, quadric_projection(mesh.vertices, mesh.faces, points, int(quad.group(1))))
     m = re.fullmatch(r"knn(\d+)([ng]?)", name)
     if not m or int(m.group(1)) < 1:
-        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g, r<S>[h], s<C>[h], q<C>[h] or proj<R>")
+        raise ValueError(f"unknown pass {name!r}: use none, knn<K>, knn<K>n, knn<K>g, r<S>[h], s<C>[h], q<C>[h], proj<R>, "
+                         "quad or quad<K>")
     k, kind = int(m.group(1)), m.group(2)
 
     def apply(mesh: trimesh.Trimesh, points: np.ndarray) -> trimesh.Trimesh:
@@ -136,6 +150,12 @@ def make_pass(name: str) -> Callable[[trimesh.Trimesh, np.ndarray], trimesh.Trim
         return out
 
     return apply
+
+
+def _moved(mesh: trimesh.Trimesh, vertices: np.ndarray) -> trimesh.Trimesh:
+    out = mesh.copy()
+    out.vertices = vertices
+    return out
 
 
 def _grid(text: str) -> list[tuple[str, str]]:

@@ -214,6 +214,12 @@ class Prior2DConfig:
             reads moderate noise and no thin walls (:func:`dhsp_lite.denoise.final_denoise`: noise gauge
             ≥ 0.5, 2 % noise and up, wall ratio < 0.85; the same density gate) (None: never, as the
             paper; ``default``: 30). ≥ 1.
+        final_quadric: after the k-nearest means (where the heavy-noise pass did not run), project each
+            vertex along its normal onto a quadric fitted to its nearest input points on the same side
+            of the surface, with the neighbour count, and whether to move at all, chosen by a
+            cross-validation on the points (:func:`dhsp_lite.quadric.quadric_pass`: it opens on clean
+            clouds with at least 2 points per vertex and shuts itself under noise). False: never (the
+            paper; ``default``: True).
         min_coverage: the XYZ map's atlas is made again with smaller charts when its charts cover less
             than this share of the image (:func:`dhsp_lite.prior2d.atlas.make_atlas`: a thin part's
             one long chart packs badly, o3d_sword's charts cover 8 % of the image). 0: xatlas's charts
@@ -235,6 +241,7 @@ class Prior2DConfig:
     denoise_radius: float = 1.75
     final_knn: int | None = None
     wide_knn: int | None = None
+    final_quadric: bool = False
     min_coverage: float = 0.0
 
     def __post_init__(self) -> None:

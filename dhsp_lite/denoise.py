@@ -14,7 +14,9 @@ by the noise it measures:
   reaches a threshold (``Prior2DConfig.denoise_gauge``; off in the paper), else, when asked
   (``Prior2DConfig.final_knn``: 10 at ``ci`` and ``default``, off in the paper) and the cloud is dense enough, each vertex to the mean
   of its k nearest points, and then, at moderate noise on a cloud without thin walls
-  (``Prior2DConfig.wide_knn``: 30 at ``default``), to the mean of more of them; else nothing;
+  (``Prior2DConfig.wide_knn``: 30 at ``default``), to the mean of more of them, and then, where a
+  cross-validation on the points opens it (clean clouds), onto local quadric fits of the points
+  (``Prior2DConfig.final_quadric``, :mod:`dhsp_lite.quadric`); else nothing;
 - :func:`two_sheets` and :func:`wall_ratio`: the cloud's balls read as two noisy sheets, and how far
   apart the sheets are in noise σ (thin walls; the wider mean's gate).
 """
@@ -400,7 +402,7 @@ def wide_knn_gate(points: np.ndarray, reading: float) -> tuple[float | None, boo
 
 def final_denoise(
     vertices: np.ndarray, points: np.ndarray, gauge: float | None, radius: float = 1.75, prior: float = 5.0,
-    knn: int | None = None, wide_knn: int | None = None,
+    knn: int | None = None, wide_knn: int | None = None, faces: np.ndarray | None = None, quadric: bool = False,
 ) -> tuple[np.ndarray, dict]:
     """The pipeline's last geometry pass: :func:`ball_mean` of ``radius`` × σ̂ on heavy noise, else optionally kNN means.
 
@@ -415,13 +417,23 @@ def final_denoise(
         wide_knn: after that, a second :func:`knn_pass` with this many neighbours where the cloud reads
             moderate noise (:func:`noise_gauge` ≥ :data:`WIDE_KNN_GAUGE`) and no thin walls
             (:func:`wall_ratio` < :data:`WIDE_KNN_WALLS`) (None: never).
+        faces: (F, 3) the mesh's faces (needed by ``quadric``).
+        quadric: after the kNN means, :func:`dhsp_lite.quadric.quadric_pass`, which projects the
+            vertices onto local quadric fits of the points where a cross-validation on the points
+            says that predicts them better than the mesh does (clean and sparse-but-clean clouds).
 
     Returns:
         The vertices (V, 3) (the input array itself when no pass runs) and a record:
         ``gauge`` (the reading, absent when neither ``gauge`` nor ``wide_knn`` is set), ``sigma``,
         ``denoised`` (bool: the ball mean ran), with ``knn`` ``knn`` (bool: the kNN mean ran) and with
-        ``wide_knn`` ``wide_knn`` (bool: the wider mean ran) and ``walls`` (the wall ratio, when read).
+        ``wide_knn`` ``wide_knn`` (bool: the wider mean ran) and ``walls`` (the wall ratio, when read),
+        and with ``quadric`` the record of :func:`~dhsp_lite.quadric.quadric_pass`.
+
+    Raises:
+        ValueError: ``quadric`` without ``faces``.
     """
+    if quadric and faces is None:
+        raise ValueError("final_denoise(quadric=True) needs the mesh's faces")
     record: dict = {"denoised": False}
     reading = float("nan")
     if gauge is not None or wide_knn is not None:
@@ -441,4 +453,9 @@ def final_denoise(
             record["walls"] = walls
         if opens:
             vertices, record["wide_knn"] = knn_pass(vertices, points, wide_knn)
+    if quadric:
+        from dhsp_lite.quadric import quadric_pass
+
+        vertices, quad = quadric_pass(vertices, faces, points)
+        record.update(quad)
     return vertices, record

@@ -170,7 +170,7 @@ def run_hybrid(
         net = _exported(out.model, preset)
         record = {"iteration": k, **out.record}
         if k == last:
-            v, record["denoise"] = _final_denoise(v, points, preset)
+            v, record["denoise"] = _final_denoise(v, f, points, preset)
         records.append(record)
         if callback is not None:
             callback(k, out)
@@ -238,17 +238,19 @@ def stage_hybrid(state: State, seed: int, settings: RunSettings, k: int, progres
     state.net = None if last else _exported(out.model, settings.preset)  # nothing continues the last one
     record = {"iteration": k, **out.record}
     if last:
-        state.vertices, record["denoise"] = _final_denoise(state.vertices, state.points, settings.preset)
+        state.vertices, record["denoise"] = _final_denoise(state.vertices, state.faces, state.points, settings.preset)
     return record
 
 
-def _final_denoise(vertices: np.ndarray, points: np.ndarray, preset: Preset) -> tuple[np.ndarray, dict]:
+def _final_denoise(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, preset: Preset) -> tuple[np.ndarray, dict]:
     """The final pass after the last iteration (:func:`dhsp_lite.denoise.final_denoise`: the heavy-noise
-    ball mean, else the optional kNN means of ``prior2d.final_knn`` and ``prior2d.wide_knn``), both branches."""
+    ball mean, else the optional kNN means of ``prior2d.final_knn`` and ``prior2d.wide_knn`` and the
+    quadric projection of ``prior2d.final_quadric``), both branches."""
     from dhsp_lite.denoise import final_denoise
 
     cfg = preset.prior2d
-    return final_denoise(vertices, points, cfg.denoise_gauge, cfg.denoise_radius, knn=cfg.final_knn, wide_knn=cfg.wide_knn)
+    return final_denoise(vertices, points, cfg.denoise_gauge, cfg.denoise_radius, knn=cfg.final_knn, wide_knn=cfg.wide_knn,
+                         faces=faces, quadric=cfg.final_quadric)
 
 
 def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool = True) -> dict:
