@@ -112,7 +112,8 @@ def quadric_heights(
     h = np.einsum("mkd,md->mk", rel, normals)
     count = weights.sum(axis=1, keepdims=True)
     # tangent coordinates in units of the fit's own radius: the normal equations stay well conditioned
-    radius = np.sqrt((weights * (u * u + w * w)).sum(axis=1, keepdims=True) / np.maximum(count, 1.0)) + 1e-300
+    radius = np.sqrt((weights * (u * u + w * w)).sum(axis=1, keepdims=True) / np.maximum(count, 1.0))
+    radius = np.where(radius > 0, radius, 1.0)
     u, w = u / radius, w / radius
     design = np.stack([np.ones_like(u), u, w, u * u, u * w, w * w], axis=2)
     normal_matrix = np.einsum("mki,mk,mkj->mij", design, weights, design) + 1e-9 * np.eye(6)
