@@ -51,6 +51,10 @@ def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> 
     p.add_argument("--wide-knn", default=None, metavar="K|off",
                    help="after that pass, move each vertex to the mean of its K nearest points where the cloud "
                         "reads 2 %%-level noise and has no thin walls (default: 30; ci and paper: off)")
+    p.add_argument("--quadric", default=None, choices=("on", "off"),
+                   help="last of all, project each vertex onto a quadric fitted to its nearest points where a "
+                        "cross-validation on the points says that predicts them better than the mesh (clean "
+                        "clouds with at least 2 points per vertex; default: on; ci and paper: off)")
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")
@@ -122,7 +126,8 @@ def _settings(args: argparse.Namespace):
             raise InputError(f"--max-move with preset {preset.name!r}: {exc}") from None
     # the final passes' switches: one setting each, checked by Prior2DConfig
     for flag, value, key in (("--denoise", args.denoise, "prior2d.denoise_gauge"), ("--knn", args.knn, "prior2d.final_knn"),
-                             ("--wide-knn", args.wide_knn, "prior2d.wide_knn")):
+                             ("--wide-knn", args.wide_knn, "prior2d.wide_knn"),
+                             ("--quadric", None if args.quadric is None else str(args.quadric == "on"), "prior2d.final_quadric")):
         if value is not None:
             try:
                 preset = with_changes(preset, {key: value})

@@ -464,6 +464,12 @@ def _presets() -> dict[str, Preset]:
     # and 10k points at default, ci's 5k; not 1k or 300): the networks stop short of the points
     # (docs/FINAL_PASS.md; 30 neighbours collapsed the table at 10k points, 10 did not).
     robust2d = {"max_move": 1.0, "final_knn": 10}
+    # final_quadric only at default (2026-12-24): last of all, where the heavy-noise pass did not run, each
+    # vertex onto a quadric of its nearest points on its side of the surface, sized and gated by a
+    # cross-validation on the points (dhsp_lite.quadric). On the grid's kept default meshes (seed 0) it opened
+    # on every clean input (25k and 5k points, 22 of 22), stayed shut at 1 % and 2 % noise (30 of 30) and at
+    # 300 points, and opened on 1 of 4 at 1k points, where the density gate (2 points per vertex) now keeps it
+    # off: F@1 % 99.50 -> 99.65 clean, 98.50 -> 99.46 at 5k points (docs/FINAL_PASS.md). ci is not measured.
     return {
         "ci": Preset(
             name="ci",
@@ -495,7 +501,8 @@ def _presets() -> dict[str, Preset]:
             name="default",
             n_points=25000,
             prior3d=Prior3DConfig(chamfer_balance=1.0, **robust3d),
-            prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, wide_knn=30, **robust2d),
+            prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, wide_knn=30, final_quadric=True,
+                                  **robust2d),
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
                 holdout=0.1, patience=40, correction_steps=0, subdivide=1, bake_texels=3.0, plain_gate=0.015,
@@ -699,6 +706,7 @@ DEPARTURES: tuple[str, ...] = (
     "prior2d.denoise_gauge",
     "prior2d.final_knn",
     "prior2d.wide_knn",
+    "prior2d.final_quadric",
     "texture.start",
     "texture.subdivide",
 )

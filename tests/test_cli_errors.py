@@ -125,6 +125,10 @@ def test_knn_option_reaches_the_preset() -> None:
     wide = _settings(parse(["reconstruct", "in.ply", "-o", "out", "--preset", "default", "--wide-knn", "off"]))
     assert wide.preset.prior2d.wide_knn is None and wide.preset.name == "default[prior2d.wide_knn=none]"
     assert _settings(parse(["demo", "--preset", "ci", "--wide-knn", "20"])).preset.prior2d.wide_knn == 20
+    assert _settings(parse(["demo"])).preset.prior2d.final_quadric is True
+    off = _settings(parse(["demo", "--quadric", "off"])).preset
+    assert off.prior2d.final_quadric is False and off.name == "default[prior2d.final_quadric=False]"
+    assert _settings(parse(["demo", "--preset", "ci", "--quadric", "on"])).preset.prior2d.final_quadric is True
     with pytest.raises(InputError, match="--wide-knn"):
         _settings(parse(["reconstruct", "in.ply", "-o", "out", "--wide-knn", "0"]))
 

@@ -443,7 +443,7 @@ def test_paper_choices_undo_one_departure_each() -> None:
     choices = paper_choices(default)
     assert choices == {"prior3d.init": "hull", "prior3d.chamfer_balance": 0.0, "prior2d.max_move": None,
                        "prior2d.denoise_gauge": None, "prior2d.final_knn": None, "prior2d.wide_knn": None,
-                       "texture.start": "plain",
+                       "prior2d.final_quadric": False, "texture.start": "plain",
                        "texture.subdivide": 0}
     assert list(choices) == [k for k in DEPARTURES if k in choices]
     for key, value in choices.items():  # each ablation is valid and moves exactly its own setting back
