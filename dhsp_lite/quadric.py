@@ -35,7 +35,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from dhsp_lite.prior2d.uvmap import project_points
+from dhsp_lite.meshcheck import check_mesh
+from dhsp_lite.prior2d.uvmap import face_normals, project_points
 
 __all__ = [
     "QUADRIC_NEIGHBOURS",
@@ -75,12 +76,6 @@ class QuadricChoice:
     ratio: float
     errors: dict[int, float] = field(default_factory=dict)
     mesh_error: float = float("nan")
-
-
-def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    tri = vertices[faces]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
 def _tangents(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -123,17 +118,12 @@ def quadric_heights(
 
 
 def _check(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
+    vertices, faces = check_mesh(vertices, faces)
     points = np.asarray(points, dtype=np.float64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
-        raise ValueError(f"vertices must have shape (V, 3) with V >= 1, got {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise ValueError(f"faces must have shape (F, 3) with F >= 1, got {faces.shape}")
     if points.ndim != 2 or points.shape[1] != 3 or len(points) <= MIN_FIT_POINTS:
         raise ValueError(f"points must have shape (N, 3) with N > {MIN_FIT_POINTS}, got {points.shape}")
-    if not (np.isfinite(vertices).all() and np.isfinite(points).all()):
-        raise ValueError("vertices and points must be finite")
+    if not np.isfinite(points).all():
+        raise ValueError("points must be finite")
     return vertices, faces, points
 
 
@@ -167,7 +157,7 @@ def choose_neighbours(
     if not candidates or min(candidates) < MIN_FIT_POINTS:
         raise ValueError(f"candidates must be neighbour counts >= {MIN_FIT_POINTS}, got {tuple(candidates)}")
     fid, _, closest = projection if projection is not None else project_points(vertices, faces, points)
-    normals = _face_normals(vertices, faces)
+    normals = face_normals(vertices, faces)
     rng = np.random.default_rng(seed)
     held = rng.choice(len(points), size=min(int(probes), len(points)), replace=False)
     usable = sorted(k for k in set(candidates) if k + 1 <= len(points))
@@ -215,10 +205,10 @@ def quadric_projection(
     if not neighbours >= MIN_FIT_POINTS:
         raise ValueError(f"neighbours must be >= {MIN_FIT_POINTS}, got {neighbours}")
     fid = (projection if projection is not None else project_points(vertices, faces, points))[0]
-    face_normals = _face_normals(vertices, faces)
+    normals = face_normals(vertices, faces)
     up = np.asarray(trimesh.Trimesh(vertices, faces, process=False).vertex_normals, dtype=np.float64)
     _, idx = cKDTree(points).query(vertices, k=min(int(neighbours), len(points)))
-    weight = np.einsum("vkd,vd->vk", face_normals[fid[idx]], up) > FACING_COSINE
+    weight = np.einsum("vkd,vd->vk", normals[fid[idx]], up) > FACING_COSINE
     c0, ok = quadric_heights(vertices, up, points[idx], weight.astype(np.float64))
     return vertices + np.where(ok, c0, 0.0)[:, None] * up
 

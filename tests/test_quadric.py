@@ -79,12 +79,16 @@ def test_bad_input_is_refused():
     mesh = trimesh.creation.icosphere(subdivisions=1)
     with pytest.raises(ValueError, match="points must have shape"):
         quadric_pass(mesh.vertices, mesh.faces, np.zeros((5, 3)))
-    with pytest.raises(ValueError, match="faces must have shape"):
+    with pytest.raises(ValueError, match="faces must be"):
         quadric_pass(mesh.vertices, np.zeros((0, 3), dtype=int), _sphere_points(100))
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(ValueError, match="vertices contain NaN"):
         bad = mesh.vertices.copy()
         bad[0, 0] = np.nan
         quadric_pass(bad, mesh.faces, _sphere_points(100))
+    with pytest.raises(ValueError, match="points must be finite"):
+        bad = _sphere_points(100)
+        bad[0, 0] = np.inf
+        quadric_pass(mesh.vertices, mesh.faces, bad)
     with pytest.raises(ValueError, match="neighbours must be"):
         quadric_projection(mesh.vertices, mesh.faces, _sphere_points(100), neighbours=4)
     with pytest.raises(ValueError, match="candidates"):

@@ -34,6 +34,7 @@ from dhsp_lite.prior2d.atlas import (
 
 __all__ = [
     "SparseMap",
+    "face_normals",
     "map_to_subdivided_mesh",
     "map_to_vertices",
     "mesh_to_map",
@@ -59,6 +60,18 @@ class SparseMap:
 
 
 # --------------------------------------------------------------------------- projection / sparse maps
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit normal of every face, (F, 3); zero for a face of zero area.
+
+    Args:
+        vertices: (V, 3) mesh vertices.
+        faces: (F, 3) mesh faces.
+    """
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
 def project_points(

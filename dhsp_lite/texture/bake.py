@@ -23,7 +23,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from dhsp_lite.prior2d.atlas import Atlas, chart_mask, rasterize_atlas
-from dhsp_lite.prior2d.uvmap import project_points
+from dhsp_lite.prior2d.uvmap import face_normals, project_points
 
 __all__ = [
     "BANDWIDTHS", "BakedTexture", "bake_side", "bake_texture", "choose_bandwidth", "leave_one_out_errors", "texel_density",
@@ -57,12 +57,6 @@ class BakedTexture:
     face_index: np.ndarray
     bary: np.ndarray
     closest: np.ndarray
-
-
-def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    tri = vertices[faces]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
 def leave_one_out_errors(
@@ -175,7 +169,7 @@ def bake_texture(
     if not np.array_equal(atlas.vmapping[atlas.faces], faces):
         raise ValueError("the atlas does not belong to these faces (vmapping[atlas.faces] != faces)")
     fid, bary, closest = projection if projection is not None else project_points(vertices, faces, points)
-    normals = _face_normals(vertices, faces)
+    normals = face_normals(vertices, faces)
     area = 0.5 * np.linalg.norm(
         np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]),
         axis=1,
