@@ -20,9 +20,11 @@ def _genus(mesh: trimesh.Trimesh) -> float:
 
 @pytest.mark.parametrize("n_points", [5000, 1000])
 def test_torus_keeps_its_hole_at_ci(n_points: int, one_torch_thread) -> None:
-    # one torch thread: the hull run's F@1 moves with the thread count (77.7 with one, 84.7 with two at
-    # 5k points) and once came 0.02 short of the margin with two; with one, wrap 93.0 vs hull 77.7 at
-    # 5k points and 88.0 vs 45.4 at 1k, the same on every machine
+    # the hull run's F@1 is chaotic: it moves with the thread count and with the kernels the CPU picks.
+    # Measured on one machine (wrap / hull at 5k points): one thread 92.99 / 77.85, two 93.51 / 85.10;
+    # oneDNN held to AVX2 93.02 / 77.67 and 93.48 / 84.70; to SSE4.1 93.49 / 84.04 and 93.42 / 83.35
+    # (a CI run once met that last hull value and missed a +10 margin). Smallest margin 8.4 at 5k points
+    # and 27.9 at 1k, so the test asks for +5: the start's topology, not a chaotic number, is the claim.
     preset = load_preset("ci")
     gt = make_shape("torus")
     pc = sample_colored_points(gt, n_points, seed=0)
@@ -37,4 +39,4 @@ def test_torus_keeps_its_hole_at_ci(n_points: int, one_torch_thread) -> None:
     assert _genus(hull_mesh) == 0
     f1 = geometry_metrics(mesh, gt, n_samples=20_000, emd_samples=0)["f1"]
     f1_hull = geometry_metrics(hull_mesh, gt, n_samples=20_000, emd_samples=0)["f1"]
-    assert f1 > f1_hull + 10, (f1, f1_hull)
+    assert f1 > f1_hull + 5, (f1, f1_hull)
