@@ -219,7 +219,7 @@ class Prior2DConfig:
             of the surface, with the neighbour count, and whether to move at all, chosen by a
             cross-validation on the points (:func:`dhsp_lite.quadric.quadric_pass`: it opens on clean
             clouds with at least 2 points per vertex and shuts itself under noise). False: never (the
-            paper; ``default``: True).
+            paper; ``ci`` and ``default``: True).
         min_coverage: the XYZ map's atlas is made again with smaller charts when its charts cover less
             than this share of the image (:func:`dhsp_lite.prior2d.atlas.make_atlas`: a thin part's
             one long chart packs badly, o3d_sword's charts cover 8 % of the image). 0: xatlas's charts
@@ -463,13 +463,16 @@ def _presets() -> dict[str, Preset]:
     # moves to the mean of its 10 nearest input points when the cloud has ≥ 4 points per vertex (25k
     # and 10k points at default, ci's 5k; not 1k or 300): the networks stop short of the points
     # (docs/FINAL_PASS.md; 30 neighbours collapsed the table at 10k points, 10 did not).
-    robust2d = {"max_move": 1.0, "final_knn": 10}
-    # final_quadric only at default (2026-12-24): last of all, where the heavy-noise pass did not run, each
+    # final_quadric at both (2026-12-24): last of all, where the heavy-noise pass did not run, each
     # vertex onto a quadric of its nearest points on its side of the surface, sized and gated by a
     # cross-validation on the points (dhsp_lite.quadric). On the grid's kept default meshes (seed 0) it opened
     # on every clean input (25k and 5k points, 22 of 22), stayed shut at 1 % and 2 % noise (30 of 30) and at
     # 300 points, and opened on 1 of 4 at 1k points, where the density gate (2 points per vertex) now keeps it
-    # off: F@1 % 99.50 -> 99.65 clean, 98.50 -> 99.46 at 5k points (docs/FINAL_PASS.md). ci is not measured.
+    # off: F@1 % 99.50 -> 99.65 clean, 98.50 -> 99.46 at 5k points (docs/FINAL_PASS.md). At ci too since the
+    # evening of 2026-12-24 (11 shapes, seed 0, the same machine both ways): F@1 % 84.77 -> 89.38 clean (up on
+    # 11 of 11), 79.87 -> 82.83 at 1 % noise (ci's coarse mesh lies farther off than the noise: it opened on 5),
+    # 63.54 -> 64.56 at 2 % (opened on 1); no case lower.
+    robust2d = {"max_move": 1.0, "final_knn": 10, "final_quadric": True}
     return {
         "ci": Preset(
             name="ci",
@@ -501,7 +504,7 @@ def _presets() -> dict[str, Preset]:
             name="default",
             n_points=25000,
             prior3d=Prior3DConfig(chamfer_balance=1.0, **robust3d),
-            prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, wide_knn=30, final_quadric=True,
+            prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, wide_knn=30,
                                   **robust2d),
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,

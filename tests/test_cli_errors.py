@@ -128,7 +128,8 @@ def test_knn_option_reaches_the_preset() -> None:
     assert _settings(parse(["demo"])).preset.prior2d.final_quadric is True
     off = _settings(parse(["demo", "--quadric", "off"])).preset
     assert off.prior2d.final_quadric is False and off.name == "default[prior2d.final_quadric=False]"
-    assert _settings(parse(["demo", "--preset", "ci", "--quadric", "on"])).preset.prior2d.final_quadric is True
+    assert _settings(parse(["demo", "--preset", "ci"])).preset.prior2d.final_quadric is True
+    assert _settings(parse(["demo", "--preset", "ci", "--quadric", "off"])).preset.prior2d.final_quadric is False
     with pytest.raises(InputError, match="--wide-knn"):
         _settings(parse(["reconstruct", "in.ply", "-o", "out", "--wide-knn", "0"]))
 

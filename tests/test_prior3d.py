@@ -454,6 +454,7 @@ def test_paper_choices_undo_one_departure_each() -> None:
     assert paper_choices(load_preset("ci"))["prior2d.final_knn"] is None  # but the kNN pass
     assert "prior2d.wide_knn" not in paper_choices(load_preset("ci"))  # not the wider one (gauge not calibrated at 5k)
     assert "texture.subdivide" not in paper_choices(load_preset("ci"))  # the texture paints ci's mesh as it is
+    assert paper_choices(load_preset("ci"))["prior2d.final_quadric"] is False  # ci projects onto quadrics too
 
 
 def test_paper_preset_keeps_the_paper_and_the_defaults_depart_from_it() -> None:
