@@ -116,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scan", default="scan_pcl_milk", help="a shared scan (dhsp_lite.shared_data.SHARED_SCANS)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results"))
+    ap.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE",
+                    help="change one setting of the preset (repeatable), e.g. prior2d.final_quadric=false: an "
+                         "ablation, recorded under the preset name with the change in brackets")
     args = ap.parse_args(argv)
     path = shared_file(args.scan)
     if path is None:
@@ -123,8 +126,16 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     torch.set_num_threads(1)
     preset = load_preset(args.preset)
+    changes = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set {item!r}: expected STAGE.FIELD=VALUE")
+        changes[key.strip()] = value.strip()
     if args.init not in (None, preset.prior3d.init):
-        preset = with_changes(preset, {"prior3d.init": args.init})
+        changes["prior3d.init"] = args.init
+    if changes:
+        preset = with_changes(preset, changes)
     pc = read_point_cloud(path)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -132,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         wall = time.perf_counter() - t0
         mesh = read_mesh(Path(tmp) / "mesh.obj")
     stray = stray_distances(mesh, pc.points)
-    out = Path(args.out)
+    out = Path(args.out).resolve()
     png = out / f"scan_{args.scan}_{preset.name.replace('[', '_').replace(']', '').replace('=', '-').replace(';', '_')}.png"
     draw(mesh, pc.points, pc.colors, png,
          f"{args.scan}, preset {preset.name}: {len(mesh.faces)} faces; vertex to nearest point: "
@@ -149,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
         "components": len(sizes), "faces_outside_largest": int(sum(sizes[1:])),
         "stray_median": float(np.median(stray)), "stray_p99": float(np.quantile(stray, 0.99)),
         "stray_max": float(stray.max()), "vertices_beyond_5pct": int((stray > 0.05).sum()),
-        "seconds": wall, "stages": {s["stage"]: s["seconds"] for s in report["stages"]}, "png": str(png.relative_to(ROOT)),
+        "seconds": wall, "stages": {s["stage"]: s["seconds"] for s in report["stages"]},
+        "final_pass": next((s["denoise"] for s in reversed(report["stages"]) if "denoise" in s), None), "png": str(png.relative_to(ROOT) if png.is_relative_to(ROOT) else png),
     }
     append_record(out / "scan.jsonl", record)
     print(json.dumps({k: record[k] for k in ("preset", "faces", "euler_number", "components", "faces_outside_largest",
