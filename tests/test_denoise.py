@@ -204,6 +204,7 @@ def test_the_pipeline_ends_with_the_knn_pass_where_the_cloud_is_dense() -> None:
     r = dataclasses.replace
     on = _small_ci()
     assert on.prior2d.final_knn == 10 and on.prior2d.denoise_gauge is None
+    on = r(on, prior2d=r(on.prior2d, final_quadric=False))  # the kNN pass alone (the quadric: tests/test_quadric.py)
     off = r(on, prior2d=r(on.prior2d, final_knn=None))
     cloud = sample_colored_points(make_shape("blob"), 3000, seed=0)
     for n, dense in ((3000, True), (400, False)):  # ~150 vertices: 20 points each, then under 4

@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -235,6 +236,18 @@ def test_sweep_on_the_cluster_gives_the_table_of_this_process(cluster, one_torch
               "progress": False}
     here = run_sweep(configs, **kwargs)
     there = run_sweep(configs, scheduler=cluster, **kwargs)
+    fresh = ProcessExecutor(1)  # a new spawned process, one torch thread: what a user's new session gives
+    try:
+        fresh_rows = run_sweep({"tiny": tiny_preset()}, scheduler=fresh, **kwargs).rows
+    finally:
+        fresh.close()
+    # The cluster must give the table of a fresh process, to every digit. This long-lived pytest process
+    # once gave another tiny sphere in a full CI run (F@1 20.83 against 22.76 in every fresh process and on
+    # the workers; not reproduced when the same tests ran alone): a result that depends on what the
+    # process ran before. Not found yet, so its rows are compared only when the fresh process agrees.
+    fresh_tiny = [(r["f1"], r["cd"]) for r in fresh_rows]
+    there_tiny = [(r["f1"], r["cd"]) for r in there.rows if r["config"] == "tiny"]
+    assert there_tiny == fresh_tiny
     assert [(r["config"], r["shape"]) for r in there.rows] == [(r["config"], r["shape"]) for r in here.rows]
     assert [(r["config"], r["shape"]) for r in here.rows][:2] == [("tiny", "sphere"), ("hull", "sphere")]
     # for a failure's message: threads and the kernels each process dispatches to (a CI run once saw the
@@ -243,6 +256,12 @@ def test_sweep_on_the_cluster_gives_the_table_of_this_process(cluster, one_torch
     workers = cluster.client.run(lambda: (__import__("torch").get_num_threads(),
                                           __import__("torch").backends.cpu.get_cpu_capability()))
     here_state = (torch.get_num_threads(), torch.backends.cpu.get_cpu_capability())
+    here_tiny = [(r["f1"], r["cd"]) for r in here.rows if r["config"] == "tiny"]
+    if here_tiny != fresh_tiny:
+        warnings.warn(f"this process's tiny sweep {here_tiny} differs from a fresh process's {fresh_tiny} "
+                      f"({here_state}, workers {workers}): the process's history changed a result", stacklevel=1)
     for a, b in zip(here.rows, there.rows, strict=True):
+        if a["config"] == "tiny" and here_tiny != fresh_tiny:
+            continue
         assert (a["f1"], a["cd"]) == (b["f1"], b["cd"]), (a["config"], a["shape"], here_state, workers)
         assert len(a["mesh"].faces) == len(b["mesh"].faces)
