@@ -15,7 +15,6 @@ import signal
 import sys
 import threading
 import time
-import warnings
 from pathlib import Path
 
 import pytest
@@ -241,10 +240,10 @@ def test_sweep_on_the_cluster_gives_the_table_of_this_process(cluster, one_torch
         fresh_rows = run_sweep({"tiny": tiny_preset()}, scheduler=fresh, **kwargs).rows
     finally:
         fresh.close()
-    # The cluster must give the table of a fresh process, to every digit. This long-lived pytest process
-    # once gave another tiny sphere in a full CI run (F@1 20.83 against 22.76 in every fresh process and on
-    # the workers; not reproduced when the same tests ran alone): a result that depends on what the
-    # process ran before. Not found yet, so its rows are compared only when the fresh process agrees.
+    # The cluster must give the table of a fresh process, and this long-lived pytest process too, to every
+    # digit. Before dhsp_lite set MKL_CBWR (dhsp_lite/__init__.py) this process gave another tiny sphere in
+    # full CI runs (F@1 20.83 against 22.76 fresh and on the workers): MKL's code paths followed the
+    # alignment of buffers, which follows what the process allocated before.
     fresh_tiny = [(r["f1"], r["cd"]) for r in fresh_rows]
     there_tiny = [(r["f1"], r["cd"]) for r in there.rows if r["config"] == "tiny"]
     assert there_tiny == fresh_tiny
@@ -257,11 +256,7 @@ def test_sweep_on_the_cluster_gives_the_table_of_this_process(cluster, one_torch
                                           __import__("torch").backends.cpu.get_cpu_capability()))
     here_state = (torch.get_num_threads(), torch.backends.cpu.get_cpu_capability())
     here_tiny = [(r["f1"], r["cd"]) for r in here.rows if r["config"] == "tiny"]
-    if here_tiny != fresh_tiny:
-        warnings.warn(f"this process's tiny sweep {here_tiny} differs from a fresh process's {fresh_tiny} "
-                      f"({here_state}, workers {workers}): the process's history changed a result", stacklevel=1)
+    assert here_tiny == fresh_tiny, ("this process's history changed a result", here_state, workers)
     for a, b in zip(here.rows, there.rows, strict=True):
-        if a["config"] == "tiny" and here_tiny != fresh_tiny:
-            continue
         assert (a["f1"], a["cd"]) == (b["f1"], b["cd"]), (a["config"], a["shape"], here_state, workers)
         assert len(a["mesh"].faces) == len(b["mesh"].faces)

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import re
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -100,6 +103,17 @@ def test_set_seed_turns_deterministic_kernels_on_without_the_nan_fill():
     assert torch.are_deterministic_algorithms_enabled()
     assert torch.is_deterministic_algorithms_warn_only_enabled()
     assert not torch.utils.deterministic.fill_uninitialized_memory  # no NaN write of every new buffer
+
+
+def test_importing_the_package_asks_mkl_for_reproducible_results() -> None:
+    # MKL's code paths otherwise depend on buffer alignment, so a result depended on the process's history
+    code = "import os; import dhsp_lite; print(os.environ.get('MKL_CBWR'))"
+    env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "AUTO"
+    kept = subprocess.run([sys.executable, "-c", code], env={**env, "MKL_CBWR": "COMPATIBLE"}, capture_output=True,
+                          text=True, check=True)
+    assert kept.stdout.strip() == "COMPATIBLE"  # the user's own choice stays
 
 
 def test_pick_device():

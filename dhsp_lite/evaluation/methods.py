@@ -136,7 +136,8 @@ def cpu_capability() -> str:
 
 #: The keys of :func:`machine_info`.
 MACHINE_FIELDS: tuple[str, ...] = (
-    "platform", "processor", "cpu_model", "cpu_capability", "cpu_count", "torch_threads", "torch", "python", "libraries",
+    "platform", "processor", "cpu_model", "cpu_capability", "mkl_cbwr", "cpu_count", "torch_threads", "torch", "python",
+    "libraries",
 )
 
 
@@ -157,6 +158,7 @@ def machine_info() -> dict:
         "processor": platform.processor() or platform.machine(),
         "cpu_model": cpu_model(),
         "cpu_capability": cpu_capability(),
+        "mkl_cbwr": os.environ.get("MKL_CBWR"),
         "cpu_count": os.cpu_count(),
         "torch_threads": torch.get_num_threads(),
         "torch": torch.__version__,
