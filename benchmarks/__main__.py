@@ -94,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     results = out / "results" / "quality.jsonl"
     if args.command == "quality":
         from benchmarks.quality import plan_cases, run_quality
+        from benchmarks.records import parse_changes
         from dhsp_lite.config import load_preset, with_changes
         from dhsp_lite.evaluation.methods import METHODS
 
@@ -109,11 +110,7 @@ def main(argv: list[str] | None = None) -> int:
             methods = _names(args.methods, list(METHODS), "method(s)")
             preset = load_preset(args.preset)
             changes = {} if args.init in (None, preset.prior3d.init) else {"prior3d.init": args.init}
-            for item in args.set:
-                if "=" not in item:
-                    raise argparse.ArgumentTypeError(f"--set {item!r} must read STAGE.FIELD=VALUE")
-                key, value = item.split("=", 1)
-                changes[key.strip()] = value.strip()
+            changes.update(parse_changes(args.set))
             preset = with_changes(preset, changes)
         except (argparse.ArgumentTypeError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)

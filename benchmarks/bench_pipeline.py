@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.records import ROOT, shown_arg
+from benchmarks.records import ROOT, parse_changes, shown_arg
 from data_gen import make_shape, sample_colored_points, write_example
 from dhsp_lite.config import load_preset, with_changes
 from dhsp_lite.evaluation.methods import cpu_model
@@ -125,12 +125,10 @@ def main(argv: list[str] | None = None) -> None:
     labels = {name: f"{name} ({rev})" for name, rev in revisions.items()}
     variants: dict[str, dict[str, str]] = {}
     for number, items in enumerate(args.variant or [], start=1):
-        variant: dict[str, str] = {}
-        for item in items:
-            key, sep, value = item.partition("=")
-            if not sep or not key:
-                parser.error(f"--variant {item!r}: expected KEY=VALUE")
-            variant[key] = value
+        try:
+            variant = parse_changes(items, "--variant")
+        except ValueError as exc:
+            parser.error(str(exc))
         for preset in args.presets:
             with_changes(load_preset(preset), variant)  # a bad key fails here, not after an hour
         name = f"variant{number}"

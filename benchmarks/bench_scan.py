@@ -30,7 +30,7 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from benchmarks.records import ROOT, append_record, shown_command, stamp
+from benchmarks.records import ROOT, append_record, parse_changes, shown_command, stamp
 from dhsp_lite.config import load_preset, with_changes
 from dhsp_lite.evaluation.render import Camera, render_albedo
 from dhsp_lite.io import read_mesh, read_point_cloud
@@ -126,12 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     torch.set_num_threads(1)
     preset = load_preset(args.preset)
-    changes = {}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--set {item!r}: expected STAGE.FIELD=VALUE")
-        changes[key.strip()] = value.strip()
+    changes = parse_changes(args.set)
     if args.init not in (None, preset.prior3d.init):
         changes["prior3d.init"] = args.init
     if changes:

@@ -66,6 +66,22 @@ def shown_arg(arg: str) -> str:
     return (shown_path(arg) or arg) if arg.startswith("/") else arg
 
 
+def parse_changes(items: Sequence[str], option: str = "--set") -> dict[str, str]:
+    """``STAGE.FIELD=VALUE`` items of a command line (``--set``, ``--variant``) as a dict for
+    :func:`dhsp_lite.config.with_changes`, keys and values stripped.
+
+    Raises:
+        ValueError: an item without ``=`` or without a key, named with ``option``.
+    """
+    changes: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"{option} {item!r}: expected STAGE.FIELD=VALUE")
+        changes[key.strip()] = value.strip()
+    return changes
+
+
 def shown_command(prog: str, argv: Sequence[str] | None = None) -> str:
     """``prog`` and its arguments (``sys.argv[1:]`` when None) as records and docs show them (:func:`shown_arg`)."""
     return " ".join([prog, *(shown_arg(a) for a in (sys.argv[1:] if argv is None else argv))])

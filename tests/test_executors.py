@@ -249,9 +249,8 @@ def test_sweep_on_the_cluster_gives_the_table_of_this_process(cluster, one_torch
     assert there_tiny == fresh_tiny
     assert [(r["config"], r["shape"]) for r in there.rows] == [(r["config"], r["shape"]) for r in here.rows]
     assert [(r["config"], r["shape"]) for r in here.rows][:2] == [("tiny", "sphere"), ("hull", "sphere")]
-    # for a failure's message: threads and the kernels each process dispatches to (a CI run once saw the
-    # workers' numbers differ from this process's, and could not tell why; processes that start on hosts
-    # with other CPU features pick other kernels and round differently)
+    # for a failure's message: threads and the kernels each process dispatches to (processes that start on
+    # hosts with other CPU features pick other kernels and round differently)
     workers = cluster.client.run(lambda: (__import__("torch").get_num_threads(),
                                           __import__("torch").backends.cpu.get_cpu_capability()))
     here_state = (torch.get_num_threads(), torch.backends.cpu.get_cpu_capability())
