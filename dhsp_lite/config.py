@@ -294,6 +294,10 @@ class TextureConfig:
         bake_bandwidth: Gaussian width of the bake's weights in mean point spacings
             (0: the nearest point only; None: chosen per input by leave-one-out prediction of
             the points' colours, :func:`dhsp_lite.texture.bake.choose_bandwidth`).
+        bake_order: the bake's estimator (:func:`dhsp_lite.texture.bake.local_estimate`): 0, the
+            Gaussian-weighted mean of the neighbours' colours; 1, a weighted least-squares plane in
+            the texel's tangent plane (local-linear), which turns the colour step between two
+            points into a ramp.
         residual_support: the correction is weighted by ``exp(-d² / 2 (s h)²)``, d the distance
             from a texel's surface point to the nearest projected input point, h the mean
             point spacing and s this value, so that it fades where no point constrains it
@@ -346,6 +350,7 @@ class TextureConfig:
     residual_scale: float = 0.5
     bake_neighbors: int = 8
     bake_bandwidth: float | None = 0.5
+    bake_order: int = 0
     residual_support: float | None = None
     holdout: float = 0.0
     patience: int | None = None
@@ -395,6 +400,8 @@ class TextureConfig:
             raise ValueError(f"bake_neighbors must be >= 1, got {self.bake_neighbors}")
         if self.bake_bandwidth is not None and not self.bake_bandwidth >= 0:
             raise ValueError(f"bake_bandwidth must be >= 0 or None, got {self.bake_bandwidth}")
+        if self.bake_order not in (0, 1):
+            raise ValueError(f"bake_order must be 0 (weighted mean) or 1 (local-linear), got {self.bake_order}")
         if self.residual_support is not None and not self.residual_support > 0:
             raise ValueError(f"residual_support must be > 0 or None, got {self.residual_support}")
         if not 0 <= self.holdout < 1:

@@ -13,6 +13,18 @@ colours with sharp edges and wide ones for noisy colours); a neighbour whose sur
 lies on a face facing the other way (the far side of a thin wall) gets no
 weight. Texels outside the charts are left at zero here (the caller fills the
 gutter).
+
+Two estimators (``order``):
+
+* ``0``: the weighted mean of the neighbours' colours (a Nadaraya-Watson estimate). A narrow
+  kernel makes it the nearest point's colour, with a colour step halfway between two points.
+* ``1``: a weighted least-squares plane in the texel's tangent plane (local-linear regression, a
+  moving-least-squares fit of order 1): ``colour ≈ a + b · (u, v)``, the neighbours' offsets
+  ``(u, v)`` in spacings, the texel's colour ``a``. It reproduces a linear colour ramp exactly and
+  turns the nearest-point step between two differently coloured points into a ramp, so a squared
+  error (a render's PSNR) is smaller at the same absolute error. A small ridge
+  (:data:`LOCAL_LINEAR_RIDGE`) on the slope ``b`` keeps it a mean where the neighbours do not span
+  the plane (the slope then goes to zero).
 """
 
 from __future__ import annotations
@@ -26,11 +38,66 @@ from dhsp_lite.prior2d.atlas import Atlas, chart_mask, rasterize_atlas
 from dhsp_lite.prior2d.uvmap import face_normals, project_points
 
 __all__ = [
-    "BANDWIDTHS", "BakedTexture", "bake_side", "bake_texture", "choose_bandwidth", "leave_one_out_errors", "texel_density",
+    "BANDWIDTHS", "LOCAL_LINEAR_RIDGE", "BakedTexture", "bake_side", "bake_texture", "choose_bandwidth",
+    "leave_one_out_errors", "local_estimate", "texel_density",
 ]
 
 #: Kernel widths (in mean point spacings) that :func:`choose_bandwidth` tries.
 BANDWIDTHS: tuple[float, ...] = (0.25, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0)
+
+#: Ridge on the slope of the ``order=1`` estimate, relative to the sum of the weights (offsets in
+#: spacings): a slope of one colour unit per spacing costs a tenth of what a unit misfit at every
+#: neighbour costs.
+LOCAL_LINEAR_RIDGE = 0.1
+
+
+def _tangent_frame(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the plane orthogonal to each of the (M, 3) unit ``normals``: (M, 3) each."""
+    helper = np.where(np.abs(normals[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
+    t1 = np.cross(normals, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return t1, np.cross(normals, t1)
+
+
+def local_estimate(
+    weight: np.ndarray,
+    colors: np.ndarray,
+    order: int = 0,
+    offsets: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+) -> np.ndarray:
+    """The colour at M places from the weighted colours of their K neighbours.
+
+    Args:
+        weight: (M, K) non-negative weights, each row with a positive sum.
+        colors: (M, K, C) the neighbours' colours.
+        order: 0, the weighted mean; 1, the value at the place of a weighted least-squares plane
+            ``a + b · (u, v)`` in its tangent plane (ridge :data:`LOCAL_LINEAR_RIDGE` on ``b``).
+        offsets: (M, K, 3) neighbour positions minus the place's, in mean point spacings (``order=1``).
+        normals: (M, 3) unit normals of the places' tangent planes (``order=1``).
+
+    Returns:
+        (M, C) estimates (not clipped).
+
+    Raises:
+        ValueError: an ``order`` other than 0 or 1, or ``order=1`` without offsets and normals.
+    """
+    if order == 0:
+        return np.einsum("mk,mkc->mc", weight, colors) / weight.sum(axis=1, keepdims=True)
+    if order != 1:
+        raise ValueError(f"order must be 0 (weighted mean) or 1 (local-linear), got {order}")
+    if offsets is None or normals is None:
+        raise ValueError("order=1 needs the neighbours' offsets and the places' normals")
+    t1, t2 = _tangent_frame(normals)
+    design = np.stack(
+        [np.ones(weight.shape), np.einsum("mkd,md->mk", offsets, t1), np.einsum("mkd,md->mk", offsets, t2)], axis=-1
+    )  # (M, K, 3)
+    gram = np.einsum("mk,mki,mkj->mij", weight, design, design)
+    ridge = LOCAL_LINEAR_RIDGE * weight.sum(axis=1)
+    gram[:, 1, 1] += ridge
+    gram[:, 2, 2] += ridge
+    coef = np.linalg.solve(gram, np.einsum("mk,mki,mkc->mic", weight, design, colors))
+    return coef[:, 0, :]
 
 
 @dataclass
@@ -65,11 +132,16 @@ def leave_one_out_errors(
     spacing: float,
     neighbors: int = 16,
     candidates: tuple[float, ...] = BANDWIDTHS,
+    order: int = 0,
+    normals: np.ndarray | None = None,
 ) -> dict[float, tuple[float, float]]:
     """Each kernel width's error when every point's colour is predicted from its neighbours.
 
-    For every point, its colour is predicted by the Gaussian-weighted mean of its ``neighbors``
-    nearest other points (the bake's weights, without the facing check).
+    For every point, its colour is predicted from its ``neighbors`` nearest other points with the
+    bake's Gaussian weights and estimator: ``order=0``, their weighted mean (without the facing
+    check); ``order=1``, the local-linear estimate in the tangent plane of the point's ``normals``,
+    with the bake's facing check (a neighbour whose normal points the other way gets no weight).
+    Estimates are clipped to [0, 1] as the bake's texels are.
 
     Args:
         points: (N, 3) points, N >= 2.
@@ -77,26 +149,45 @@ def leave_one_out_errors(
         spacing: mean point spacing ``h``.
         neighbors: neighbours per prediction.
         candidates: widths to try, in spacings (> 0).
+        order: the estimator, 0 or 1 (:func:`local_estimate`).
+        normals: (N, 3) unit surface normals at the points (``order=1``; e.g. the normals of their
+            closest faces).
 
     Returns:
         width -> (mean absolute, mean squared) error over points and channels.
 
     Raises:
-        ValueError: fewer than two points, a non-positive spacing or candidate.
+        ValueError: fewer than two points, a non-positive spacing or candidate, an ``order`` other
+            than 0 or 1, or ``order=1`` without (N, 3) normals.
     """
     points = np.asarray(points, dtype=np.float64)
     colors = np.asarray(colors, dtype=np.float64)
     if len(points) < 2 or not spacing > 0 or not candidates or min(candidates) <= 0:
         raise ValueError(f"the leave-one-out colour error needs >= 2 points (got {len(points)}), a spacing > 0 "
                          f"(got {spacing}) and candidates > 0 (got {tuple(candidates)})")
+    if order not in (0, 1):
+        raise ValueError(f"order must be 0 (weighted mean) or 1 (local-linear), got {order}")
+    if order == 1 and (normals is None or np.shape(normals) != points.shape):
+        raise ValueError(f"order=1 needs (N, 3) normals for the {len(points)} points, got "
+                         f"{None if normals is None else np.shape(normals)}")
     k = min(int(neighbors), len(points) - 1)
     dist, idx = cKDTree(points).query(points, k=k + 1)
-    dist, idx = dist[:, 1:], idx[:, 1:]  # leave the point itself out
+    dist, idx = dist.reshape(len(points), k + 1)[:, 1:], idx.reshape(len(points), k + 1)[:, 1:]  # leave the point out
+    facing = offsets = None
+    if order == 1:
+        normals = np.asarray(normals, dtype=np.float64)
+        facing = np.einsum("nd,nkd->nk", normals, normals[idx]) > 0.0
+        facing[~facing.any(axis=1), 0] = True  # no neighbour faces its way: the nearest one
+        offsets = (points[idx] - points[:, None, :]) / spacing
     errors: dict[float, tuple[float, float]] = {}
     for bw in candidates:
         sigma = bw * spacing
         weight = np.exp(-0.5 * ((dist / sigma) ** 2 - (dist[:, :1] / sigma) ** 2))
-        pred = np.einsum("nk,nkc->nc", weight, colors[idx]) / weight.sum(axis=1, keepdims=True)
+        if facing is not None:
+            weight = weight * facing
+        pred = local_estimate(weight, colors[idx], order, offsets, normals)
+        if order == 1:
+            pred = np.clip(pred, 0.0, 1.0)
         errors[float(bw)] = (float(np.mean(np.abs(pred - colors))), float(np.mean((pred - colors) ** 2)))
     return errors
 
@@ -107,6 +198,8 @@ def choose_bandwidth(
     spacing: float,
     neighbors: int = 16,
     candidates: tuple[float, ...] = BANDWIDTHS,
+    order: int = 0,
+    normals: np.ndarray | None = None,
 ) -> tuple[float, dict[float, float]]:
     """The kernel width that predicts each point's colour best from its neighbours (leave-one-out).
 
@@ -116,7 +209,8 @@ def choose_bandwidth(
     Returns:
         The chosen width and the mean absolute error of every candidate.
     """
-    errors = {bw: mae for bw, (mae, _) in leave_one_out_errors(points, colors, spacing, neighbors, candidates).items()}
+    loo = leave_one_out_errors(points, colors, spacing, neighbors, candidates, order, normals)
+    errors = {bw: mae for bw, (mae, _) in loo.items()}
     best = min(sorted(errors), key=lambda b: errors[b])
     return best, errors
 
@@ -130,6 +224,7 @@ def bake_texture(
     neighbors: int = 8,
     bandwidth: float | None = 0.5,
     projection: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    order: int = 0,
 ) -> BakedTexture:
     """Color every chart texel from the input points nearest to its surface point.
 
@@ -144,13 +239,16 @@ def bake_texture(
             None chooses it with :func:`choose_bandwidth`.
         projection: optional result of :func:`dhsp_lite.prior2d.uvmap.project_points` for these
             points (face index, barycentrics, closest points), to avoid computing it twice.
+        order: the estimator: 0, the weighted mean; 1, local-linear in the texel's tangent plane
+            (:func:`local_estimate`; the width choice then predicts with it too, each point in the
+            plane of its closest face). With ``bandwidth=0`` both are the nearest point's colour.
 
     Returns:
         The :class:`BakedTexture`.
 
     Raises:
-        ValueError: malformed inputs, colors outside [0, 1], ``neighbors`` < 1 or
-            a negative ``bandwidth``.
+        ValueError: malformed inputs, colors outside [0, 1], ``neighbors`` < 1,
+            a negative ``bandwidth`` or an ``order`` other than 0 or 1.
     """
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
@@ -166,6 +264,8 @@ def bake_texture(
         raise ValueError(f"neighbors must be >= 1, got {neighbors}")
     if bandwidth is not None and not bandwidth >= 0:
         raise ValueError(f"bandwidth must be >= 0, got {bandwidth}")
+    if order not in (0, 1):
+        raise ValueError(f"order must be 0 (weighted mean) or 1 (local-linear), got {order}")
     if not np.array_equal(atlas.vmapping[atlas.faces], faces):
         raise ValueError("the atlas does not belong to these faces (vmapping[atlas.faces] != faces)")
     fid, bary, closest = projection if projection is not None else project_points(vertices, faces, points)
@@ -176,7 +276,10 @@ def bake_texture(
     ).sum()
     spacing = float(np.sqrt(area / len(points)))
     if bandwidth is None:
-        bandwidth = choose_bandwidth(points, colors, spacing, max(int(neighbors), 2))[0] if len(points) > 1 else 0.0
+        bandwidth = (
+            choose_bandwidth(points, colors, spacing, max(int(neighbors), 2), order=order, normals=normals[fid])[0]
+            if len(points) > 1 else 0.0
+        )
 
     face_img, bary_img = rasterize_atlas(atlas)
     mask = face_img >= 0
@@ -196,7 +299,11 @@ def bake_texture(
     weight = weight * facing
     mixed = np.zeros((len(tex_pos), 3))
     ok = weight.sum(axis=1) > 0
-    mixed[ok] = np.einsum("nk,nkc->nc", weight[ok], colors[idx[ok]]) / weight[ok].sum(axis=1, keepdims=True)
+    if order == 1 and k > 1:
+        offsets = (points[idx[ok]] - tex_pos[ok, None, :]) / spacing
+        mixed[ok] = local_estimate(weight[ok], colors[idx[ok]], 1, offsets, normals[tex_face[ok]])
+    else:
+        mixed[ok] = local_estimate(weight[ok], colors[idx[ok]])
     if not ok.all():  # no neighbour faces the texel's way: the nearest facing one of more, else the nearest
         rows = np.nonzero(~ok)[0]
         k2 = min(8 * max(k, 4), len(points))

@@ -326,7 +326,8 @@ def fit_texture(
             held[np.random.default_rng(seed + 2).choice(len(points), n_held, replace=False)] = True
         bake_atlas = atlas if side == cfg.resolution else Atlas(atlas.vmapping, atlas.faces, atlas.uv, side)
         bake = bake_texture(
-            mesh_vertices, mesh_faces, bake_atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth, projection
+            mesh_vertices, mesh_faces, bake_atlas, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth, projection,
+            cfg.bake_order,
         )
         mask = bake.mask
         baked = fill_gutter(bake.image, mask, None).astype(np.float32)
@@ -336,7 +337,7 @@ def fit_texture(
             keep = ~held
             train_bake = bake_texture(
                 mesh_vertices, mesh_faces, bake_atlas, points[keep], colors[keep], cfg.bake_neighbors, bake.bandwidth,
-                (face_index[keep], bary[keep], closest[keep]),
+                (face_index[keep], bary[keep], closest[keep]), cfg.bake_order,
             )
             start = fill_gutter(train_bake.image, mask, None).astype(np.float32)
         start_t = torch.as_tensor(start).permute(2, 0, 1)
