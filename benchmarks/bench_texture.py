@@ -40,7 +40,8 @@ Usage::
     python -m benchmarks.bench_texture --threads 1 --preset ci --geometry gt own
     python -m benchmarks.bench_texture --quick --out -                 # ci-sized smoke run, prints only
     python -m benchmarks.bench_texture --geometry own --conditions clean --mesh-dir ~/.cache/dhsp-lite/meshes
-        # own geometry from the quality grid's kept hybrid meshes (--keep-meshes): no refit
+        # own geometry from the quality grid's kept hybrid meshes (--keep-meshes): no refit; a case
+        # without one is fitted and its mesh written there, so that the next run paints the same mesh
 
 Every result is one JSON line in ``docs/results/texture_colourings.jsonl`` (date, command, load
 average, CPU model, library versions), written as soon as it is measured; a rerun skips what is
@@ -159,6 +160,12 @@ def ceiling_mesh(gt: trimesh.Trimesh, v: np.ndarray, f: np.ndarray, invert, cfg,
     return textured_mesh(gt_frame, f, atlas.vmapping, atlas.faces, atlas.uv, image)
 
 
+def mesh_preset_name(preset: Preset) -> str:
+    """The preset name a case's mesh is kept under: a texture-only change paints the unchanged preset's mesh."""
+    base, changes = split_preset_name(preset.name)
+    return base if all(key.startswith("texture.") for key in changes) else preset.name
+
+
 def kept_mesh(mesh_dir: Path, preset: Preset, seed: int, shape: str, condition: str) -> trimesh.Trimesh | None:
     """The quality grid's kept ``hybrid`` mesh of this case (``--keep-meshes``), seams welded; None if absent.
 
@@ -172,8 +179,7 @@ def kept_mesh(mesh_dir: Path, preset: Preset, seed: int, shape: str, condition: 
     """
     from benchmarks.quality import mesh_path
 
-    # a texture-only change (``--set texture.*``) paints the unchanged preset's mesh
-    base = split_preset_name(preset.name)[0]
+    base = mesh_preset_name(preset)
     paths = [mesh_path(mesh_dir, base, seed, shape, c, "hybrid")
              for c in [condition, *same_points(condition, preset.n_points)]]
     path = next((p for p in paths if p.exists()), None)
@@ -199,7 +205,7 @@ def method_config(method: str, preset: Preset):
 #: does not rerun it): the plain DIP reads no bake, hold-out or correction setting; the bake only
 #: (0 steps) no fitting setting.
 UNREAD: dict[str, tuple[str, ...]] = {
-    PLAIN: ("bake_neighbors", "bake_bandwidth", "residual_scale", "residual_support", "holdout", "patience",
+    PLAIN: ("bake_neighbors", "bake_bandwidth", "bake_order", "residual_scale", "residual_support", "holdout", "patience",
             "correction_steps", "bake_texels", "plain_gate", "plain_gate_points", "plain_refit"),
     BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support", "correction_steps", "plain_gate",
            "plain_gate_points", "plain_refit"),
@@ -252,10 +258,10 @@ def comparable(settings: str, method: str, condition: str | None = None) -> str:
 TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scale": 0.1, "perturb_std": 0.02,
                       "bf16": False}
 #: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP;
-#: ``subdivide``: 0, the mesh painted as it is).
+#: ``subdivide``: 0, the mesh painted as it is; ``bake_order``: 0, the bake's weighted mean).
 TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5,
                   "refine_min_points": 2.0, "min_coverage": 0.0, "bake_texels": None,
-                  "plain_gate": None, "plain_refit": False}
+                  "plain_gate": None, "plain_refit": False, "bake_order": 0}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`dhsp_lite.texture.refine.painted_mesh_and_atlas`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
 REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_min_points")
@@ -332,6 +338,7 @@ def run_case(
     t0 = time.perf_counter()
     kept = None if geometry == "gt" or args.mesh_dir is None else kept_mesh(
         args.mesh_dir.expanduser(), preset, args.seed, name, condition)
+    fitted = geometry == "own" and kept is None
     if geometry == "gt":
         v, f = paint_mesh(gt, preset.prior3d.stage_faces[-1])
         points, colors, invert = cloud.points, cloud.colors, (lambda x: x)  # noqa: E731
@@ -341,8 +348,15 @@ def run_case(
     else:
         v, f, points, colors, norm = own_mesh(cloud, preset, args.seed)
         invert = norm.invert
-    mesh_seconds = None if geometry == "gt" or kept is not None else time.perf_counter() - t0
-    source = {} if geometry == "gt" else {"mesh": "kept" if kept is not None else "fitted"}
+        if args.mesh_dir is not None:  # keep it for the next run, and paint it as that run will (welded, re-read)
+            from benchmarks.quality import save_meshes
+
+            save_meshes({"hybrid": trimesh.Trimesh(invert(v), f, process=False)}, args.mesh_dir.expanduser(),
+                        mesh_preset_name(preset), args.seed, name, condition)
+            kept = kept_mesh(args.mesh_dir.expanduser(), preset, args.seed, name, condition)
+            v, f = norm.apply(np.asarray(kept.vertices)), np.asarray(kept.faces)
+    mesh_seconds = None if geometry == "gt" or not fitted else time.perf_counter() - t0
+    source = {} if geometry == "gt" else {"mesh": "fitted" if fitted else "kept"}
     painted = None
     if geometry == "own":  # every colouring paints the mesh the pipeline's texture stage paints, on its atlas
         v, f, painted, refined = painted_mesh_and_atlas(v, f, points, preset.texture)
@@ -596,7 +610,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mesh-dir", type=Path, default=None,
                         help="own geometry: take the quality grid's kept hybrid mesh of a case from this "
                              "--keep-meshes folder when it is there (e.g. ~/.cache/dhsp-lite/meshes) instead "
-                             "of fitting it again")
+                             "of fitting it again; a mesh fitted here is written there")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)

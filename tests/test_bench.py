@@ -572,6 +572,31 @@ def test_texture_bench_takes_the_grids_kept_hybrid_mesh(tmp_path: Path, one_torc
     assert kept_mesh(meshes, preset, 0, "sphere", "noise1") is None  # other points: not shared
 
 
+def test_texture_bench_keeps_the_mesh_it_fits_and_paints_it_again(tmp_path: Path, one_torch_thread) -> None:
+    """bench_texture --mesh-dir without the case's mesh: it fits the mesh, writes it where the grid keeps its
+    hybrid meshes, and paints it as it was read back; the next run (another texture setting) reads it and
+    paints the same mesh, without fitting."""
+    import argparse
+
+    import benchmarks.bench_texture as bt
+    from benchmarks.quality import mesh_path
+    from dhsp_lite.config import with_changes
+
+    preset, meshes = tiny_preset(), tmp_path / "meshes"
+    args = argparse.Namespace(seed=0, size=32, views=2, samples=2000, mesh_dir=meshes)
+    gt = bt.load_gt("sphere")
+    first = bt.run_case("sphere", gt, "pts1k", "own", [bt.NEAREST], preset, args)
+    assert first[0]["mesh"] == "fitted" and first[0]["mesh_seconds"] > 0
+    assert mesh_path(meshes, preset.name, 0, "sphere", "pts1k", "hybrid").exists()
+    changed = with_changes(preset, {"texture.bake_order": 1})  # a texture-only change: the same mesh
+    assert bt.mesh_preset_name(changed) == preset.name
+    assert bt.mesh_preset_name(with_changes(preset, {"prior2d.cleanup_steps": 5})) != preset.name
+    second = bt.run_case("sphere", gt, "pts1k", "own", [bt.NEAREST], changed, args)
+    assert second[0]["mesh"] == "kept" and second[0]["mesh_seconds"] is None
+    for key in ("mesh_faces", "mesh_f1", "mesh_cd", "psnr", "color_mae"):
+        assert first[0][key] == second[0][key], key
+
+
 def test_same_points_pairs_conditions_that_differ_in_colour_only() -> None:
     from dhsp_lite.evaluation.conditions import same_points
 

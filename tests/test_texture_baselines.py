@@ -151,3 +151,55 @@ def test_choose_bandwidth_narrow_for_sharp_clean_colours_wide_for_noise() -> Non
         choose_bandwidth(points[:1], step[:1], spacing)
     with pytest.raises(ValueError, match=r"a spacing > 0 \(got 0.0\)"):
         choose_bandwidth(points, step, 0.0)
+
+
+def test_local_linear_bake_follows_a_colour_ramp_the_mean_blurs() -> None:
+    """order=1 is exact on a linear ramp up to its small ridge bias; the weighted mean is not, at the same width."""
+    v, f = _square(6)
+    atlas = make_atlas(v, f, 96, 2)
+    rng = np.random.default_rng(5)
+    points = np.concatenate([rng.random((1500, 2)), np.zeros((1500, 1))], axis=1)
+    ramp = np.stack([points[:, 0], 1.0 - points[:, 1], 0.5 * points[:, 0] + 0.25], axis=1)  # linear in x, y
+    face_id, bary = rasterize_atlas(atlas)
+    inside = face_id >= 0
+    pos = np.einsum("nk,nkd->nd", bary[inside], v[f[face_id[inside]]])
+    truth = np.stack([pos[:, 0], 1.0 - pos[:, 1], 0.5 * pos[:, 0] + 0.25], axis=1)
+    mean = bake_texture(v, f, atlas, points, ramp, neighbors=16, bandwidth=1.0, order=0)
+    plane = bake_texture(v, f, atlas, points, ramp, neighbors=16, bandwidth=1.0, order=1)
+    assert np.array_equal(plane.mask, inside)
+    err_mean = np.abs(mean.image[inside] - truth)
+    err_plane = np.abs(plane.image[inside] - truth)
+    # the mean is biased wherever its neighbours are lopsided (the square's borders above all)
+    assert err_plane.mean() < 0.3 * err_mean.mean(), (err_plane.mean(), err_mean.mean())
+    assert err_plane.max() < 0.5 * err_mean.max()
+    assert plane.image.min() >= 0.0 and plane.image.max() <= 1.0
+    # no width at all: both are the nearest point's colour
+    near0 = bake_texture(v, f, atlas, points, ramp, neighbors=16, bandwidth=0.0, order=0)
+    near1 = bake_texture(v, f, atlas, points, ramp, neighbors=16, bandwidth=0.0, order=1)
+    np.testing.assert_array_equal(near0.image, near1.image)
+    with pytest.raises(ValueError, match="order must be 0"):
+        bake_texture(v, f, atlas, points, ramp, order=2)
+
+
+def test_local_linear_predicts_smooth_colours_and_ramps_colour_steps() -> None:
+    """Leave-one-out: the plane predicts a smooth field far better, and a step with a smaller squared error."""
+    from dhsp_lite.texture.bake import leave_one_out_errors
+
+    rng = np.random.default_rng(6)
+    points = np.concatenate([rng.random((3000, 2)), np.zeros((3000, 1))], axis=1)
+    spacing = math.sqrt(1.0 / 3000)
+    normals = np.tile([0.0, 0.0, 1.0], (3000, 1))
+    smooth = np.repeat(0.5 + 0.4 * np.sin(6.0 * points[:, :1]), 3, axis=1)  # a smooth colour field
+    loo0 = leave_one_out_errors(points, smooth, spacing, 16, (0.5, 1.0))
+    loo1 = leave_one_out_errors(points, smooth, spacing, 16, (0.5, 1.0), order=1, normals=normals)
+    for bw in (0.5, 1.0):  # (absolute, squared) errors; measured ratios 0.46 / 0.26 at 0.5, 0.30 / 0.07 at 1.0
+        assert loo1[bw][0] < 0.6 * loo0[bw][0] and loo1[bw][1] < 0.4 * loo0[bw][1], (bw, loo0[bw], loo1[bw])
+    step = np.repeat((points[:, :1] > 0.5).astype(float), 3, axis=1)
+    loo0 = leave_one_out_errors(points, step, spacing, 16, (0.25, 0.35))
+    loo1 = leave_one_out_errors(points, step, spacing, 16, (0.25, 0.35), order=1, normals=normals)
+    for bw in (0.25, 0.35):  # the narrow widths a clean edge picks: ratios 1.01-1.03 absolute, 0.86 squared
+        assert loo1[bw][0] < 1.05 * loo0[bw][0] and loo1[bw][1] < 0.9 * loo0[bw][1], (bw, loo0[bw], loo1[bw])
+    with pytest.raises(ValueError, match=r"order=1 needs \(N, 3\) normals"):
+        leave_one_out_errors(points, smooth, spacing, order=1)
+    with pytest.raises(ValueError, match="order must be 0"):
+        leave_one_out_errors(points, smooth, spacing, order=3)
