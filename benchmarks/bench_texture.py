@@ -518,6 +518,10 @@ def target_lines(rows: dict[tuple, dict]) -> list[str]:
 def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
     """The whole results page from every row measured so far."""
     rows = _latest([r for r in all_rows if "color_mae" in r])
+    # a changed preset's block is about its texture: one left with none of its texture rows current (only the
+    # colourings its change does not reach: the plain DIP, the peers) says nothing, and is not shown
+    shown = {k[0] for k in rows if "[" not in k[0] or k[4] in (TEXTURE, BAKE)}
+    rows = {k: r for k, r in rows.items() if k[0] in shown}
     runs: dict[tuple, list[float]] = {}
     for r in all_rows:
         runs.setdefault((r.get("date", "?")[:10], current_command(r.get("command", "?")), r.get("cpu_model", "?"), r.get("torch_threads", 0)),
@@ -607,6 +611,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", action="append", default=[], metavar="texture.FIELD=VALUE",
                         help="one changed texture setting (repeatable), e.g. texture.resolution=384; rows are "
                              "kept under the preset name 'default[texture.resolution=384]'")
+    parser.add_argument("--rerun", action="store_true",
+                        help="run every asked-for case again, even where rows of the same settings exist (the "
+                             "new rows, the newest, are the ones shown): e.g. own-geometry rows whose mesh the "
+                             "machine fits differently today")
     parser.add_argument("--mesh-dir", type=Path, default=None,
                         help="own geometry: take the quality grid's kept hybrid mesh of a case from this "
                              "--keep-meshes folder when it is there (e.g. ~/.cache/dhsp-lite/meshes) instead "
@@ -627,7 +635,8 @@ def main(argv: list[str] | None = None) -> int:
     rows_path = Path(args.rows)
     rows = read_records(rows_path) if keep else []
     done = {(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"],
-             comparable(r["settings"], r["method"], r["condition"])) for r in rows if "settings" in r}  # fmt: skip
+             comparable(r["settings"], r["method"], r["condition"])) for r in rows if "settings" in r
+            and not args.rerun}  # fmt: skip
     current = current_rows(rows, preset)
     cmd = shown_command("python -m benchmarks.bench_texture", argv)
     skipped: dict[str, str] = {}

@@ -455,6 +455,11 @@ def _presets() -> dict[str, Preset]:
     # 0.009; with colour noise σ 0.03 they read 0.025-0.056, and there the plain DIP won on 3 of 10 shapes
     # (kc_spot at 0.028). With clean colours the bake won 20 of 20 at 25k points, 10 of 10 at 20k, 9 of 10 at 10k
     # (the torus: the plain DIP's held-out error 0.85 x the bake's) and 16 of 20 at 5k (docs/TEXTURE_RESULTS.md).
+    # texture.bake_order=1 at both (2026-12-24, late): the bake fits a weighted least-squares plane in each texel's
+    # tangent plane instead of a weighted mean (local-linear; the width choice predicts with it too). Bake only, on
+    # the GT geometry of 10 shapes at default: render PSNR +0.35 dB at 5k points, +0.31 at 25k, +0.13 with colour
+    # noise, at the same colour error (0.0497 -> 0.0499, 0.0234 -> 0.0234, 0.0551 -> 0.0553); on default's own
+    # meshes see docs/TEXTURE_RESULTS.md (2026-12-24, late).
     # The dataclass defaults are the paper's.
     # cleanup_steps 25 at default (50 before 2026-12-23): each iteration's fresh 3D cleanup halves its seconds
     # at the same F@1 (11 shapes x clean / 1 % / 2 % / 1k points at seed 0, and 8 cases x 3 seeds: inside the
@@ -504,7 +509,7 @@ def _presets() -> dict[str, Preset]:
             ),
             texture=TextureConfig(
                 resolution=192, dip=DIPConfig(channels=16, depth=4, steps=40, lr=5e-3), start="baked", bake_neighbors=16,
-                bake_bandwidth=None, residual_support=2.0, holdout=0.1, patience=20,
+                bake_bandwidth=None, bake_order=1, residual_support=2.0, holdout=0.1, patience=20,
             ),
         ),
         "default": Preset(
@@ -514,7 +519,8 @@ def _presets() -> dict[str, Preset]:
             prior2d=Prior2DConfig(resolution=128, denoise_gauge=0.72, cleanup_steps=25, wide_knn=30,
                                   **robust2d),
             texture=TextureConfig(
-                dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, residual_support=2.0,
+                dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, bake_order=1,
+                residual_support=2.0,
                 holdout=0.1, patience=40, correction_steps=0, subdivide=1, bake_texels=3.0, plain_gate=0.015,
             ),
         ),
