@@ -205,9 +205,9 @@ def method_config(method: str, preset: Preset):
 #: does not rerun it): the plain DIP reads no bake, hold-out or correction setting; the bake only
 #: (0 steps) no fitting setting.
 UNREAD: dict[str, tuple[str, ...]] = {
-    PLAIN: ("bake_neighbors", "bake_bandwidth", "bake_order", "residual_scale", "residual_support", "holdout", "patience",
+    PLAIN: ("bake_neighbors", "bake_bandwidth", "bake_order", "held_error", "residual_scale", "residual_support", "holdout", "patience",
             "correction_steps", "bake_texels", "plain_gate", "plain_gate_points", "plain_refit"),
-    BAKE: ("patience", "holdout", "lr", "residual_scale", "residual_support", "correction_steps", "plain_gate",
+    BAKE: ("patience", "holdout", "held_error", "lr", "residual_scale", "residual_support", "correction_steps", "plain_gate",
            "plain_gate_points", "plain_refit"),
 }
 
@@ -258,10 +258,12 @@ def comparable(settings: str, method: str, condition: str | None = None) -> str:
 TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scale": 0.1, "perturb_std": 0.02,
                       "bf16": False}
 #: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP;
-#: ``subdivide``: 0, the mesh painted as it is; ``bake_order``: 0, the bake's weighted mean).
+#: ``subdivide``: 0, the mesh painted as it is; ``bake_order``: 0, the bake's weighted mean;
+#: ``held_error``: "abs", the hold-out checks' absolute error).
 TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5,
                   "refine_min_points": 2.0, "min_coverage": 0.0, "bake_texels": None,
-                  "plain_gate": None, "plain_refit": False, "bake_order": 0}
+                  "plain_gate": None, "plain_refit": False, "bake_order": 0,
+                  "held_error": "abs"}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`dhsp_lite.texture.refine.painted_mesh_and_atlas`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
 REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_min_points")

@@ -298,6 +298,9 @@ class TextureConfig:
             Gaussian-weighted mean of the neighbours' colours; 1, a weighted least-squares plane in
             the texel's tangent plane (local-linear), which turns the colour step between two
             points into a ramp.
+        held_error: what the hold-out checks read at the held-out points (the correction's best step, the
+            plain DIP's best step, and the ``"auto"`` contest): ``"abs"``, the mean absolute colour error, or
+            ``"squared"``, the mean squared one (what a render's PSNR reads).
         residual_support: the correction is weighted by ``exp(-d² / 2 (s h)²)``, d the distance
             from a texel's surface point to the nearest projected input point, h the mean
             point spacing and s this value, so that it fades where no point constrains it
@@ -351,6 +354,7 @@ class TextureConfig:
     bake_neighbors: int = 8
     bake_bandwidth: float | None = 0.5
     bake_order: int = 0
+    held_error: str = "abs"
     residual_support: float | None = None
     holdout: float = 0.0
     patience: int | None = None
@@ -400,6 +404,8 @@ class TextureConfig:
             raise ValueError(f"bake_neighbors must be >= 1, got {self.bake_neighbors}")
         if self.bake_bandwidth is not None and not self.bake_bandwidth >= 0:
             raise ValueError(f"bake_bandwidth must be >= 0 or None, got {self.bake_bandwidth}")
+        if self.held_error not in ("abs", "squared"):
+            raise ValueError(f"held_error must be 'abs' or 'squared', got {self.held_error!r}")
         if self.bake_order not in (0, 1):
             raise ValueError(f"bake_order must be 0 (weighted mean) or 1 (local-linear), got {self.bake_order}")
         if self.residual_support is not None and not self.residual_support > 0:

@@ -357,3 +357,18 @@ def test_plain_refit_keeps_the_plain_start_fitted_to_every_point() -> None:
     b, _ = fit_texture(mesh.vertices, mesh.faces, atlas, points, sharp, replace(cfg, plain_refit=True), progress=False)
     assert ainfo["start"] == "baked"
     np.testing.assert_array_equal(a, b)
+
+
+def test_hold_out_checks_read_the_absolute_or_the_squared_error() -> None:
+    """``TextureConfig.held_error``: what the hold-out checks (and the ``auto`` contest) compare."""
+    from dhsp_lite.texture.fit import _held_error
+
+    image = torch.zeros(3, 8, 8)
+    uv = torch.rand(20, 2, generator=torch.Generator().manual_seed(0))
+    values = torch.full((20, 3), 0.5)
+    values[:10] = 0.1
+    assert _held_error(image, uv, values) == pytest.approx(0.3)  # (0.5 + 0.1) / 2
+    assert _held_error(image, uv, values, "squared") == pytest.approx(0.13)  # (0.25 + 0.01) / 2
+    assert TextureConfig().held_error == "abs"
+    with pytest.raises(ValueError, match="held_error must be 'abs' or 'squared'"):
+        TextureConfig(held_error="l1")

@@ -101,9 +101,11 @@ def fill_gutter(image: np.ndarray, mask: np.ndarray, pixels: int | None = None) 
     return out
 
 
-def _held_error(image: torch.Tensor, uv: torch.Tensor, values: torch.Tensor) -> float:
-    """Mean absolute error of the (C, H, W) ``image`` read at the (M, 2) held-out ``uv`` against their (M, C) ``values``."""
-    return float(torch.mean(torch.abs(sample_map(image, uv) - values)))
+def _held_error(image: torch.Tensor, uv: torch.Tensor, values: torch.Tensor, kind: str = "abs") -> float:
+    """Mean absolute (``kind="abs"``) or squared (``"squared"``) error of the (C, H, W) ``image`` read at the
+    (M, 2) held-out ``uv`` against their (M, C) ``values`` (``TextureConfig.held_error``)."""
+    diff = sample_map(image, uv) - values
+    return float(torch.mean(diff * diff if kind == "squared" else torch.abs(diff)))
 
 
 def fit_residual_dip(
@@ -207,7 +209,7 @@ def fit_residual_dip(
     wanted = {int(s) for s in snapshot_steps}
     snapshots: dict[int, torch.Tensor] = {0: base.clone()} if 0 in wanted else {}
     history: list[float] = []
-    validation: dict[int, float] = {0: _held_error(base, held_uv, held_values)} if held_uv is not None else {}
+    validation: dict[int, float] = {0: _held_error(base, held_uv, held_values, cfg.held_error)} if held_uv is not None else {}
     best_step, best_image = 0, base.clone()
     net.train()
     keep_freed_memory()  # each step's tensors reuse the last step's memory (no page faults)
@@ -225,7 +227,7 @@ def fit_residual_dip(
             if step in wanted:
                 snapshots[step] = img
             if check:
-                validation[step] = _held_error(img, held_uv, held_values)
+                validation[step] = _held_error(img, held_uv, held_values, cfg.held_error)
                 if validation[step] < validation[best_step]:
                     best_step, best_image = step, img
                 elif cfg.patience is not None and step - best_step >= cfg.patience:
@@ -367,7 +369,7 @@ def fit_texture(
                 held_t = torch.as_tensor(held)
                 validation["baked"] = _held_error(start_t.to(correction.device) + correction,
                                                   uv_t[held_t].to(correction.device),
-                                                  colors_t[held_t].to(correction.device))
+                                                  colors_t[held_t].to(correction.device), cfg.held_error)
             plain, validation["plain"], plain_step = _fit_plain_held(uv_t, colors_t, held, cfg, seed, device, progress)
             if validation["plain"] < validation["baked"]:
                 mask, start_used = chart_mask(atlas), "plain"
@@ -430,7 +432,7 @@ def _fit_plain_held(
         snapshot_steps=checks,
     )
     held_uv, held_colors = uv[held_t].to(result.image.device), colors[held_t].to(result.image.device)
-    errors = {step: _held_error(img, held_uv, held_colors) for step, img in result.snapshots.items()}
+    errors = {step: _held_error(img, held_uv, held_colors, cfg.held_error) for step, img in result.snapshots.items()}
     best = min(errors, key=lambda step: (errors[step], step))
     out = ResidualDIPResult(
         image=result.snapshots[best], history=result.history, snapshots=result.snapshots, net=result.net,
