@@ -36,7 +36,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from dhsp_lite.meshcheck import check_mesh
-from dhsp_lite.prior2d.uvmap import face_normals, project_points
+from dhsp_lite.prior2d.uvmap import face_normals, project_points, tangent_frame
 
 __all__ = [
     "QUADRIC_NEIGHBOURS",
@@ -78,13 +78,6 @@ class QuadricChoice:
     mesh_error: float = float("nan")
 
 
-def _tangents(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.where(np.abs(normals[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    t1 = np.cross(normals, helper)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    return t1, np.cross(normals, t1)
-
-
 def quadric_heights(
     origins: np.ndarray, normals: np.ndarray, neighbours: np.ndarray, weights: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -100,7 +93,7 @@ def quadric_heights(
         ``c0``: (M,) the fitted height at the origin along the normal, and ``ok``: (M,) bool, True
         where at least :data:`MIN_FIT_POINTS` points have weight (elsewhere ``c0`` is meaningless).
     """
-    t1, t2 = _tangents(normals)
+    t1, t2 = tangent_frame(normals)
     rel = neighbours - origins[:, None, :]
     u = np.einsum("mkd,md->mk", rel, t1)
     w = np.einsum("mkd,md->mk", rel, t2)

@@ -35,7 +35,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from dhsp_lite.prior2d.atlas import Atlas, chart_mask, rasterize_atlas
-from dhsp_lite.prior2d.uvmap import face_normals, project_points
+from dhsp_lite.prior2d.uvmap import face_normals, project_points, tangent_frame
 
 __all__ = [
     "BANDWIDTHS", "LOCAL_LINEAR_RIDGE", "BakedTexture", "bake_side", "bake_texture", "choose_bandwidth",
@@ -51,12 +51,25 @@ BANDWIDTHS: tuple[float, ...] = (0.25, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0)
 LOCAL_LINEAR_RIDGE = 0.1
 
 
-def _tangent_frame(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors spanning the plane orthogonal to each of the (M, 3) unit ``normals``: (M, 3) each."""
-    helper = np.where(np.abs(normals[:, :1]) < 0.9, np.array([[1.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]]))
-    t1 = np.cross(normals, helper)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    return t1, np.cross(normals, t1)
+def _check_order(order: int) -> None:
+    if order not in (0, 1):
+        raise ValueError(f"order must be 0 (weighted mean) or 1 (local-linear), got {order}")
+
+
+def _plane_design(offsets: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """(M, K, 3) rows ``(1, u, v)``: the (M, K, 3) ``offsets`` in the tangent plane of each of the (M, 3) ``normals``."""
+    t1, t2 = tangent_frame(normals)
+    u, v = np.einsum("mkd,md->mk", offsets, t1), np.einsum("mkd,md->mk", offsets, t2)
+    return np.stack([np.ones(u.shape), u, v], axis=-1)
+
+
+def _plane_value(weight: np.ndarray, design: np.ndarray, colors: np.ndarray) -> np.ndarray:
+    """(M, C) value ``a`` of the weighted, slope-ridged least-squares plane ``a + b · (u, v)`` of each place."""
+    gram = np.einsum("mk,mki,mkj->mij", weight, design, design)
+    ridge = LOCAL_LINEAR_RIDGE * weight.sum(axis=1)
+    gram[:, 1, 1] += ridge
+    gram[:, 2, 2] += ridge
+    return np.linalg.solve(gram, np.einsum("mk,mki,mkc->mic", weight, design, colors))[:, 0, :]
 
 
 def local_estimate(
@@ -82,22 +95,12 @@ def local_estimate(
     Raises:
         ValueError: an ``order`` other than 0 or 1, or ``order=1`` without offsets and normals.
     """
+    _check_order(order)
     if order == 0:
         return np.einsum("mk,mkc->mc", weight, colors) / weight.sum(axis=1, keepdims=True)
-    if order != 1:
-        raise ValueError(f"order must be 0 (weighted mean) or 1 (local-linear), got {order}")
     if offsets is None or normals is None:
         raise ValueError("order=1 needs the neighbours' offsets and the places' normals")
-    t1, t2 = _tangent_frame(normals)
-    design = np.stack(
-        [np.ones(weight.shape), np.einsum("mkd,md->mk", offsets, t1), np.einsum("mkd,md->mk", offsets, t2)], axis=-1
-    )  # (M, K, 3)
-    gram = np.einsum("mk,mki,mkj->mij", weight, design, design)
-    ridge = LOCAL_LINEAR_RIDGE * weight.sum(axis=1)
-    gram[:, 1, 1] += ridge
-    gram[:, 2, 2] += ridge
-    coef = np.linalg.solve(gram, np.einsum("mk,mki,mkc->mic", weight, design, colors))
-    return coef[:, 0, :]
+    return _plane_value(weight, _plane_design(offsets, normals), colors)
 
 
 @dataclass
@@ -165,29 +168,27 @@ def leave_one_out_errors(
     if len(points) < 2 or not spacing > 0 or not candidates or min(candidates) <= 0:
         raise ValueError(f"the leave-one-out colour error needs >= 2 points (got {len(points)}), a spacing > 0 "
                          f"(got {spacing}) and candidates > 0 (got {tuple(candidates)})")
-    if order not in (0, 1):
-        raise ValueError(f"order must be 0 (weighted mean) or 1 (local-linear), got {order}")
+    _check_order(order)
     if order == 1 and (normals is None or np.shape(normals) != points.shape):
         raise ValueError(f"order=1 needs (N, 3) normals for the {len(points)} points, got "
                          f"{None if normals is None else np.shape(normals)}")
     k = min(int(neighbors), len(points) - 1)
     dist, idx = cKDTree(points).query(points, k=k + 1)
     dist, idx = dist.reshape(len(points), k + 1)[:, 1:], idx.reshape(len(points), k + 1)[:, 1:]  # leave the point out
-    facing = offsets = None
-    if order == 1:
+    facing = design = None
+    if order == 1:  # the same tangent coordinates for every width
         normals = np.asarray(normals, dtype=np.float64)
         facing = np.einsum("nd,nkd->nk", normals, normals[idx]) > 0.0
         facing[~facing.any(axis=1), 0] = True  # no neighbour faces its way: the nearest one
-        offsets = (points[idx] - points[:, None, :]) / spacing
+        design = _plane_design((points[idx] - points[:, None, :]) / spacing, normals)
     errors: dict[float, tuple[float, float]] = {}
     for bw in candidates:
         sigma = bw * spacing
         weight = np.exp(-0.5 * ((dist / sigma) ** 2 - (dist[:, :1] / sigma) ** 2))
-        if facing is not None:
-            weight = weight * facing
-        pred = local_estimate(weight, colors[idx], order, offsets, normals)
-        if order == 1:
-            pred = np.clip(pred, 0.0, 1.0)
+        if design is None:
+            pred = local_estimate(weight, colors[idx])
+        else:
+            pred = np.clip(_plane_value(weight * facing, design, colors[idx]), 0.0, 1.0)
         errors[float(bw)] = (float(np.mean(np.abs(pred - colors))), float(np.mean((pred - colors) ** 2)))
     return errors
 
@@ -264,8 +265,7 @@ def bake_texture(
         raise ValueError(f"neighbors must be >= 1, got {neighbors}")
     if bandwidth is not None and not bandwidth >= 0:
         raise ValueError(f"bandwidth must be >= 0, got {bandwidth}")
-    if order not in (0, 1):
-        raise ValueError(f"order must be 0 (weighted mean) or 1 (local-linear), got {order}")
+    _check_order(order)
     if not np.array_equal(atlas.vmapping[atlas.faces], faces):
         raise ValueError("the atlas does not belong to these faces (vmapping[atlas.faces] != faces)")
     fid, bary, closest = projection if projection is not None else project_points(vertices, faces, points)

@@ -57,7 +57,7 @@ class ResidualDIPResult(DIPResult):
 
     Attributes:
         best_step: the step whose image is returned (the last one without a hold-out).
-        validation: step -> mean absolute error at the held-out points (empty without a hold-out).
+        validation: step -> error at the held-out points (``TextureConfig.held_error``; empty without a hold-out).
     """
 
     best_step: int = 0
@@ -422,7 +422,7 @@ def _fit_plain_held(
         progress: show a progress bar.
 
     Returns:
-        The result (``image`` the best check's, (3, H, W)), its held-out mean absolute error and
+        The result (``image`` the best check's, (3, H, W)), its held-out error (``cfg.held_error``) and
         its step (checks every :data:`CHECK_EVERY` steps and at the last one).
     """
     held_t = torch.as_tensor(held)
