@@ -206,9 +206,9 @@ def method_config(method: str, preset: Preset):
 #: (0 steps) no fitting setting.
 UNREAD: dict[str, tuple[str, ...]] = {
     PLAIN: ("bake_neighbors", "bake_bandwidth", "bake_order", "held_error", "residual_scale", "residual_support", "holdout", "patience",
-            "correction_steps", "bake_texels", "plain_gate", "plain_gate_points", "plain_refit"),
+            "correction_steps", "bake_texels", "plain_gate", "plain_gate_points", "plain_refit", "mix_weights"),
     BAKE: ("patience", "holdout", "held_error", "lr", "residual_scale", "residual_support", "correction_steps", "plain_gate",
-           "plain_gate_points", "plain_refit"),
+           "plain_gate_points", "plain_refit", "mix_weights"),
 }
 
 
@@ -228,13 +228,20 @@ def _colored_gt(name: str) -> tuple[trimesh.Trimesh | None, str]:
 WIDE_KNN_SHUT = ("clean", "pts5k", "color3", "color5", "color10")
 
 
-def comparable(settings: str, method: str, condition: str | None = None) -> str:
+#: TextureConfig fields only the ``auto`` contest reads: a row whose case held none (``plain_skipped``: the
+#: colour gate kept the bake without fitting the plain DIP) did not read them.
+CONTEST_ONLY = ("mix_weights",)
+
+
+def comparable(settings: str, method: str, condition: str | None = None, contest: bool = True) -> str:
     """A stored resume key without what ``method`` does not read (rows of older keys stay comparable),
     nor, on a ``condition`` of :data:`WIDE_KNN_SHUT`, the wider kNN mean the mesh never ran, nor the
     texture gate's point floor beyond what it decides (no gate: nothing; else whether the condition's
-    cloud reaches it)."""
+    cloud reaches it), nor, without a ``contest`` (the row's ``plain_skipped``, or a start other than
+    ``"auto"``), :data:`CONTEST_ONLY`."""
     key = json.loads(settings)
-    for name in UNREAD.get(method, ()):
+    held_contest = contest and key.get("texture", {}).get("start") == "auto"  # only "auto" holds one
+    for name in [*UNREAD.get(method, ()), *(() if held_contest else CONTEST_ONLY)]:
         key.get("texture", {}).pop(name, None)
     tex = key.get("texture", {})
     if tex.get("plain_gate") is None:
@@ -259,11 +266,11 @@ TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scal
                       "bf16": False}
 #: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP;
 #: ``subdivide``: 0, the mesh painted as it is; ``bake_order``: 0, the bake's weighted mean;
-#: ``held_error``: "abs", the hold-out checks' absolute error).
+#: ``held_error``: "abs", the hold-out checks' absolute error; ``mix_weights``: None, no mix in the contest).
 TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5,
                   "refine_min_points": 2.0, "min_coverage": 0.0, "bake_texels": None,
                   "plain_gate": None, "plain_refit": False, "bake_order": 0,
-                  "held_error": "abs"}
+                  "held_error": "abs", "mix_weights": None}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`dhsp_lite.texture.refine.painted_mesh_and_atlas`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
 REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_min_points")
@@ -379,6 +386,8 @@ def run_case(
             extra["best_step"], extra["bandwidth"] = info.get("best_step"), info.get("bandwidth")
             if info.get("validation") or info.get("plain_skipped"):  # the auto start: which fit was kept,
                 extra["start"], extra["validation"] = info["start"], info["validation"]  # and their held-out errors
+                if info.get("mix_weight") is not None:
+                    extra["mix_weight"] = info["mix_weight"]
             if info.get("color_gauge") is not None:  # texture.plain_gate read the gauge
                 extra["color_gauge"], extra["plain_skipped"] = info["color_gauge"], info["plain_skipped"]
         elif method == NEAREST:
@@ -586,9 +595,10 @@ def current_rows(rows: list[dict], preset: Preset) -> list[dict]:
                if name and split_preset_name(name)[0] in ("ci", "default")}
     current_by_key = {}
     for r in rows:
+        contest = not r.get("plain_skipped", False)
         if r.get("preset") in presets and "settings" in r and comparable(
-                r["settings"], r["method"], r["condition"]) == comparable(
-                settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"], r["condition"]):
+                r["settings"], r["method"], r["condition"], contest) == comparable(
+                settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"], r["condition"], contest):
             current_by_key[(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"])] = r
     return list(current_by_key.values())
 
@@ -636,9 +646,10 @@ def main(argv: list[str] | None = None) -> int:
     keep = args.out != "-"
     rows_path = Path(args.rows)
     rows = read_records(rows_path) if keep else []
+    # a row without a contest (plain_skipped) stands for any setting of the contest's own fields
     done = {(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"],
-             comparable(r["settings"], r["method"], r["condition"])) for r in rows if "settings" in r
-            and not args.rerun}  # fmt: skip
+             comparable(r["settings"], r["method"], r["condition"], contest), contest) for r in rows
+            if "settings" in r and not args.rerun for contest in [not r.get("plain_skipped", False)]}  # fmt: skip
     current = current_rows(rows, preset)
     cmd = shown_command("python -m benchmarks.bench_texture", argv)
     skipped: dict[str, str] = {}
@@ -648,8 +659,10 @@ def main(argv: list[str] | None = None) -> int:
                    for gt, why in [_colored_gt(n)] if gt is None}
     for name, condition, geometry in tqdm(cases, desc="cases", disable=None):
         todo = [m for m in args.methods if not (geometry == "own" and m == POISSON)]
-        todo = [m for m in todo if (preset.name, geometry, condition, name, m, args.seed,
-                                    comparable(settings_key(m, preset, geometry), m, condition)) not in done]  # fmt: skip
+        todo = [m for m in todo if not any(
+            (preset.name, geometry, condition, name, m, args.seed,
+             comparable(settings_key(m, preset, geometry), m, condition, contest), contest) in done
+            for contest in (True, False))]  # fmt: skip
         if not todo:
             continue
         gt, why = _colored_gt(name)

@@ -339,6 +339,11 @@ class TextureConfig:
         plain_refit: with ``start="auto"``, when the plain DIP wins it is fitted again on all the points
             (same seed, as many steps as its best held-out check) instead of keeping its fit to the points
             not held out (False). Costs one more plain fit where the plain DIP wins.
+        mix_weights: with ``start="auto"``, the contest also tries the mixes ``w · plain + (1 − w) · bake``
+            (the bake with its correction) for each weight w in (0, 1) given here, scored on the same
+            held-out points; the best of the bake, the plain DIP and the mixes is kept. Two estimates whose
+            errors differ average to one with a smaller squared error than either. None: no mix (the
+            contest of two).
         refine_min_points: ... and only if there are at least this many input points per vertex of the
             refined mesh (the planes need points denser than the vertices they place: at 25k points
             and 8,000 refined vertices, 3.1, the refinement helped on 9 of 9 shapes; at 5k, 0.6, it
@@ -368,8 +373,11 @@ class TextureConfig:
     plain_gate: float | None = None
     plain_gate_points: int = 20000
     plain_refit: bool = False
+    mix_weights: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.mix_weights is not None and (not self.mix_weights or any(not 0 < w < 1 for w in self.mix_weights)):
+            raise ValueError(f"mix_weights must be None or weights in (0, 1) (the plain DIP's share), got {self.mix_weights}")
         if self.plain_gate is not None and not self.plain_gate > 0:
             raise ValueError(f"plain_gate must be > 0 (a colour noise sigma) or None, got {self.plain_gate}")
         if self.plain_gate_points < 0:
@@ -435,6 +443,10 @@ class Preset:
     seed: int = 0
 
 
+#: The plain DIP's shares tried by ``default``'s texture contest (``TextureConfig.mix_weights``).
+MIX_WEIGHTS: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+
+
 def _presets() -> dict[str, Preset]:
     # Where ci and default depart from the paper (each departure is one ablation row of
     # docs/RESULTS.md): the 3D prior starts from an alpha wrap, which keeps holes and cavities, and
@@ -466,6 +478,12 @@ def _presets() -> dict[str, Preset]:
     # the GT geometry of 10 shapes at default: render PSNR +0.35 dB at 5k points, +0.31 at 25k, +0.13 with colour
     # noise, at the same colour error (0.0497 -> 0.0499, 0.0234 -> 0.0234, 0.0551 -> 0.0553); on default's own
     # meshes see docs/TEXTURE_RESULTS.md (2026-12-24, late).
+    # texture.mix_weights only at default (2026-12-24, night), where "auto" holds a contest: it also scores
+    # w · plain DIP + (1 - w) · bake for w = 0.1 ... 0.9 on the same held-out points and keeps the best of the
+    # eleven. On default's own meshes of 10 shapes (the same kept meshes both ways) a mix won on 3 of 10 at 5k
+    # points (torus, blob, star: render PSNR +0.36 to +0.39 dB, colour error -3 to -4 %) and on 4 of 10 with
+    # colour noise (+0.47 to +0.92 dB), and no case got worse; the 25k clean clouds hold no contest
+    # (plain_gate) and are untouched (docs/TEXTURE_RESULTS.md).
     # The dataclass defaults are the paper's.
     # cleanup_steps 25 at default (50 before 2026-12-23): each iteration's fresh 3D cleanup halves its seconds
     # at the same F@1 (11 shapes x clean / 1 % / 2 % / 1k points at seed 0, and 8 cases x 3 seeds: inside the
@@ -528,6 +546,7 @@ def _presets() -> dict[str, Preset]:
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, bake_order=1,
                 residual_support=2.0,
                 holdout=0.1, patience=40, correction_steps=0, subdivide=1, bake_texels=3.0, plain_gate=0.015,
+                mix_weights=MIX_WEIGHTS,
             ),
         ),
         "paper": Preset(
@@ -598,22 +617,28 @@ def with_init(preset: Preset, init: str) -> Preset:
 _STAGES = ("prior3d", "prior2d", "texture")
 
 
-def _declared_int(cfg, path: list[str]) -> bool:
-    """Whether the setting at ``path`` below ``cfg`` is declared ``int`` or ``int | None``."""
+def _declared_kind(cfg, path: list[str]) -> str | None:
+    """``"int"`` where the setting at ``path`` below ``cfg`` is declared ``int`` or ``int | None``,
+    ``"floats"`` where it is a ``tuple[float, ...]`` (or None), else None."""
     for name in path[:-1]:
         cfg = getattr(cfg, name)
     declared = {f.name: f.type for f in fields(cfg)}.get(path[-1])
-    return isinstance(declared, str) and declared.replace(" ", "") in ("int", "int|None")
+    declared = declared.replace(" ", "") if isinstance(declared, str) else ""
+    if declared in ("int", "int|None"):
+        return "int"
+    return "floats" if declared in ("tuple[float,...]", "tuple[float,...]|None") else None
 
 
-def _parse_value(text: str, current, integer: bool = False):
-    """A setting's new value from text, typed like its current value (``none`` for None; an
-    ``int | None`` setting that is None now parses as an int when ``integer``)."""
+def _parse_value(text: str, current, kind: str | None = None):
+    """A setting's new value from text, typed like its current value (``none`` for None; a setting that is
+    None now parses as its declared ``kind``: ``"int"`` an int, ``"floats"`` a comma-separated tuple of floats)."""
     low = text.strip().lower()
     if low in ("none", "off"):
         return None
-    if current is None and integer:
+    if current is None and kind == "int":
         return int(text)
+    if current is None and kind == "floats":
+        return tuple(float(x) for x in text.split(",") if x.strip())
     if isinstance(current, bool):
         if low not in ("true", "false", "1", "0", "yes", "no"):
             raise ValueError(f"expected true or false, got {text!r}")
@@ -670,7 +695,7 @@ def with_changes(preset: Preset, changes: dict[str, object]) -> Preset:
         else:
             current = _setting(stages[stage], stage, path)
             if isinstance(value, str):
-                value = _parse_value(value, current, _declared_int(stages[stage], path))
+                value = _parse_value(value, current, _declared_kind(stages[stage], path))
             stages[stage] = _replaced(stages[stage], path, value)
         shown = ",".join(str(v) for v in value) if isinstance(value, tuple) else value
         labels.append(f"{key}={'none' if shown is None else shown}")

@@ -705,6 +705,31 @@ def test_texture_bench_keys_on_the_gate_floor_only_where_it_acts() -> None:
     assert bt.comparable(off, bt.TEXTURE, "pts5k") == bt.comparable(off_other, bt.TEXTURE, "pts5k")
 
 
+def test_texture_bench_rows_without_a_contest_do_not_key_on_the_contests_mix() -> None:
+    """``texture.mix_weights`` is read by the ``auto`` contest only: a row whose case held none (the colour gate
+    kept the bake, ``plain_skipped``) stays current when the weights change; a row with a contest does not."""
+    import benchmarks.bench_texture as bt
+    from dhsp_lite.config import load_preset, with_changes
+
+    preset = load_preset("default")
+    assert preset.texture.start == "auto" and preset.texture.mix_weights is not None
+    current = bt.settings_key(bt.TEXTURE, preset, "gt")
+    before = bt.settings_key(bt.TEXTURE, with_changes(preset, {"texture.mix_weights": "none"}), "gt")
+    assert "mix_weights" in json.loads(current)["texture"] and "mix_weights" not in json.loads(before)["texture"]
+    assert bt.comparable(before, bt.TEXTURE, "clean", contest=False) == bt.comparable(current, bt.TEXTURE, "clean", contest=False)
+    assert bt.comparable(before, bt.TEXTURE, "pts5k") != bt.comparable(current, bt.TEXTURE, "pts5k")
+    # the plain DIP alone and the bake alone read no contest
+    for method in (bt.PLAIN, bt.BAKE):
+        assert bt.comparable(bt.settings_key(method, preset, "gt"), method) == bt.comparable(
+            bt.settings_key(method, with_changes(preset, {"texture.mix_weights": "none"}), "gt"), method)
+    # a start without a contest does not read it either
+    baked = with_changes(preset, {"texture.start": "baked"})
+    assert bt.comparable(bt.settings_key(bt.TEXTURE, baked, "gt"), bt.TEXTURE, "pts5k") == bt.comparable(
+        bt.settings_key(bt.TEXTURE, with_changes(baked, {"texture.mix_weights": "none"}), "gt"), bt.TEXTURE, "pts5k")
+    ci = with_changes(load_preset("ci"), {"texture.mix_weights": "0.25,0.5"})
+    assert ci.texture.mix_weights == (0.25, 0.5) and ci.name == "ci[texture.mix_weights=0.25,0.5]"
+
+
 def test_texture_bench_own_rows_of_noise_free_inputs_do_not_key_on_the_wider_knn_mean() -> None:
     """The default's wider kNN mean (``prior2d.wide_knn``) is gated on the noise gauge and never runs on a
     noise-free input: rows stored before it existed stay current there, and only there."""

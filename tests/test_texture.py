@@ -372,3 +372,36 @@ def test_hold_out_checks_read_the_absolute_or_the_squared_error() -> None:
     assert TextureConfig().held_error == "abs"
     with pytest.raises(ValueError, match="held_error must be 'abs' or 'squared'"):
         TextureConfig(held_error="l1")
+
+
+def test_auto_contest_keeps_a_mix_of_the_plain_dip_and_the_bake_where_it_predicts_better() -> None:
+    """``TextureConfig.mix_weights``: the contest also scores ``w · plain + (1 − w) · bake`` on the held-out points."""
+    from dhsp_lite.texture.fit import _fit_plain_held, _plain_on_bake
+
+    mesh = trimesh.creation.icosphere(3)
+    points, _ = trimesh.sample.sample_surface(mesh, 1000, seed=0)
+    # a smooth field on sparse points: the nearest-point bake errs in steps, the plain DIP by smoothing (4 % apart)
+    colors = 0.5 + 0.4 * np.sin(6 * points)
+    cfg = TextureConfig(resolution=64, dip=DIPConfig(channels=8, depth=4, steps=60, lr=5e-3), start="auto",
+                        bake_neighbors=16, bake_bandwidth=0.0, holdout=0.2, correction_steps=0)  # fmt: skip
+    atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
+    _, two = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, progress=False)
+    assert "mix" not in two["validation"] and two["mix_weight"] is None  # no weights: the contest of two
+    mixed, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, replace(cfg, mix_weights=(0.25, 0.5, 0.75)),
+                              progress=False)  # fmt: skip
+    assert {k: info["validation"][k] for k in ("baked", "plain")} == two["validation"]  # the same two fits
+    assert info["start"] == "mix" and info["mix_weight"] in (0.25, 0.5, 0.75)
+    assert info["validation"]["mix"] < 0.99 * min(info["validation"]["baked"], info["validation"]["plain"])
+    # the kept image is that mix of the bake of all points and the plain DIP fitted without the held-out ones
+    baked, _ = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, replace(cfg, start="baked"), progress=False)
+    held = np.zeros(len(points), dtype=bool)
+    held[np.random.default_rng(2).choice(len(points), int(round(0.2 * len(points))), replace=False)] = True
+    uv, colors_t = torch.as_tensor(info["uv"], dtype=torch.float32), torch.as_tensor(colors, dtype=torch.float32)
+    plain, plain_error, _ = _fit_plain_held(uv, colors_t, held, cfg, 0, "cpu", False)
+    assert plain_error == info["validation"]["plain"]
+    w = info["mix_weight"]
+    expect = w * _plain_on_bake(plain.image, atlas, cfg.resolution).permute(1, 2, 0).numpy() + (1 - w) * baked
+    inside = info["mask"]
+    np.testing.assert_allclose(mixed[inside], np.clip(expect, 0, 1)[inside], atol=1e-5)
+    with pytest.raises(ValueError, match="mix_weights"):
+        TextureConfig(mix_weights=(0.5, 1.0))

@@ -16,7 +16,10 @@ Two starts (``TextureConfig.start``):
   network's last layer zero-initialised so that step 0 *is* the baked texture.
 * ``"auto"``: both of the above, fitted to the same points; the one that predicts
   the held-out points' colours better is kept (the plain DIP's steps are the price;
-  with ``correction_steps = 0`` the bake enters as it is, without a correction).
+  with ``correction_steps = 0`` the bake enters as it is, without a correction). With
+  ``TextureConfig.mix_weights`` the contest also scores mixes ``w · plain + (1 − w) · bake`` and
+  may keep one: where the two err in different places (the bake in steps between sparse points,
+  the plain DIP by smoothing), their mix errs less than either.
   ``TextureConfig.plain_gate`` skips the contest where it is not one: many points (a bake larger than
   the DIP's image, ``plain_gate_points``) with clean colours (:func:`dhsp_lite.texture.gauge.color_noise_gauge`).
   A bake is a local average and keeps
@@ -263,8 +266,10 @@ def fit_texture(
     ``cfg.residual_support`` where no projected point lies near a texel:
     with 0 steps (``cfg.correction_steps``, else ``cfg.dip.steps``) the result is the baked texture
     itself. With ``"auto"`` both are fitted to the points not held out and the one with the smaller
-    held-out error is kept, unless ``cfg.plain_gate`` leaves the plain DIP out: a bake larger than
-    ``cfg.resolution`` of at least ``cfg.plain_gate_points`` points whose colour-noise gauge is below the
+    held-out error is kept (or, with ``cfg.mix_weights``, the mix ``w · plain + (1 − w) · bake`` of the
+    weight with the smallest held-out error, where it beats both; the plain DIP enters as fitted without
+    the held-out points, its gutter filled and resized to the bake's side), unless ``cfg.plain_gate``
+    leaves the plain DIP out: a bake larger than ``cfg.resolution`` of at least ``cfg.plain_gate_points`` points whose colour-noise gauge is below the
     gate is kept without a contest. With ``cfg.plain_refit`` a winning plain DIP is fitted again on all
     the points for as many steps as its best held-out check.
 
@@ -287,8 +292,10 @@ def fit_texture(
             chart mask, ``raw`` (H, W, 3) DIP output before the gutter fill,
             ``baked`` (H, W, 3) the start image, ``bandwidth`` the bake's kernel width
             in point spacings, ``best_step`` the step of the returned fit (``"baked"`` /
-            ``"auto"``, else None), ``start`` the start whose fit was kept and ``validation``
-            (``"auto"``) the held-out mean absolute error of each start's kept fit, ``color_gauge`` the
+            ``"auto"``, else None), ``start`` the start whose fit was kept (``"mix"``: a mix of both) and
+            ``validation`` (``"auto"``) the held-out error of each start's kept fit (``"baked"``, ``"plain"``,
+            and with ``cfg.mix_weights`` ``"mix"``, the best mix's), ``mix_weight`` the plain DIP's share of
+            the kept mix (else None), ``color_gauge`` the
             points' colour-noise gauge where ``cfg.plain_gate`` read it (else None) and ``plain_skipped``
             whether the plain DIP was left out by that gate.
 
@@ -308,7 +315,7 @@ def fit_texture(
     uv = points_uv(atlas, face_index, bary)
     uv_t = torch.as_tensor(uv, dtype=torch.float32)
     colors_t = torch.as_tensor(colors, dtype=torch.float32)
-    baked = bandwidth = gauge = None
+    baked = bandwidth = gauge = mix_weight = None
     plain_skipped = False
     validation: dict[str, float] = {}
     start_used = cfg.start
@@ -371,7 +378,20 @@ def fit_texture(
                                                   uv_t[held_t].to(correction.device),
                                                   colors_t[held_t].to(correction.device), cfg.held_error)
             plain, validation["plain"], plain_step = _fit_plain_held(uv_t, colors_t, held, cfg, seed, device, progress)
-            if validation["plain"] < validation["baked"]:
+            mix_weight, plain_side = None, None
+            if cfg.mix_weights is not None:  # w · plain + (1 - w) · bake, both read as fitted without the held-out points
+                plain_side = _plain_on_bake(plain.image, atlas, side).to(correction.device)
+                held_t = torch.as_tensor(held)
+                held_image = start_t.to(correction.device) + correction
+                mixes = {w: _held_error(w * plain_side + (1 - w) * held_image, uv_t[held_t].to(correction.device),
+                                        colors_t[held_t].to(correction.device), cfg.held_error)
+                         for w in cfg.mix_weights}  # fmt: skip
+                mix_weight = min(mixes, key=lambda w: (mixes[w], w))
+                validation["mix"] = mixes[mix_weight]
+            if mix_weight is not None and validation["mix"] < min(validation["plain"], validation["baked"]):
+                result.image = mix_weight * plain_side + (1 - mix_weight) * result.image
+                start_used = "mix"
+            elif validation["plain"] < validation["baked"]:
                 mask, start_used = chart_mask(atlas), "plain"
                 if cfg.plain_refit:  # the winner, fitted to every point: the first plain_step steps of the plain start
                     refit = dataclasses.replace(cfg, dip=dataclasses.replace(cfg.dip, steps=plain_step))
@@ -397,8 +417,18 @@ def fit_texture(
         "validation": validation,
         "color_gauge": gauge,
         "plain_skipped": plain_skipped,
+        "mix_weight": mix_weight if start_used == "mix" else None,
     }
     return texture, info
+
+
+def _plain_on_bake(image: torch.Tensor, atlas: Atlas, side: int) -> torch.Tensor:
+    """The plain DIP's (3, R, R) ``image`` with its gutter filled, bilinearly resized to the bake's (3, side, side)."""
+    filled = fill_gutter(image.detach().cpu().permute(1, 2, 0).numpy(), chart_mask(atlas), None)
+    out = torch.as_tensor(filled, dtype=torch.float32).permute(2, 0, 1)
+    if side != out.shape[-1]:
+        out = F.interpolate(out[None], size=(side, side), mode="bilinear", align_corners=False)[0]
+    return out
 
 
 def _fit_plain_held(
