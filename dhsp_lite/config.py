@@ -673,7 +673,9 @@ def with_changes(preset: Preset, changes: dict[str, object]) -> Preset:
             ``"n_points"``.
 
     Returns:
-        The changed preset (the configs check the new values when built).
+        The changed preset (the configs check the new values when built). A change to the value the
+        setting already has is left out of the name (``default[texture.bake_order=1]`` is ``default``);
+        with no real change the preset itself.
 
     Raises:
         ValueError: for an unknown stage or field, or a value the setting refuses.
@@ -696,9 +698,16 @@ def with_changes(preset: Preset, changes: dict[str, object]) -> Preset:
             current = _setting(stages[stage], stage, path)
             if isinstance(value, str):
                 value = _parse_value(value, current, _declared_kind(stages[stage], path))
+            if value == current:
+                continue  # a no-op: not part of the name (the preset is the same)
             stages[stage] = _replaced(stages[stage], path, value)
+        if key == "n_points" and top["n_points"] == preset.n_points:
+            del top["n_points"]
+            continue
         shown = ",".join(str(v) for v in value) if isinstance(value, tuple) else value
         labels.append(f"{key}={'none' if shown is None else shown}")
+    if not labels:
+        return preset
     return replace(preset, name=f"{preset.name}[{';'.join(labels)}]", **stages, **top)
 
 

@@ -391,6 +391,10 @@ def test_with_changes_is_one_line_per_ablation() -> None:
     b = with_changes(d, {"prior3d.stage_steps": "100,50", "prior2d.zero_head": "true", "n_points": 5000})
     assert b.prior3d.stage_steps == (100, 50) and b.prior2d.zero_head is True and b.n_points == 5000
     assert with_changes(d, {}) is d
+    # a change to the value a setting already has is not a change: not in the name, not a new preset
+    assert with_changes(d, {"prior3d.init": d.prior3d.init, "n_points": d.n_points}) is d
+    c = with_changes(d, {"prior3d.init": "hull", "texture.bake_order": str(d.texture.bake_order)})
+    assert c.name == "default[prior3d.init=hull]" and c.texture == d.texture
     with pytest.raises(ValueError, match="has no setting"):
         with_changes(d, {"prior3d.colour": "red"})
     with pytest.raises(ValueError, match="unknown setting"):
