@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import os
 import time
@@ -164,6 +165,20 @@ def mesh_preset_name(preset: Preset) -> str:
     """The preset name a case's mesh is kept under: a texture-only change paints the unchanged preset's mesh."""
     base, changes = split_preset_name(preset.name)
     return base if all(key.startswith("texture.") for key in changes) else preset.name
+
+
+def mesh_checksum(mesh: trimesh.Trimesh) -> str:
+    """A short SHA-1 of a mesh's vertices (float64) and faces (int64): which mesh an `own` row painted."""
+    digest = hashlib.sha1(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    digest.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return digest.hexdigest()[:12]
+
+
+def painted_before(shas: set | None, sha_now: str | None) -> bool:
+    """Whether stored rows of one resume key, which painted the meshes of checksums ``shas`` (None: no row;
+    a None among them: a row made before checksums were recorded), stand for the case whose mesh is now
+    ``sha_now`` (None: not known before the run, e.g. a mesh yet to be fitted)."""
+    return shas is not None and (sha_now is None or None in shas or sha_now in shas)
 
 
 def kept_mesh(mesh_dir: Path, preset: Preset, seed: int, shape: str, condition: str) -> trimesh.Trimesh | None:
@@ -365,7 +380,8 @@ def run_case(
             kept = kept_mesh(args.mesh_dir.expanduser(), preset, args.seed, name, condition)
             v, f = norm.apply(np.asarray(kept.vertices)), np.asarray(kept.faces)
     mesh_seconds = None if geometry == "gt" or not fitted else time.perf_counter() - t0
-    source = {} if geometry == "gt" else {"mesh": "fitted" if fitted else "kept"}
+    source = {} if geometry == "gt" else {"mesh": "fitted" if fitted else "kept", "mesh_sha": mesh_checksum(
+        kept if kept is not None else trimesh.Trimesh(invert(v), f, process=False))}
     painted = None
     if geometry == "own":  # every colouring paints the mesh the pipeline's texture stage paints, on its atlas
         v, f, painted, refined = painted_mesh_and_atlas(v, f, points, preset.texture)
@@ -646,10 +662,15 @@ def main(argv: list[str] | None = None) -> int:
     keep = args.out != "-"
     rows_path = Path(args.rows)
     rows = read_records(rows_path) if keep else []
-    # a row without a contest (plain_skipped) stands for any setting of the contest's own fields
-    done = {(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"],
-             comparable(r["settings"], r["method"], r["condition"], contest), contest) for r in rows
-            if "settings" in r and not args.rerun for contest in [not r.get("plain_skipped", False)]}  # fmt: skip
+    # a row without a contest (plain_skipped) stands for any setting of the contest's own fields; each done
+    # key keeps the checksums of the meshes its rows painted (None: a row made before they were recorded)
+    done: dict[tuple, set] = {}
+    for r in rows:
+        if "settings" in r and not args.rerun:
+            contest = not r.get("plain_skipped", False)
+            done.setdefault((r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"],
+                             comparable(r["settings"], r["method"], r["condition"], contest), contest),
+                            set()).add(r.get("mesh_sha"))
     current = current_rows(rows, preset)
     cmd = shown_command("python -m benchmarks.bench_texture", argv)
     skipped: dict[str, str] = {}
@@ -659,9 +680,14 @@ def main(argv: list[str] | None = None) -> int:
                    for gt, why in [_colored_gt(n)] if gt is None}
     for name, condition, geometry in tqdm(cases, desc="cases", disable=None):
         todo = [m for m in args.methods if not (geometry == "own" and m == POISSON)]
+        # a kept mesh other than the one a row painted (the grid fitted the case again) makes the row stale
+        kept_now = None if geometry == "gt" or args.mesh_dir is None else kept_mesh(
+            args.mesh_dir.expanduser(), preset, args.seed, name, condition)
+        sha_now = None if kept_now is None else mesh_checksum(kept_now)
         todo = [m for m in todo if not any(
-            (preset.name, geometry, condition, name, m, args.seed,
-             comparable(settings_key(m, preset, geometry), m, condition, contest), contest) in done
+            painted_before(done.get((preset.name, geometry, condition, name, m, args.seed,
+                                     comparable(settings_key(m, preset, geometry), m, condition, contest), contest)),
+                           sha_now)
             for contest in (True, False))]  # fmt: skip
         if not todo:
             continue

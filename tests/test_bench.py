@@ -593,8 +593,13 @@ def test_texture_bench_keeps_the_mesh_it_fits_and_paints_it_again(tmp_path: Path
     assert bt.mesh_preset_name(with_changes(preset, {"prior2d.cleanup_steps": 5})) != preset.name
     second = bt.run_case("sphere", gt, "pts1k", "own", [bt.NEAREST], changed, args)
     assert second[0]["mesh"] == "kept" and second[0]["mesh_seconds"] is None
-    for key in ("mesh_faces", "mesh_f1", "mesh_cd", "psnr", "color_mae"):
+    for key in ("mesh_faces", "mesh_f1", "mesh_cd", "psnr", "color_mae", "mesh_sha"):
         assert first[0][key] == second[0][key], key
+    # each own row names the mesh it painted; a row stands for its case only while the kept mesh is that one
+    sha = bt.mesh_checksum(bt.kept_mesh(meshes, preset, 0, "sphere", "pts1k"))
+    assert first[0]["mesh_sha"] == sha and len(sha) == 12
+    assert bt.painted_before({sha}, sha) and bt.painted_before({sha}, None) and bt.painted_before({None}, "other")
+    assert not bt.painted_before({sha}, "0" * 12) and not bt.painted_before(None, sha)
 
 
 def test_same_points_pairs_conditions_that_differ_in_colour_only() -> None:
