@@ -543,8 +543,9 @@ def target_lines(rows: dict[tuple, dict]) -> list[str]:
 
 
 def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
-    """The whole results page from every row measured so far."""
-    rows = _latest([r for r in all_rows if "color_mae" in r])
+    """The whole results page from every row measured so far: its tables are seed 0's (the rows of other
+    seeds stay in the file; a hand-written note compares them)."""
+    rows = _latest([r for r in all_rows if "color_mae" in r and r.get("seed", 0) == 0])
     # a changed preset's block is about its texture: one left with none of its texture rows current (only the
     # colourings its change does not reach: the plain DIP, the peers) says nothing, and is not shown
     shown = {k[0] for k in rows if "[" not in k[0] or k[4] in (TEXTURE, BAKE)}
@@ -562,7 +563,8 @@ def markdown(all_rows: list[dict], skipped: dict[str, str]) -> str:
         "better). **PSNR** (dB) and **SSIM** compare 16 unlit albedo renders at 256² of the result and of the "
         "ground truth from the same cameras, on the pixels both cover. *texture err ÷ nearest* is the "
         "texture's error over the nearest-point vertex colours' on the same mesh; *texture PSNR best?* says "
-        "whether the texture's PSNR is above both the nearest-point colours' and Poisson's.",
+        "whether the texture's PSNR is above both the nearest-point colours' and Poisson's. The tables are "
+        "seed 0's; rows of other seeds stay in the rows file and are compared in the notes.",
         "",
         "- `gt` geometry: texture, plain DIP and nearest-point colours paint the ground-truth mesh (decimated "
         "to the preset's final face count); `own`: the pipeline's own mesh of the same preset (fitted by "

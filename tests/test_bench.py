@@ -784,6 +784,19 @@ def test_texture_bench_page_keeps_rows_another_process_wrote(tmp_path: Path, mon
     assert len(read_records(rows_path)) == 2
 
 
+def test_texture_bench_page_tabulates_seed_0_only() -> None:
+    """A row of another seed (a later run with --seed 1) does not take seed 0's place in the page's tables."""
+    import benchmarks.bench_texture as bt
+    from benchmarks.records import stamp
+
+    def row(seed: int, psnr: float) -> dict:
+        return {"shape": "star", "condition": "pts5k", "geometry": "gt", "method": bt.NEAREST, "preset": "ci",
+                "seed": seed, **stamp("test"), "color_mae": 0.1, "psnr": psnr, "ssim": 0.5, "seconds": 0.0}
+
+    text = bt.markdown([row(0, 20.25), row(1, 31.75)], {})
+    assert "20.25" in text and "31.75" not in text
+
+
 def test_convergence_bench_scores_every_snapshot_and_resumes(tmp_path: Path, one_torch_thread) -> None:
     import dataclasses
 
