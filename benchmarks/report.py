@@ -363,6 +363,10 @@ def _stability_section(res: Results, every_seed: list[dict]) -> list[str]:
     return lines
 
 
+#: F@1 points within which the claim's table counts a case as a tie of the hybrid and the better ablation.
+TIE_BAND = 0.3
+
+
 def _claim_over_seeds(every_seed: list[dict]) -> str | None:
     """One line: over every (shape, condition) run with several seeds, how often each seed's hybrid is ahead."""
     f1: dict[tuple[str, str, int, str], float] = {}
@@ -394,7 +398,7 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
     both = [(s, c) for s, c in cases if all((s, c, m) in res.by_key for m in ("3d_only", "3d_knn"))]
     if not both:
         return []
-    rows, total = [], [0, 0, 0, 0]
+    rows, total, all_gaps, gaps_of = [], [0, 0, 0, 0], [], {}
     for cond in dict.fromkeys(c for _, c in both):
         here = [s for s, c in both if c == cond]
         hyb = {s: res.get(s, cond, "hybrid", "f1") for s in here}
@@ -404,9 +408,13 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
         ab = sum(hyb[s] > best[s] for s in here)
         # level: the same F@1 % as the better ablation to the table's two decimals (most of them 100.00)
         level = sum(hyb[s] <= best[s] and round(hyb[s], 2) == round(best[s], 2) for s in here)
-        rows.append([cond, len(here), a, b, ab, level])
+        gaps = [hyb[s] - best[s] for s in here]
+        rows.append([cond, len(here), a, b, ab, level, statistics.median(gaps),
+                     sum(abs(g) <= TIE_BAND for g in gaps)])
         total = [total[0] + a, total[1] + b, total[2] + ab, total[3] + level]
-    rows.append(["**all**", len(both), *total])
+        all_gaps += gaps
+        gaps_of[cond] = gaps
+    rows.append(["**all**", len(both), *total, statistics.median(all_gaps), sum(abs(g) <= TIE_BAND for g in all_gaps)])
     share = 100.0 * total[2] / len(both)
     lines = ["## The paper's claim: the 2D prior adds to the 3D prior", "",
              f"Cases (shape, condition, seed 0) where the hybrid's F@1 % is above its own 3D-only ablation, above "
@@ -416,10 +424,16 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
     outside = [r for r in rows[:-1] if r[0] not in GRID_CONDITIONS]
     if inside and outside:
         n, ab = sum(r[1] for r in inside), sum(r[4] for r in inside)
+        behind = [g for r in inside for g in gaps_of[r[0]] if g <= 0]
         lines += ["", f"On the acceptance grid's conditions alone ({', '.join(r[0] for r in inside)}): **{ab} of {n} "
-                      f"({100.0 * ab / n:.0f} %)**; {', '.join(r[0] for r in outside)} measured beside it."]
+                      f"({100.0 * ab / n:.0f} %)**; {', '.join(r[0] for r in outside)} measured beside it. Of the "
+                      f"grid's {len(behind)} cases where the hybrid is not above both, "
+                      f"{sum(g >= -TIE_BAND for g in behind)} are within {TIE_BAND:g} F@1 points of the better one."]
+    lines += ["", f"*median Δ* is the median over the condition's cases of the hybrid's F@1 minus the better of the "
+                  f"two ablations'; *within ±{TIE_BAND:g}* counts the cases whose difference is at most {TIE_BAND:g} "
+                  f"F@1 points either way, which one seed cannot tell apart (\"Seed spread\" below)."]
     lines += ["", markdown_table(["condition", "cases", "ahead of 3D only", "ahead of 3D + kNN mean", "ahead of both",
-                                  "level with the better"], rows)]
+                                  "level with the better", "median Δ", f"within ±{TIE_BAND:g}"], rows)]
     paired = [(s, c) for s, c in both if (s, c, "hybrid_knn") in res.by_key]
     if paired:  # the same final pass on both meshes: does the 2D prior still add?
         gain = [res.get(s, c, "hybrid_knn", "f1") - res.get(s, c, "3d_knn", "f1") for s, c in paired]

@@ -403,6 +403,9 @@ def test_report_targets_claim_stability_and_old_default(tmp_path: Path) -> None:
     claim = text.split("## The paper's claim")[1].split("\n## ")[0]
     # ahead of 3D only on all 8 cases, of kNN mean on the 4 of shape a only
     assert "**4 of 8 (50 %)**; level with the better of the two (the same F@1 % to two decimals, not above it) on 0 more" in claim
+    # against the better ablation: shape a +1 (the kNN mean 1 below), shape b -2 (2 above): median -0.5, no tie
+    everything = next(line for line in claim.splitlines() if line.startswith("| **all** |"))
+    assert [c.strip() for c in everything.split("|")[-3:-1]] == ["-0.5", "0"]
     # over seeds: (a, noise2) with seeds 0 and 1; ahead of 3D only with seed 0 only, of the kNN mean with both
     assert "Over the 1 cases run with several seeds (2 runs, seeds 0, 1)" in claim
     assert "3D-only ablation in **1 of 2** runs and of 3D-only + kNN mean in **2 of 2**" in claim
@@ -421,6 +424,7 @@ def test_report_targets_claim_stability_and_old_default(tmp_path: Path) -> None:
     claim = write_report(results, tmp_path).read_text().split("## The paper's claim")[1].split("\n## ")[0]
     assert "**4 of 10 (40 %)**" in claim and "| pts5k | 2 | 0 | 0 | 0 | 0 |" in claim
     assert "alone (clean, noise1, noise2, pts1k): **4 of 8 (50 %)**; pts5k measured beside it" in claim
+    assert "Of the grid's 4 cases where the hybrid is not above both, 0 are within 0.3 F@1 points" in claim  # shape b: -2
     # every method at the ceiling at 5k points: level, not ahead
     ceiling = [{**r, "f1": 100.0} if r["method"] in ("hybrid", "3d_only", "3d_knn") else r for r in beside]
     results.write_text("".join(json.dumps(r) + "\n" for r in rows + extra + ceiling))
