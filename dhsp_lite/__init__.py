@@ -11,10 +11,10 @@ import os as _os
 
 __version__ = "0.1.0"
 
-#: MKL's conditional numerical reproducibility, set before torch's first MKL call: without it MKL may
-#: take other code paths for buffers of other alignment, so a fit's floats (and, the fits being chaotic,
-#: its F-score) depended on what the process had allocated before (a tiny sweep scored F@1 20.83 in a
-#: long pytest process and 22.76 in a fresh one; with ``AUTO`` both 23.47). ``AUTO``: the fastest code
-#: path of this CPU, the same on every run. A value set by the user is kept; ``dhsp_lite`` imported after
-#: torch has already computed with MKL cannot change it for that process.
+#: MKL's conditional numerical reproducibility, set before torch's first MKL call. Without it MKL picks
+#: its code paths at run time, and a fit's floats (and, the fits being chaotic, its F-score) differ from
+#: the same fit with it (a tiny sweep: F@1 22.76 against 23.47). ``AUTO``: the fastest code path of this
+#: CPU, the same on every run. A long-lived process can still, rarely, end a fit elsewhere (README,
+#: "Determinism"). A value set by the user is kept; ``dhsp_lite`` imported after torch has already
+#: computed with MKL cannot change it for that process.
 _os.environ.setdefault("MKL_CBWR", "AUTO")
