@@ -688,7 +688,10 @@ def with_changes(preset: Preset, changes: dict[str, object]) -> Preset:
     for key, value in changes.items():
         stage, *path = key.split(".")
         if key == "n_points":
-            top["n_points"] = int(value)
+            value = int(value)
+            if value == preset.n_points:
+                continue  # a no-op
+            top["n_points"] = value
         elif stage not in stages or not path:
             raise ValueError(
                 f"unknown setting {key!r}: use 'prior3d.FIELD', 'prior2d.FIELD', 'prior2d.dip.FIELD', "
@@ -701,9 +704,6 @@ def with_changes(preset: Preset, changes: dict[str, object]) -> Preset:
             if value == current:
                 continue  # a no-op: not part of the name (the preset is the same)
             stages[stage] = _replaced(stages[stage], path, value)
-        if key == "n_points" and top["n_points"] == preset.n_points:
-            del top["n_points"]
-            continue
         shown = ",".join(str(v) for v in value) if isinstance(value, tuple) else value
         labels.append(f"{key}={'none' if shown is None else shown}")
     if not labels:

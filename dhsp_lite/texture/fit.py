@@ -269,8 +269,8 @@ def fit_texture(
     held-out error is kept (or, with ``cfg.mix_weights``, the mix ``w · plain + (1 − w) · bake`` of the
     weight with the smallest held-out error, where it beats both; the plain DIP enters as fitted without
     the held-out points, its gutter filled and resized to the bake's side), unless ``cfg.plain_gate``
-    leaves the plain DIP out: a bake larger than ``cfg.resolution`` of at least ``cfg.plain_gate_points`` points whose colour-noise gauge is below the
-    gate is kept without a contest. With ``cfg.plain_refit`` a winning plain DIP is fitted again on all
+    leaves the plain DIP out: a bake larger than ``cfg.resolution`` of at least ``cfg.plain_gate_points``
+    points whose colour-noise gauge is below the gate is kept without a contest. With ``cfg.plain_refit`` a winning plain DIP is fitted again on all
     the points for as many steps as its best held-out check.
 
     Args:
@@ -370,22 +370,20 @@ def fit_texture(
         result.image = torch.as_tensor(baked).permute(2, 0, 1).to(correction.device) + correction
         start_used = "baked"
         if cfg.start == "auto" and held.any() and not plain_skipped:
+            # the held-out points, and the bake's image as fitted without them (at the bake's side)
+            held_t = torch.as_tensor(held)
+            held_uv, held_colors = uv_t[held_t].to(correction.device), colors_t[held_t].to(correction.device)
+            held_image = start_t.to(correction.device) + correction
             if side == cfg.resolution:
                 validation["baked"] = result.validation[result.best_step]
             else:  # the kept image is the larger one: score it, not the fit's
-                held_t = torch.as_tensor(held)
-                validation["baked"] = _held_error(start_t.to(correction.device) + correction,
-                                                  uv_t[held_t].to(correction.device),
-                                                  colors_t[held_t].to(correction.device), cfg.held_error)
+                validation["baked"] = _held_error(held_image, held_uv, held_colors, cfg.held_error)
             plain, validation["plain"], plain_step = _fit_plain_held(uv_t, colors_t, held, cfg, seed, device, progress)
-            mix_weight, plain_side = None, None
+            plain_side = None
             if cfg.mix_weights is not None:  # w · plain + (1 - w) · bake, both read as fitted without the held-out points
                 plain_side = _plain_on_bake(plain.image, atlas, side).to(correction.device)
-                held_t = torch.as_tensor(held)
-                held_image = start_t.to(correction.device) + correction
-                mixes = {w: _held_error(w * plain_side + (1 - w) * held_image, uv_t[held_t].to(correction.device),
-                                        colors_t[held_t].to(correction.device), cfg.held_error)
-                         for w in cfg.mix_weights}  # fmt: skip
+                mixes = {w: _held_error(w * plain_side + (1 - w) * held_image, held_uv, held_colors, cfg.held_error)
+                         for w in cfg.mix_weights}
                 mix_weight = min(mixes, key=lambda w: (mixes[w], w))
                 validation["mix"] = mixes[mix_weight]
             if mix_weight is not None and validation["mix"] < min(validation["plain"], validation["baked"]):
