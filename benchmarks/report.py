@@ -398,7 +398,7 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
     both = [(s, c) for s, c in cases if all((s, c, m) in res.by_key for m in ("3d_only", "3d_knn"))]
     if not both:
         return []
-    rows, total, all_gaps, gaps_of = [], [0, 0, 0, 0], [], {}
+    rows, total, gaps_of = [], [0, 0, 0, 0], {}
     for cond in dict.fromkeys(c for _, c in both):
         here = [s for s, c in both if c == cond]
         hyb = {s: res.get(s, cond, "hybrid", "f1") for s in here}
@@ -412,8 +412,8 @@ def _claim_section(res: Results, every_seed: list[dict] | None = None) -> list[s
         rows.append([cond, len(here), a, b, ab, level, statistics.median(gaps),
                      sum(abs(g) <= TIE_BAND for g in gaps)])
         total = [total[0] + a, total[1] + b, total[2] + ab, total[3] + level]
-        all_gaps += gaps
         gaps_of[cond] = gaps
+    all_gaps = [g for gaps in gaps_of.values() for g in gaps]
     rows.append(["**all**", len(both), *total, statistics.median(all_gaps), sum(abs(g) <= TIE_BAND for g in all_gaps)])
     share = 100.0 * total[2] / len(both)
     lines = ["## The paper's claim: the 2D prior adds to the 3D prior", "",
