@@ -99,16 +99,32 @@ def _small_ci(**prior2d):
              prior2d=r(ci.prior2d, dip=r(ci.prior2d.dip, steps=5), iterations=2, cleanup_steps=3, **prior2d))
 
 
-def _run_both(points: np.ndarray, on, off, prior2d: bool) -> dict:
-    """The pipeline (no texture, seed 4) on ``points`` with the presets ``on`` and ``off``: their states."""
-    from dhsp_lite.pipeline import RunSettings, State, run_stages
+def _run_capturing(points: np.ndarray, preset, prior2d: bool, monkeypatch: pytest.MonkeyPatch) -> tuple:
+    """The pipeline (no texture, seed 4) on ``points`` with ``preset``: its state, and every call of its final
+    pass as ``(vertices in, vertices out, record)``.
 
-    return {name: run_stages(State(points=points, colors=None),
-                             RunSettings(preset=p, device="cpu", seed=4, texture=False, prior2d=prior2d), progress=False)
-            for name, p in (("on", on), ("off", off))}
+    The pass is checked on the mesh it was handed within one run, not by comparing two fits of one process:
+    a long process can take another branch of a fit than a fresh one (README, "Determinism").
+    """
+    from dhsp_lite import pipeline
+
+    calls = []
+    real = pipeline._final_denoise
+
+    def spy(vertices, faces, pts, p):
+        out, record = real(vertices, faces, pts, p)
+        calls.append((np.array(vertices, copy=True), out, record))
+        return out, record
+
+    monkeypatch.setattr(pipeline, "_final_denoise", spy)
+    state = pipeline.run_stages(pipeline.State(points=points, colors=None),
+                                pipeline.RunSettings(preset=preset, device="cpu", seed=4, texture=False, prior2d=prior2d),
+                                progress=False)
+    monkeypatch.setattr(pipeline, "_final_denoise", real)
+    return state, calls
 
 
-def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() -> None:
+def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only(monkeypatch: pytest.MonkeyPatch) -> None:
     """Both branches, and run_hybrid as run_stages: the pass runs on the last iteration's mesh.
 
     3,000 points read the gauge low (about 0.1 clean, 0.58 at 5 % noise; 0.80 at the default's 25k), so the
@@ -117,9 +133,7 @@ def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() ->
     from data_gen import make_shape, sample_colored_points
     from dhsp_lite.pipeline import RunSettings, State, prepare_input, run_hybrid, run_stages
 
-    r = dataclasses.replace
-    on = _small_ci(denoise_gauge=0.4, final_knn=None)  # the kNN pass: the next test
-    off = r(on, prior2d=r(on.prior2d, denoise_gauge=None))
+    on = _small_ci(denoise_gauge=0.4, final_knn=None, final_quadric=False)  # the kNN pass: the next test
     clean = sample_colored_points(make_shape("blob"), 3000, seed=0)
     noisy = np.asarray(clean.points) + np.random.default_rng(0).normal(0.0, 0.05 * np.ptp(clean.points, axis=0).max(),
                                                                        clean.points.shape)
@@ -127,14 +141,17 @@ def test_the_pipeline_denoises_after_its_last_iteration_on_heavy_noise_only() ->
         points, _, _ = prepare_input(type(clean)(pts), on.n_points, 4)
         finals = {}
         for prior2d in (True, False):
-            runs = _run_both(points, on, off, prior2d)
-            last = runs["on"].log[-1]
+            state, calls = _run_capturing(points, on, prior2d, monkeypatch)
+            assert len(calls) == 1  # once, after the last iteration
+            last = state.log[-1]
             assert last["stage"] == "hybrid2" and last["denoise"]["denoised"] is heavy
-            assert runs["on"].log[-2]["stage"] == "hybrid1" and "denoise" not in runs["on"].log[-2]
-            expected, _ = final_denoise(runs["off"].vertices, points, 0.4)
-            np.testing.assert_array_equal(runs["on"].vertices, expected)  # off + the pass = on
-            assert np.array_equal(runs["on"].vertices, runs["off"].vertices) is not heavy
-            finals[prior2d] = runs["on"].vertices
+            assert state.log[-2]["stage"] == "hybrid1" and "denoise" not in state.log[-2]
+            handed, out, record = calls[0]
+            assert record == last["denoise"]
+            np.testing.assert_array_equal(state.vertices, out)  # the pass's output is the result
+            np.testing.assert_array_equal(out, final_denoise(handed, points, 0.4)[0])  # and it is the pass
+            assert np.array_equal(out, handed) is not heavy  # it moves the mesh on heavy noise only
+            finals[prior2d] = state.vertices
         start = run_stages(State(points=points, colors=None), RunSettings(preset=on, device="cpu", seed=4, texture=False),
                            until=1, progress=False)
         v, _, records = run_hybrid(start.vertices, start.faces, points, on, seed=4, device="cpu", progress=False)
@@ -195,7 +212,7 @@ def test_final_knn_setting_is_checked_and_parsed_as_an_int():
     assert on.name == "paper[prior2d.final_knn=30]"
 
 
-def test_the_pipeline_ends_with_the_knn_pass_where_the_cloud_is_dense() -> None:
+def test_the_pipeline_ends_with_the_knn_pass_where_the_cloud_is_dense(monkeypatch: pytest.MonkeyPatch) -> None:
     """``prior2d.final_knn`` (ci, default): the last iteration's mesh, both branches, moved by knn_pass."""
     from data_gen import make_shape, sample_colored_points
     from dhsp_lite.denoise import knn_pass
@@ -210,12 +227,17 @@ def test_the_pipeline_ends_with_the_knn_pass_where_the_cloud_is_dense() -> None:
     for n, dense in ((3000, True), (400, False)):  # ~150 vertices: 20 points each, then under 4
         points, _, _ = prepare_input(type(cloud)(np.asarray(cloud.points)[:n]), on.n_points, 4)
         for prior2d in (True, False):
-            runs = _run_both(points, on, off, prior2d)
-            last = runs["on"].log[-1]
-            assert last["stage"] == "hybrid2" and last["denoise"]["knn"] is dense
-            assert "knn" not in runs["off"].log[-1]["denoise"] and "denoise" not in runs["on"].log[-2]
-            np.testing.assert_array_equal(runs["on"].vertices, knn_pass(runs["off"].vertices, points, 10)[0])
-            assert np.array_equal(runs["on"].vertices, runs["off"].vertices) is not dense
+            state, calls = _run_capturing(points, on, prior2d, monkeypatch)
+            assert len(calls) == 1 and state.log[-1]["stage"] == "hybrid2"
+            assert state.log[-1]["denoise"]["knn"] is dense and "denoise" not in state.log[-2]
+            handed, out, _ = calls[0]
+            np.testing.assert_array_equal(state.vertices, out)
+            np.testing.assert_array_equal(out, knn_pass(handed, points, 10)[0])
+            assert np.array_equal(out, handed) is not dense
+        state, calls = _run_capturing(points, off, True, monkeypatch)  # no kNN pass: the mesh as handed over
+        assert len(calls) == 1 and "knn" not in state.log[-1]["denoise"]
+        np.testing.assert_array_equal(calls[0][1], calls[0][0])
+        np.testing.assert_array_equal(state.vertices, calls[0][0])
 
 
 def test_projection_moves_a_start_outside_a_noisy_cloud_into_its_middle_and_skips_sparse_clouds():
