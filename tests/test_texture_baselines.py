@@ -12,7 +12,7 @@ from scipy.spatial import cKDTree
 
 from dhsp_lite.evaluation.render import color_error, sample_surface_points, surface_colors
 from dhsp_lite.prior2d.atlas import make_atlas, rasterize_atlas
-from dhsp_lite.texture.bake import bake_texture, texel_density
+from dhsp_lite.texture.bake import bake_at, bake_texture, texel_density
 from dhsp_lite.texture.vertex_color import nearest_point_colors, vertex_colored_mesh
 
 
@@ -111,6 +111,32 @@ def test_bake_nearest_point_and_density() -> None:
         bake_texture(v, f, atlas, points, colors, neighbors=0)
     with pytest.raises(ValueError, match="bandwidth"):
         bake_texture(v, f, atlas, points, colors, bandwidth=-1.0)
+
+
+def test_bake_at_gives_the_bakes_colour_at_any_surface_point() -> None:
+    """bake_at at the texel centres is the bake's image there, for every estimator and width choice;
+    between texels it is the estimator's own value, not the image's."""
+    v, f = _square(6)
+    atlas = make_atlas(v, f, 48, 2)
+    rng = np.random.default_rng(3)
+    points = np.concatenate([rng.random((400, 2)), np.zeros((400, 1))], axis=1)
+    colors = np.clip(np.c_[points[:, 0], points[:, 1], rng.random(400)], 0.0, 1.0)
+    face_id, bary = rasterize_atlas(atlas)
+    mask = face_id >= 0
+    centres = np.einsum("nk,nkd->nd", bary[mask], v[f[face_id[mask]]])
+    for kw in ({"neighbors": 1, "bandwidth": 0.0}, {"neighbors": 16, "bandwidth": None, "order": 1},
+               {"neighbors": 8, "bandwidth": 0.75, "order": 0}):
+        baked = bake_texture(v, f, atlas, points, colors, **kw)
+        at, width = bake_at(v, f, centres, face_id[mask], points, colors, **kw)
+        np.testing.assert_array_equal(at, baked.image[mask])
+        assert width == baked.bandwidth
+    places = np.c_[rng.random((50, 2)), np.zeros(50)]
+    near, _ = bake_at(v, f, places, np.zeros(50, dtype=np.int64), points, colors, neighbors=1, bandwidth=0.0)
+    np.testing.assert_array_equal(near, colors[cKDTree(points).query(places)[1]])  # the nearest point's colour
+    with pytest.raises(ValueError, match="place_faces"):
+        bake_at(v, f, places, np.zeros(49, dtype=np.int64), points, colors)
+    with pytest.raises(ValueError, match="index"):
+        bake_at(v, f, places, np.full(50, len(f)), points, colors)
 
 
 def test_bake_keeps_the_two_sides_of_a_thin_wall_apart() -> None:

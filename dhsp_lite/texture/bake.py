@@ -38,7 +38,7 @@ from dhsp_lite.prior2d.atlas import Atlas, chart_mask, rasterize_atlas
 from dhsp_lite.prior2d.uvmap import face_normals, project_points, tangent_frame
 
 __all__ = [
-    "BANDWIDTHS", "LOCAL_LINEAR_RIDGE", "BakedTexture", "bake_side", "bake_texture", "choose_bandwidth",
+    "BANDWIDTHS", "LOCAL_LINEAR_RIDGE", "BakedTexture", "bake_at", "bake_side", "bake_texture", "choose_bandwidth",
     "leave_one_out_errors", "local_estimate", "texel_density",
 ]
 
@@ -216,6 +216,107 @@ def choose_bandwidth(
     return best, errors
 
 
+def _estimate_at(
+    places: np.ndarray,
+    place_normals: np.ndarray,
+    points: np.ndarray,
+    colors: np.ndarray,
+    point_normals: np.ndarray,
+    spacing: float,
+    neighbors: int,
+    bandwidth: float,
+    order: int,
+) -> np.ndarray:
+    """The bake's colour at M surface places (M, 3) with normals (M, 3), from the N points (N, 3), their
+    colours (N, 3) and the normals (N, 3) of their closest faces: (M, 3), not clipped."""
+    k = min(int(neighbors) if bandwidth > 0 else 1, len(points))
+    tree = cKDTree(points)
+    dist, idx = tree.query(places, k=k)
+    if k == 1:
+        dist, idx = dist[:, None], idx[:, None]
+    facing = np.einsum("nd,nkd->nk", place_normals, point_normals[idx]) > 0.0
+    if bandwidth > 0:
+        sigma = bandwidth * spacing
+        weight = np.exp(-0.5 * (dist / sigma) ** 2 + 0.5 * (dist[:, :1] / sigma) ** 2)  # nearest has weight 1
+    else:
+        weight = np.ones_like(dist)
+    weight = weight * facing
+    mixed = np.zeros((len(places), 3))
+    ok = weight.sum(axis=1) > 0
+    if order == 1 and k > 1:
+        offsets = (points[idx[ok]] - places[ok, None, :]) / spacing
+        mixed[ok] = local_estimate(weight[ok], colors[idx[ok]], 1, offsets, place_normals[ok])
+    else:
+        mixed[ok] = local_estimate(weight[ok], colors[idx[ok]])
+    if not ok.all():  # no neighbour faces the place's way: the nearest facing one of more, else the nearest
+        rows = np.nonzero(~ok)[0]
+        k2 = min(8 * max(k, 4), len(points))
+        _, idx2 = tree.query(places[rows], k=k2)
+        idx2 = idx2.reshape(len(rows), k2)
+        facing2 = np.einsum("nd,nkd->nk", place_normals[rows], point_normals[idx2]) > 0.0
+        first = np.where(facing2.any(axis=1), np.argmax(facing2, axis=1), 0)
+        mixed[rows] = colors[idx2[np.arange(len(rows)), first]]
+    return mixed
+
+
+@dataclass
+class _BakeInputs:
+    """What every place of a bake reads: the checked arrays, the points' projection, the face normals
+    and the spacing and width in use."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    points: np.ndarray
+    colors: np.ndarray
+    face_index: np.ndarray
+    bary: np.ndarray
+    closest: np.ndarray
+    normals: np.ndarray
+    spacing: float
+    bandwidth: float
+
+
+def _bake_inputs(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    points: np.ndarray,
+    colors: np.ndarray,
+    neighbors: int,
+    bandwidth: float | None,
+    projection: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    order: int,
+) -> _BakeInputs:
+    """Check a bake's inputs, project the points, and choose the width where ``bandwidth`` is None."""
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    colors = np.asarray(colors, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0 or colors.shape != points.shape:
+        raise ValueError(f"points and colors must both be (N, 3) with N > 0, got {points.shape} and {colors.shape}")
+    if not (np.isfinite(points).all() and np.isfinite(colors).all()):
+        raise ValueError("points and colors must be finite")
+    if colors.min() < 0.0 or colors.max() > 1.0:
+        raise ValueError("colors must lie in [0, 1]")
+    if neighbors < 1:
+        raise ValueError(f"neighbors must be >= 1, got {neighbors}")
+    if bandwidth is not None and not bandwidth >= 0:
+        raise ValueError(f"bandwidth must be >= 0, got {bandwidth}")
+    _check_order(order)
+    fid, bary, closest = projection if projection is not None else project_points(vertices, faces, points)
+    normals = face_normals(vertices, faces)
+    area = 0.5 * np.linalg.norm(
+        np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]),
+        axis=1,
+    ).sum()
+    spacing = float(np.sqrt(area / len(points)))
+    if bandwidth is None:
+        bandwidth = (
+            choose_bandwidth(points, colors, spacing, max(int(neighbors), 2), order=order, normals=normals[fid])[0]
+            if len(points) > 1 else 0.0
+        )
+    return _BakeInputs(vertices, faces, points, colors, fid, bary, closest, normals, spacing, float(bandwidth))
+
+
 def bake_texture(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -251,75 +352,66 @@ def bake_texture(
         ValueError: malformed inputs, colors outside [0, 1], ``neighbors`` < 1,
             a negative ``bandwidth`` or an ``order`` other than 0 or 1.
     """
-    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    colors = np.asarray(colors, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0 or colors.shape != points.shape:
-        raise ValueError(f"points and colors must both be (N, 3) with N > 0, got {points.shape} and {colors.shape}")
-    if not (np.isfinite(points).all() and np.isfinite(colors).all()):
-        raise ValueError("points and colors must be finite")
-    if colors.min() < 0.0 or colors.max() > 1.0:
-        raise ValueError("colors must lie in [0, 1]")
-    if neighbors < 1:
-        raise ValueError(f"neighbors must be >= 1, got {neighbors}")
-    if bandwidth is not None and not bandwidth >= 0:
-        raise ValueError(f"bandwidth must be >= 0, got {bandwidth}")
-    _check_order(order)
-    if not np.array_equal(atlas.vmapping[atlas.faces], faces):
+    if not np.array_equal(atlas.vmapping[atlas.faces], np.asarray(faces)):
         raise ValueError("the atlas does not belong to these faces (vmapping[atlas.faces] != faces)")
-    fid, bary, closest = projection if projection is not None else project_points(vertices, faces, points)
-    normals = face_normals(vertices, faces)
-    area = 0.5 * np.linalg.norm(
-        np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]),
-        axis=1,
-    ).sum()
-    spacing = float(np.sqrt(area / len(points)))
-    if bandwidth is None:
-        bandwidth = (
-            choose_bandwidth(points, colors, spacing, max(int(neighbors), 2), order=order, normals=normals[fid])[0]
-            if len(points) > 1 else 0.0
-        )
-
+    inp = _bake_inputs(vertices, faces, points, colors, neighbors, bandwidth, projection, order)
     face_img, bary_img = rasterize_atlas(atlas)
     mask = face_img >= 0
     tex_face = face_img[mask]
-    tex_pos = np.einsum("nk,nkd->nd", bary_img[mask], vertices[faces[tex_face]])
-    k = min(int(neighbors) if bandwidth > 0 else 1, len(points))
-    tree = cKDTree(points)
-    dist, idx = tree.query(tex_pos, k=k)
-    if k == 1:
-        dist, idx = dist[:, None], idx[:, None]
-    facing = np.einsum("nd,nkd->nk", normals[tex_face], normals[fid[idx]]) > 0.0
-    if bandwidth > 0:
-        sigma = bandwidth * spacing
-        weight = np.exp(-0.5 * (dist / sigma) ** 2 + 0.5 * (dist[:, :1] / sigma) ** 2)  # nearest has weight 1
-    else:
-        weight = np.ones_like(dist)
-    weight = weight * facing
-    mixed = np.zeros((len(tex_pos), 3))
-    ok = weight.sum(axis=1) > 0
-    if order == 1 and k > 1:
-        offsets = (points[idx[ok]] - tex_pos[ok, None, :]) / spacing
-        mixed[ok] = local_estimate(weight[ok], colors[idx[ok]], 1, offsets, normals[tex_face[ok]])
-    else:
-        mixed[ok] = local_estimate(weight[ok], colors[idx[ok]])
-    if not ok.all():  # no neighbour faces the texel's way: the nearest facing one of more, else the nearest
-        rows = np.nonzero(~ok)[0]
-        k2 = min(8 * max(k, 4), len(points))
-        _, idx2 = tree.query(tex_pos[rows], k=k2)
-        idx2 = idx2.reshape(len(rows), k2)
-        facing2 = np.einsum("nd,nkd->nk", normals[tex_face[rows]], normals[fid[idx2]]) > 0.0
-        first = np.where(facing2.any(axis=1), np.argmax(facing2, axis=1), 0)
-        mixed[rows] = colors[idx2[np.arange(len(rows)), first]]
+    tex_pos = np.einsum("nk,nkd->nd", bary_img[mask], inp.vertices[inp.faces[tex_face]])
+    mixed = _estimate_at(tex_pos, inp.normals[tex_face], inp.points, inp.colors, inp.normals[inp.face_index],
+                         inp.spacing, neighbors, inp.bandwidth, order)
     image = np.zeros(mask.shape + (3,))
     image[mask] = np.clip(mixed, 0.0, 1.0)
     distance = np.full(mask.shape, np.inf)
-    distance[mask] = cKDTree(closest).query(tex_pos)[0]
+    distance[mask] = cKDTree(inp.closest).query(tex_pos)[0]
     return BakedTexture(
-        image=image, mask=mask, spacing=spacing, bandwidth=float(bandwidth), distance=distance,
-        face_index=fid, bary=bary, closest=closest,
+        image=image, mask=mask, spacing=inp.spacing, bandwidth=inp.bandwidth, distance=distance,
+        face_index=inp.face_index, bary=inp.bary, closest=inp.closest,
     )
+
+
+def bake_at(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    places: np.ndarray,
+    place_faces: np.ndarray,
+    points: np.ndarray,
+    colors: np.ndarray,
+    neighbors: int = 8,
+    bandwidth: float | None = 0.5,
+    projection: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    order: int = 0,
+) -> tuple[np.ndarray, float]:
+    """The bake's colour at any surface points of the mesh: :func:`bake_texture` without an atlas.
+
+    Every place gets the colour a texel centred on it would get (same neighbours, width, facing check
+    and estimator), so this is the bake at an unbounded texture resolution: what the bake's
+    estimator can do, apart from the texels' size.
+
+    Args:
+        vertices: (V, 3) mesh vertices.
+        faces: (F, 3) mesh faces.
+        places: (M, 3) points on the mesh's surface.
+        place_faces: (M,) the face each place lies on.
+        points, colors, neighbors, bandwidth, projection, order: as :func:`bake_texture`.
+
+    Returns:
+        (M, 3) colours in [0, 1], and the width used (in mean point spacings).
+
+    Raises:
+        ValueError: as :func:`bake_texture`, or places and place_faces of other shapes.
+    """
+    inp = _bake_inputs(vertices, faces, points, colors, neighbors, bandwidth, projection, order)
+    places = np.ascontiguousarray(places, dtype=np.float64)
+    place_faces = np.asarray(place_faces, dtype=np.int64)
+    if places.ndim != 2 or places.shape[1] != 3 or place_faces.shape != (len(places),):
+        raise ValueError(f"places must be (M, 3) and place_faces (M,), got {places.shape} and {place_faces.shape}")
+    if len(place_faces) and not (0 <= place_faces.min() and place_faces.max() < len(inp.faces)):
+        raise ValueError(f"place_faces must index the {len(inp.faces)} faces")
+    mixed = _estimate_at(places, inp.normals[place_faces], inp.points, inp.colors, inp.normals[inp.face_index],
+                         inp.spacing, neighbors, inp.bandwidth, order)
+    return np.clip(mixed, 0.0, 1.0), inp.bandwidth
 
 
 def texel_density(atlas: Atlas, n_points: int) -> dict[str, float]:
