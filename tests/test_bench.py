@@ -853,3 +853,41 @@ def test_plateau_stop_ends_at_the_first_window_that_barely_falls() -> None:
     assert plateau_stop(curve, 0.01) == (15, 31.0)  # 5.0 -> 4.99 fell by 0.2 %
     assert plateau_stop(curve, 0.001) == (20, 40.0)  # never that flat: the stage's end
     assert plateau_stop([(0, None, 1.0), (5, 2.0, 2.0), (10, 2.5, 3.0)], 0.01) == (10, 3.0)  # a rise stops too
+
+
+def test_colour_floor_scores_the_colourings_of_one_mesh_and_finds_the_texture_row_of_that_mesh(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """bench_colour_floor: the vertex colours score as color_error scores them, the nearest point is the
+    Voronoi colouring, the oracle width is at least as good as both estimators it ranges over, and a
+    texture row is taken only for the same case (and, on own geometry, the same mesh)."""
+    import argparse
+
+    import benchmarks.bench_colour_floor as floor
+    from dhsp_lite.evaluation.conditions import get_condition, make_input
+
+    monkeypatch.setattr(floor, "SAMPLES", 20_000)
+    args = argparse.Namespace(preset="ci", seed=0, mesh_dir=None)
+    row = floor.run_case("star", "pts5k", "gt", args)
+    assert row["points"] == 5000 and row["mesh_sha"] is None
+    assert row["best width"] <= min(row["nearest"], row["bake"]) + 1e-15
+    assert 0 < row["nearest"] < row["vertex"]  # on star at 5k points, as bench_texture's rows show
+    # the vertex colouring's error is color_error's on the same mesh and samples
+    gt = floor._colored_gt("star")[0]
+    preset = floor.load_preset("ci")
+    cloud = make_input(gt, get_condition("pts5k"), max_points=preset.n_points, seed=0)
+    v, f = floor.paint_mesh(gt, preset.prior3d.stage_faces[-1])
+    _, _, norm = floor.prepare_input(cloud, preset.n_points, 0)
+    vn = norm.apply(v)
+    from dhsp_lite.evaluation.render import color_error
+
+    points = norm.apply(np.asarray(cloud.points))
+    mesh = floor.vertex_colored_mesh(norm.invert(vn), f, floor.nearest_point_colors(vn, points, cloud.colors))
+    assert row["vertex"] == pytest.approx(color_error(mesh, gt, n_samples=20_000, seed=0)["mae"], rel=1e-9)
+    rows = [{"method": "texture", "preset": "ci", "seed": 0, "shape": "star", "geometry": "gt", "condition": "pts5k",
+             "color_mae": 0.5},
+            {"method": "texture", "preset": "ci", "seed": 0, "shape": "star", "geometry": "own", "condition": "pts5k",
+             "color_mae": 0.25, "mesh_sha": "abc"}]
+    assert floor.texture_error(rows, row, "ci", 0) == 0.5
+    assert floor.texture_error(rows, {**row, "geometry": "own", "mesh_sha": "abc"}, "ci", 0) == 0.25
+    assert floor.texture_error(rows, {**row, "geometry": "own", "mesh_sha": "other"}, "ci", 0) is None
+    assert floor.texture_error(rows, row, "default", 0) is None
