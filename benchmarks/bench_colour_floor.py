@@ -22,7 +22,8 @@ Colourings, all on the same mesh and samples:
   estimators);
 * ``texture``: beside them, the texture stage's own error on the same mesh where ``bench_texture``
   has a current row of the case (its rows file; on ``own`` geometry only a row that painted the same
-  kept mesh, by its checksum): what the texels and the DIP make of the points.
+  kept mesh by its checksum, or one made before the rows recorded checksums, as ``bench_texture``
+  itself resumes): what the texels and the DIP make of the points.
 
 Geometry ``gt``: the ground-truth mesh as ``bench_texture --geometry gt`` paints it (decimated to the
 preset's final face count). ``own``: the pipeline's kept hybrid mesh of the case (``--mesh-dir``,
@@ -123,12 +124,13 @@ def run_case(name: str, condition: str, geometry: str, args: argparse.Namespace)
 
 
 def texture_error(rows: list[dict], case: dict, preset: str, seed: int) -> float | None:
-    """The colour error of ``bench_texture``'s current texture row of ``case`` (None: no such row; on
-    ``own`` geometry, none that painted the same mesh)."""
+    """The colour error of ``bench_texture``'s newest current texture row of ``case`` (None: no such row;
+    on ``own`` geometry, none that painted the same mesh: another checksum; a row without one was made
+    before checksums were recorded and stands for the case, as in ``bench_texture.painted_before``)."""
     for r in reversed(rows):
         if (r["method"] == TEXTURE and r["preset"] == preset and r["seed"] == seed and r["shape"] == case["shape"]
                 and r["geometry"] == case["geometry"] and r["condition"] == case["condition"]
-                and (case["geometry"] == "gt" or r.get("mesh_sha") == case["mesh_sha"])):
+                and (case["geometry"] == "gt" or r.get("mesh_sha") in (None, case["mesh_sha"]))):
             return float(r["color_mae"])
     return None
 

@@ -297,7 +297,7 @@ PRIOR3D_BEFORE = {"start_smooth": 0, "start_project": 0, "remesh": "manifold"}
 #: The same for the 2D prior: the final passes (``denoise_gauge`` with its ``denoise_radius``,
 #: ``final_knn``) at the values that run no pass, and ``warm_cleanup`` off, as before they existed.
 PRIOR2D_BEFORE = {"denoise_gauge": None, "denoise_radius": 1.75, "final_knn": None, "warm_cleanup": False,
-                  "min_coverage": 0.0, "final_quadric": False}
+                  "min_coverage": 0.0, "final_quadric": False, "heavy_knn": None}
 
 
 def _drop_held(fields: dict, dropped: dict) -> dict:

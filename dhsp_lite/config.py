@@ -214,6 +214,9 @@ class Prior2DConfig:
             reads moderate noise and no thin walls (:func:`dhsp_lite.denoise.final_denoise`: noise gauge
             ≥ 0.5, 2 % noise and up, wall ratio < 0.85; the same density gate) (None: never, as the
             paper; ``default``: 30). ≥ 1.
+        heavy_knn: where the heavy-noise pass ran, a k-nearest mean with this many neighbours after it
+            (:func:`dhsp_lite.denoise.final_denoise`; the same density gate as ``final_knn``) (None:
+            never, as the paper and both presets). ≥ 1.
         final_quadric: after the k-nearest means (where the heavy-noise pass did not run), project each
             vertex along its normal onto a quadric fitted to its nearest input points on the same side
             of the surface, with the neighbour count, and whether to move at all, chosen by a
@@ -241,13 +244,14 @@ class Prior2DConfig:
     denoise_radius: float = 1.75
     final_knn: int | None = None
     wide_knn: int | None = None
+    heavy_knn: int | None = None
     final_quadric: bool = False
     min_coverage: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_coverage < 1.0:
             raise ValueError(f"min_coverage must lie in [0, 1) (a share of the image), got {self.min_coverage}")
-        for name in ("final_knn", "wide_knn"):
+        for name in ("final_knn", "wide_knn", "heavy_knn"):
             k = getattr(self, name)
             if k is not None and not (isinstance(k, int) and k >= 1):
                 raise ValueError(f"{name} must be an int >= 1 or None, got {k!r}")

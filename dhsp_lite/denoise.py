@@ -403,6 +403,7 @@ def wide_knn_gate(points: np.ndarray, reading: float) -> tuple[float | None, boo
 def final_denoise(
     vertices: np.ndarray, points: np.ndarray, gauge: float | None, radius: float = 1.75, prior: float = 5.0,
     knn: int | None = None, wide_knn: int | None = None, faces: np.ndarray | None = None, quadric: bool = False,
+    heavy_knn: int | None = None,
 ) -> tuple[np.ndarray, dict]:
     """The pipeline's last geometry pass: :func:`ball_mean` of ``radius`` × σ̂ on heavy noise, else optionally kNN means.
 
@@ -421,13 +422,16 @@ def final_denoise(
         quadric: after the kNN means, :func:`dhsp_lite.quadric.quadric_pass`, which projects the
             vertices onto local quadric fits of the points where a cross-validation on the points
             says that predicts them better than the mesh does (clean and sparse-but-clean clouds).
+        heavy_knn: where the ball mean ran, a :func:`knn_pass` with this many neighbours after it
+            (None: nothing; the ball mean is then the last pass, as before this setting existed).
 
     Returns:
         The vertices (V, 3) (the input array itself when no pass runs) and a record:
         ``gauge`` (the reading, absent when neither ``gauge`` nor ``wide_knn`` is set), ``sigma``,
         ``denoised`` (bool: the ball mean ran), with ``knn`` ``knn`` (bool: the kNN mean ran) and with
         ``wide_knn`` ``wide_knn`` (bool: the wider mean ran) and ``walls`` (the wall ratio, when read),
-        and with ``quadric`` the record of :func:`~dhsp_lite.quadric.quadric_pass`.
+        with ``quadric`` the record of :func:`~dhsp_lite.quadric.quadric_pass`, and where the ball mean
+        ran with ``heavy_knn`` ``heavy_knn`` (bool: the kNN mean after it ran).
 
     Raises:
         ValueError: ``quadric`` without ``faces``.
@@ -443,7 +447,10 @@ def final_denoise(
         record["sigma"] = sigma
         if sigma > 0:
             record["denoised"] = True
-            return ball_mean(vertices, points, radius * sigma, prior), record
+            out = ball_mean(vertices, points, radius * sigma, prior)
+            if heavy_knn is not None:
+                out, record["heavy_knn"] = knn_pass(out, points, heavy_knn)
+            return out, record
     if knn is not None:
         vertices, record["knn"] = knn_pass(vertices, points, knn)
     if wide_knn is not None:

@@ -250,7 +250,7 @@ def _final_denoise(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, 
 
     cfg = preset.prior2d
     return final_denoise(vertices, points, cfg.denoise_gauge, cfg.denoise_radius, knn=cfg.final_knn, wide_knn=cfg.wide_knn,
-                         faces=faces, quadric=cfg.final_quadric)
+                         faces=faces, quadric=cfg.final_quadric, heavy_knn=cfg.heavy_knn)
 
 
 def stage_texture(state: State, seed: int, settings: RunSettings, progress: bool = True) -> dict:

@@ -891,3 +891,5 @@ def test_colour_floor_scores_the_colourings_of_one_mesh_and_finds_the_texture_ro
     assert floor.texture_error(rows, {**row, "geometry": "own", "mesh_sha": "abc"}, "ci", 0) == 0.25
     assert floor.texture_error(rows, {**row, "geometry": "own", "mesh_sha": "other"}, "ci", 0) is None
     assert floor.texture_error(rows, row, "default", 0) is None
+    older = {**rows[1], "mesh_sha": None, "color_mae": 0.125}  # made before the rows kept checksums
+    assert floor.texture_error([older], {**row, "geometry": "own", "mesh_sha": "abc"}, "ci", 0) == 0.125

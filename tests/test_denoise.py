@@ -324,3 +324,24 @@ def test_the_wide_knn_runs_at_moderate_noise_without_thin_walls_only():
         Prior2DConfig(wide_knn=0)
     assert load_preset("default").prior2d.wide_knn == 30
     assert load_preset("ci").prior2d.wide_knn is None and load_preset("paper").prior2d.wide_knn is None
+
+
+def test_heavy_knn_follows_the_ball_mean_on_heavy_noise_only():
+    """``prior2d.heavy_knn``: after the heavy-noise ball mean a kNN mean, where the ball mean ran and nowhere else."""
+    from dhsp_lite.denoise import knn_pass
+
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    noisy = np.array(mesh.vertices) * (1 + np.random.default_rng(5).normal(0, 0.03, (len(mesh.vertices), 1)))
+    heavy = _cloud_on_unit_sphere(sigma=0.2)
+    ball, rec = final_denoise(noisy, heavy, gauge=0.75)
+    assert rec["denoised"] and "heavy_knn" not in rec
+    out, rec = final_denoise(noisy, heavy, gauge=0.75, heavy_knn=30)
+    assert rec["denoised"] and rec["heavy_knn"] is True
+    np.testing.assert_array_equal(out, knn_pass(ball, heavy, 30)[0])
+    assert not np.array_equal(out, ball)
+    light = _cloud_on_unit_sphere(sigma=0.02)  # the gate shut: no ball mean, so no kNN mean after it either
+    out, rec = final_denoise(noisy, light, gauge=0.75, heavy_knn=30)
+    assert out is noisy and not rec["denoised"] and "heavy_knn" not in rec
+    with pytest.raises(ValueError, match="heavy_knn"):
+        Prior2DConfig(heavy_knn=0)
+    assert load_preset("default").prior2d.heavy_knn is None and load_preset("paper").prior2d.heavy_knn is None
