@@ -490,12 +490,14 @@ def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: 
                 continue
             mine = [base.get(s, c, method, "f1") for s, c in cases]
             theirs = [abl.get(s, c, method, "f1") for s, c in cases]
+            same = [same_machine(base.by_key[(s, c, method)], abl.by_key[(s, c, method)]) for s, c in cases]
             ahead = sum(a > b for a, b in zip(mine, theirs, strict=True))
             conds = ", ".join(dict.fromkeys(c for _, c in cases))
             rows.append([label, _label(method), len(cases), conds, nanmean(mine), nanmean(theirs),
-                         nanmean(mine) - nanmean(theirs), f"{ahead}/{len(cases)}"])
+                         nanmean(mine) - nanmean(theirs), f"{ahead}/{len(cases)}", f"{sum(same)}/{len(cases)}"])
             if method == "hybrid":
-                per_case += [[label, s, c, a, b] for (s, c), a, b in zip(cases, mine, theirs, strict=True)]
+                per_case += [[label, s, c, a, b, "yes" if ok else "no"]
+                             for (s, c), a, b, ok in zip(cases, mine, theirs, same, strict=True)]
     if not rows:
         return []
     return ["## Ablations: the default with one setting changed", "",
@@ -504,11 +506,20 @@ def _ablation_section(all_records: list[dict], res: Results, preset: str, seed: 
             f"{preset}[STAGE.FIELD=VALUE]`), against `{preset}` itself on the same cases and seed: mean F@1 % of "
             f"both and on how many cases the unchanged one is ahead. A row `X` on `A` is a change X made on the "
             f"ablation A (records `{preset}[A;X]`: X measured while the default still had A's setting, "
-            f"before it changed) and is compared with A, not with `{preset}`.", "",
+            f"before it changed) and is compared with A, not with `{preset}`. *same CPU* counts the cases whose "
+            f"two records were made on the same CPU model with the same torch kernels: the fits are chaotic "
+            f"enough that the same code moves by several F@1 points from one CPU to another, so a row whose "
+            f"cases were not all measured on one CPU is not a measurement of the change alone.", "",
             markdown_table(["change", "method", "cases", "conditions", "F@1 unchanged", "F@1 changed", "Δ",
-                            "unchanged ahead"], rows, 2),
+                            "unchanged ahead", "same CPU"], rows, 2),
             "F@1 % of the hybrid per case:", "",
-            markdown_table(["change", "shape", "condition", "unchanged", "changed"], per_case, 3)]
+            markdown_table(["change", "shape", "condition", "unchanged", "changed", "same CPU"], per_case, 3)]
+
+
+def same_machine(a: dict, b: dict) -> bool:
+    """Whether two records were made on the same CPU model with the same torch kernels (``cpu_model``
+    and ``cpu_capability``; a record that does not name one of them is not known to match)."""
+    return all(a.get(k) is not None and a.get(k) == b.get(k) for k in ("cpu_model", "cpu_capability"))
 
 
 def write_report(results: Path, out: Path, preset: str | None = None, seed: int | None = None) -> Path:

@@ -438,16 +438,35 @@ def test_report_ablation_section(tmp_path: Path) -> None:
     _synthetic(results)
     rows = [json.loads(line) for line in results.read_text().splitlines()[:-1]]
     # the default with its start changed back to the hull: 6 points lower on shape a, 1 higher on b, clean only
-    extra = [{**r, "preset": "default[prior3d.init=hull]", "f1": r["f1"] + (-6.0 if r["shape"] == "a" else 1.0)}
+    cpu = {"cpu_model": "CPU X", "cpu_capability": "AVX2"}
+    rows = [{**r, **cpu} for r in rows]
+    # the default with its start changed back to the hull: 6 points lower on shape a, 1 higher on b, clean only;
+    # b's changed record made with other torch kernels
+    extra = [{**r, "preset": "default[prior3d.init=hull]", "f1": r["f1"] + (-6.0 if r["shape"] == "a" else 1.0),
+              **({} if r["shape"] == "a" else {"cpu_capability": "AVX512"})}
              for r in rows if r["method"] == "hybrid" and r["condition"] == "clean" and "error" not in r]
     results.write_text("".join(json.dumps(r) + "\n" for r in rows + extra))
     text = write_report(results, tmp_path).read_text()
     section = text.split("## Ablations")[1].split("\n## ")[0]
     row = next(line for line in section.splitlines() if line.startswith("| `prior3d.init=hull` | hybrid"))
     cells = [c.strip() for c in row.split("|")[1:-1]]
-    # default hybrid (85 + 65) / 2 = 75; changed (79 + 66) / 2 = 72.5; default ahead on a only
-    assert cells[2:] == ["2", "clean", "75.00", "72.50", "2.50", "1/2"]
+    # default hybrid (85 + 65) / 2 = 75; changed (79 + 66) / 2 = 72.5; default ahead on a only; one CPU on a only
+    assert cells[2:] == ["2", "clean", "75.00", "72.50", "2.50", "1/2", "1/2"]
+    per_case = {tuple(c.strip() for c in line.split("|")[2:4]): line.split("|")[-2].strip()
+                for line in section.splitlines() if line.startswith("| `prior3d.init=hull` | ")
+                and line.count("|") == 7}
+    assert per_case == {("a", "clean"): "yes", ("b", "clean"): "no"}
     assert "default[prior3d.init=hull]" not in text.split("## Ablations")[0]  # not mixed into the main tables
+
+
+def test_same_machine_needs_the_cpu_model_and_the_kernels_named_and_equal() -> None:
+    from benchmarks.report import same_machine
+
+    a = {"cpu_model": "AMD EPYC", "cpu_capability": "AVX512"}
+    assert same_machine(a, dict(a))
+    assert not same_machine(a, {**a, "cpu_capability": "AVX2"})
+    assert not same_machine(a, {**a, "cpu_model": "Intel Xeon"})
+    assert not same_machine({"cpu_model": "AMD EPYC"}, {"cpu_model": "AMD EPYC"})  # kernels not recorded: not known
 
 
 def test_report_compares_a_stacked_ablation_with_the_one_under_it(tmp_path: Path) -> None:
@@ -480,9 +499,9 @@ def test_report_compares_a_stacked_ablation_with_the_one_under_it(tmp_path: Path
     row = next(line for line in section.splitlines()
                if line.startswith("| `prior3d.channels=48` on `prior2d.final_knn=none` | hybrid"))
     cells = [c.strip() for c in row.split("|")[1:-1]]
-    assert cells[2:] == ["2", "clean", "73.00", "72.50", "0.5", "1/2"]  # (83 + 63) / 2 against (82 + 63) / 2
+    assert cells[2:] == ["2", "clean", "73.00", "72.50", "0.5", "1/2", "0/2"]  # (83 + 63) / 2 against (82 + 63) / 2
     row = next(line for line in section.splitlines() if line.startswith("| `prior2d.final_knn=none` | hybrid"))
-    assert [c.strip() for c in row.split("|")[1:-1]][2:] == ["2", "clean", "75.00", "73.00", "2.00", "2/2"]
+    assert [c.strip() for c in row.split("|")[1:-1]][2:] == ["2", "clean", "75.00", "73.00", "2.00", "2/2", "0/2"]
 
 
 def test_step_gflop_counts_forward_and_backward_products() -> None:
