@@ -58,7 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "pool (or this process with --jobs 1)")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--same-machine", action="store_true",
-                   help="rerun the methods whose records were made on another CPU model (or name none)")
+                   help="rerun the methods whose records were made on another CPU model or with other torch kernels "
+                        "(or name none)")
     q.add_argument("--no-texture", action="store_true",
                    help="geometry only: skip the hybrid's texture stage (and its texture scores)")
     q.add_argument("--out", default=str(DOCS), help="folder holding results/ (and RESULTS.md)")

@@ -24,7 +24,7 @@ import numpy as np
 from benchmarks.records import ROOT, append_record, read_records, shown_command
 from dhsp_lite.cache import source_fingerprint_now
 from dhsp_lite.config import Preset
-from dhsp_lite.evaluation.methods import METHODS, ScoreConfig, cpu_model, run_case
+from dhsp_lite.evaluation.methods import METHODS, ScoreConfig, cpu_capability, cpu_model, run_case
 from dhsp_lite.executors import Executor, open_executor
 from dhsp_lite.io import atomic_path
 
@@ -36,13 +36,17 @@ DEFAULT_RESULTS = ROOT / "docs" / "results" / "quality.jsonl"
 
 
 def done_keys(
-    path: Path, preset_name: str | None = None, seed: int | None = None, cpu: str | None = None
+    path: Path, preset_name: str | None = None, seed: int | None = None, cpu: str | None = None,
+    capability: str | None = None,
 ) -> set[tuple[str, str, str]]:
-    """(shape, condition, method) triples already in ``path`` (of ``preset_name``, ``seed``, ``cpu`` when given).
+    """(shape, condition, method) triples already in ``path`` (of ``preset_name``, ``seed``, ``cpu`` and
+    ``capability`` when given).
 
     A method that failed (its record holds ``error``) is not done: a resumed grid tries it again.
     A record without a ``seed`` field counts as seed 0; with ``cpu`` given, a record made on another
-    CPU model, or one that does not name its CPU, is not done either (results differ across machines).
+    CPU model, or one that does not name its CPU, is not done either (results differ across machines);
+    with ``capability`` given, the same for the torch kernels (``cpu_capability``: one CPU model name
+    can run AVX2 kernels on one host and AVX-512 ones on another, and the fits then differ).
     """
     return {
         (r["shape"], r["condition"], r["method"])
@@ -51,6 +55,7 @@ def done_keys(
         and (preset_name is None or r.get("preset") == preset_name)
         and (seed is None or r.get("seed", 0) == seed)
         and (cpu is None or r.get("cpu_model") == cpu)
+        and (capability is None or r.get("cpu_capability") == capability)
     }
 
 
@@ -172,8 +177,9 @@ def run_quality(
         seed: seed.
         score: scoring sizes (None: :func:`~dhsp_lite.evaluation.methods.score_config_for` the preset).
         log: where progress lines go.
-        same_machine: count as done only the records made on this CPU model (:func:`~dhsp_lite.evaluation.methods.cpu_model`), so
-            that cases first run elsewhere are run again here; the report keeps the newest record.
+        same_machine: count as done only the records made on this CPU model with this machine's torch
+            kernels (:func:`~dhsp_lite.evaluation.methods.cpu_model`, :func:`~dhsp_lite.evaluation.methods.cpu_capability`),
+            so that cases first run elsewhere are run again here; the report keeps the newest record.
         texture: run and score the hybrid's texture stage (False: geometry only).
         scheduler: where the cases run (:func:`dhsp_lite.executors.make_executor`): None, this
             machine; ``"local"``, a Dask ``LocalCluster`` of ``jobs`` workers started for this call;
@@ -196,7 +202,8 @@ def run_quality(
     """
     methods = list(methods)
     results = Path(results)
-    skip = done_keys(results, preset.name, seed, cpu_model() if same_machine else None)
+    skip = done_keys(results, preset.name, seed, cpu_model() if same_machine else None,
+                     cpu_capability() if same_machine else None)
     todo = [(s, c) for s, c in cases if any((s, c, m) not in skip for m in methods)]
     log(f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run with {jobs} job(s)"
         if scheduler is None else f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run")

@@ -152,6 +152,12 @@ def test_resume_is_per_seed(tmp_path: Path) -> None:
                              "cpu_model": "CPU X"}) + "\n")
     assert done_keys(path, "tiny", 0, cpu="CPU X") == {("c", "clean", "hull")}
     assert done_keys(path, "tiny", 0, cpu="CPU Y") == set()
+    # the same model name with other torch kernels (or none recorded) is another machine too
+    with path.open("a") as fh:
+        fh.write(json.dumps({"shape": "d", "condition": "clean", "method": "hull", "preset": "tiny",
+                             "cpu_model": "CPU X", "cpu_capability": "AVX512"}) + "\n")
+    assert done_keys(path, "tiny", 0, cpu="CPU X", capability="AVX512") == {("d", "clean", "hull")}
+    assert done_keys(path, "tiny", 0, cpu="CPU X", capability="AVX2") == set()
 
 
 def test_report_seed_spread_keeps_machines_apart(tmp_path: Path) -> None:
