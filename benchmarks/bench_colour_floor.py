@@ -110,13 +110,14 @@ def run_case(name: str, condition: str, geometry: str, args: argparse.Namespace)
     cfg = preset.texture
     got = {"vertex": surface_colors(mesh_gt_frame, face, bary)}
     projection = project_points(v, f, points)
-    got["nearest"], _ = bake_at(v, f, places, face, points, colors, neighbors=1, bandwidth=0.0, projection=projection)
     got["bake"], width = bake_at(v, f, places, face, points, colors, cfg.bake_neighbors, cfg.bake_bandwidth,
                                  projection, cfg.bake_order)
     errors = {k: float(np.abs(c - want).mean()) for k, c in got.items()}
+    # width 0 is the nearest point's colour whatever the order: measured once, as order 0
     by_width = {(order, bw): float(np.abs(bake_at(v, f, places, face, points, colors, cfg.bake_neighbors, bw,
                                                   projection, order)[0] - want).mean())
-                for order in (0, 1) for bw in (0.0, *BANDWIDTHS)}
+                for order in (0, 1) for bw in ((0.0, *BANDWIDTHS) if order == 0 else BANDWIDTHS)}
+    errors["nearest"] = by_width[(0, 0.0)]
     best = min(by_width, key=lambda key: (by_width[key], key[1], key[0]))
     errors["best width"] = by_width[best]
     return {"shape": name, "condition": condition, "geometry": geometry, "points": len(points), "faces": len(f),

@@ -216,49 +216,6 @@ def choose_bandwidth(
     return best, errors
 
 
-def _estimate_at(
-    places: np.ndarray,
-    place_normals: np.ndarray,
-    points: np.ndarray,
-    colors: np.ndarray,
-    point_normals: np.ndarray,
-    spacing: float,
-    neighbors: int,
-    bandwidth: float,
-    order: int,
-) -> np.ndarray:
-    """The bake's colour at M surface places (M, 3) with normals (M, 3), from the N points (N, 3), their
-    colours (N, 3) and the normals (N, 3) of their closest faces: (M, 3), not clipped."""
-    k = min(int(neighbors) if bandwidth > 0 else 1, len(points))
-    tree = cKDTree(points)
-    dist, idx = tree.query(places, k=k)
-    if k == 1:
-        dist, idx = dist[:, None], idx[:, None]
-    facing = np.einsum("nd,nkd->nk", place_normals, point_normals[idx]) > 0.0
-    if bandwidth > 0:
-        sigma = bandwidth * spacing
-        weight = np.exp(-0.5 * (dist / sigma) ** 2 + 0.5 * (dist[:, :1] / sigma) ** 2)  # nearest has weight 1
-    else:
-        weight = np.ones_like(dist)
-    weight = weight * facing
-    mixed = np.zeros((len(places), 3))
-    ok = weight.sum(axis=1) > 0
-    if order == 1 and k > 1:
-        offsets = (points[idx[ok]] - places[ok, None, :]) / spacing
-        mixed[ok] = local_estimate(weight[ok], colors[idx[ok]], 1, offsets, place_normals[ok])
-    else:
-        mixed[ok] = local_estimate(weight[ok], colors[idx[ok]])
-    if not ok.all():  # no neighbour faces the place's way: the nearest facing one of more, else the nearest
-        rows = np.nonzero(~ok)[0]
-        k2 = min(8 * max(k, 4), len(points))
-        _, idx2 = tree.query(places[rows], k=k2)
-        idx2 = idx2.reshape(len(rows), k2)
-        facing2 = np.einsum("nd,nkd->nk", place_normals[rows], point_normals[idx2]) > 0.0
-        first = np.where(facing2.any(axis=1), np.argmax(facing2, axis=1), 0)
-        mixed[rows] = colors[idx2[np.arange(len(rows)), first]]
-    return mixed
-
-
 @dataclass
 class _BakeInputs:
     """What every place of a bake reads: the checked arrays, the points' projection, the face normals
@@ -317,6 +274,43 @@ def _bake_inputs(
     return _BakeInputs(vertices, faces, points, colors, fid, bary, closest, normals, spacing, float(bandwidth))
 
 
+def _estimate_at(
+    inp: _BakeInputs, places: np.ndarray, place_faces: np.ndarray, neighbors: int, order: int
+) -> np.ndarray:
+    """The bake's colour at M surface places (M, 3) on the faces ``place_faces`` (M,) of ``inp``'s mesh,
+    from its points, colours and the normals of their closest faces: (M, 3), not clipped."""
+    points, colors, spacing, bandwidth = inp.points, inp.colors, inp.spacing, inp.bandwidth
+    place_normals, point_normals = inp.normals[place_faces], inp.normals[inp.face_index]
+    k = min(int(neighbors) if bandwidth > 0 else 1, len(points))
+    tree = cKDTree(points)
+    dist, idx = tree.query(places, k=k)
+    if k == 1:
+        dist, idx = dist[:, None], idx[:, None]
+    facing = np.einsum("nd,nkd->nk", place_normals, point_normals[idx]) > 0.0
+    if bandwidth > 0:
+        sigma = bandwidth * spacing
+        weight = np.exp(-0.5 * (dist / sigma) ** 2 + 0.5 * (dist[:, :1] / sigma) ** 2)  # nearest has weight 1
+    else:
+        weight = np.ones_like(dist)
+    weight = weight * facing
+    mixed = np.zeros((len(places), 3))
+    ok = weight.sum(axis=1) > 0
+    if order == 1 and k > 1:
+        offsets = (points[idx[ok]] - places[ok, None, :]) / spacing
+        mixed[ok] = local_estimate(weight[ok], colors[idx[ok]], 1, offsets, place_normals[ok])
+    else:
+        mixed[ok] = local_estimate(weight[ok], colors[idx[ok]])
+    if not ok.all():  # no neighbour faces the place's way: the nearest facing one of more, else the nearest
+        rows = np.nonzero(~ok)[0]
+        k2 = min(8 * max(k, 4), len(points))
+        _, idx2 = tree.query(places[rows], k=k2)
+        idx2 = idx2.reshape(len(rows), k2)
+        facing2 = np.einsum("nd,nkd->nk", place_normals[rows], point_normals[idx2]) > 0.0
+        first = np.where(facing2.any(axis=1), np.argmax(facing2, axis=1), 0)
+        mixed[rows] = colors[idx2[np.arange(len(rows)), first]]
+    return mixed
+
+
 def bake_texture(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -359,8 +353,7 @@ def bake_texture(
     mask = face_img >= 0
     tex_face = face_img[mask]
     tex_pos = np.einsum("nk,nkd->nd", bary_img[mask], inp.vertices[inp.faces[tex_face]])
-    mixed = _estimate_at(tex_pos, inp.normals[tex_face], inp.points, inp.colors, inp.normals[inp.face_index],
-                         inp.spacing, neighbors, inp.bandwidth, order)
+    mixed = _estimate_at(inp, tex_pos, tex_face, neighbors, order)
     image = np.zeros(mask.shape + (3,))
     image[mask] = np.clip(mixed, 0.0, 1.0)
     distance = np.full(mask.shape, np.inf)
@@ -409,8 +402,7 @@ def bake_at(
         raise ValueError(f"places must be (M, 3) and place_faces (M,), got {places.shape} and {place_faces.shape}")
     if len(place_faces) and not (0 <= place_faces.min() and place_faces.max() < len(inp.faces)):
         raise ValueError(f"place_faces must index the {len(inp.faces)} faces")
-    mixed = _estimate_at(places, inp.normals[place_faces], inp.points, inp.colors, inp.normals[inp.face_index],
-                         inp.spacing, neighbors, inp.bandwidth, order)
+    mixed = _estimate_at(inp, places, place_faces, neighbors, order)
     return np.clip(mixed, 0.0, 1.0), inp.bandwidth
 
 
