@@ -32,29 +32,50 @@ EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
 
 
+def by_preset(setting: str) -> str:
+    """A setting's value in each preset, as the options' help states it: ``"ci and default: 1; paper: off"``.
+
+    Args:
+        setting: dotted path of the setting below a preset, e.g. ``"prior2d.max_move"``.
+
+    Returns:
+        The presets grouped by value, in :data:`PRESET_NAMES` order; None and False read ``off``,
+        True ``on``.
+    """
+    groups: dict[str, list[str]] = {}
+    for name in PRESET_NAMES:
+        value: object = load_preset(name)
+        for part in setting.split("."):
+            value = getattr(value, part)
+        text = "off" if value is None or value is False else "on" if value is True else f"{value:g}" \
+            if isinstance(value, float) else str(value)
+        groups.setdefault(text, []).append(name)
+    return "; ".join(f"{' and '.join(names)}: {text}" for text, names in groups.items())
+
+
 def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> None:
     p.add_argument("--preset", choices=PRESET_NAMES, default=default_preset,
                    help="stage sizes (default: $DHSP_PRESET, else 'default')")
     p.add_argument("--init", choices=INIT_KINDS, default=None,
-                   help="3D prior start mesh: wrap (an alpha wrap that keeps holes and cavities; the ci and "
-                        "default presets) or hull (the paper's convex hull; the paper preset)")
+                   help="3D prior start mesh: wrap (an alpha wrap that keeps holes and cavities) or hull (the "
+                        f"paper's convex hull) ({by_preset('prior3d.init')})")
     p.add_argument("--max-move", default=None, metavar="N|off",
                    help="2D step: ignore the seam copies of a vertex whose map reading jumps more than N mean "
-                        "edge lengths (ci and default: 1; off: no limit, as the paper)")
+                        f"edge lengths ({by_preset('prior2d.max_move')}; off: no limit)")
     p.add_argument("--denoise", default=None, metavar="G|off",
                    help="after the last iteration, average the points around each vertex when the cloud's noise "
-                        "gauge is at least G, i.e. on heavy noise only (default: 0.72; ci and paper: off, never)")
+                        f"gauge is at least G, i.e. on heavy noise only ({by_preset('prior2d.denoise_gauge')})")
     p.add_argument("--knn", default=None, metavar="K|off",
                    help="after the last iteration (where --denoise did not run), move each vertex to the mean of "
-                        "its K nearest points when the cloud has at least 4 points per vertex (ci and default: "
-                        "10; off: no such pass, as the paper)")
+                        f"its K nearest points when the cloud has at least 4 points per vertex "
+                        f"({by_preset('prior2d.final_knn')}; off: no such pass)")
     p.add_argument("--wide-knn", default=None, metavar="K|off",
                    help="after that pass, move each vertex to the mean of its K nearest points where the cloud "
-                        "reads 2 %%-level noise and has no thin walls (default: 30; ci and paper: off)")
+                        f"reads 2 %%-level noise and has no thin walls ({by_preset('prior2d.wide_knn')})")
     p.add_argument("--quadric", default=None, choices=("on", "off"),
                    help="last of all, project each vertex onto a quadric fitted to its nearest points where a "
                         "cross-validation on the points says that predicts them better than the mesh (clean "
-                        "clouds with at least 2 points per vertex; default: on; ci and paper: off)")
+                        f"clouds with at least 2 points per vertex; {by_preset('prior2d.final_quadric')})")
     p.add_argument("--device", default="auto", help="auto (CUDA when present), cpu or cuda")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-prior2d", action="store_true", help="3D prior only (the Point2Mesh-like ablation)")

@@ -294,3 +294,36 @@ def test_threads_option_is_checked_said_and_restored(tmp_path, capsys) -> None:
     out = capsys.readouterr()
     assert "2 torch threads (--threads; change with --threads N)" in out.out and "file not found" in out.err
     assert torch.get_num_threads() == before  # the command's choice does not outlive it
+
+
+def test_the_options_help_states_each_presets_own_setting(capsys) -> None:
+    from dataclasses import replace
+
+    from dhsp_lite import cli
+    from dhsp_lite.config import load_preset
+
+    assert cli.by_preset("prior2d.max_move") == "ci and default: 1; paper: off"
+    assert cli.by_preset("prior2d.final_quadric") == "ci and default: on; paper: off"
+    assert cli.by_preset("prior2d.denoise_gauge") == "ci and paper: off; default: 0.72"
+    assert cli.by_preset("prior3d.init") == "ci and default: wrap; paper: hull"
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    cli._add_run_options(parser, None)
+    helps = {a.option_strings[0]: a.help for a in parser._actions if a.option_strings}
+    for option, setting in [("--quadric", "prior2d.final_quadric"), ("--wide-knn", "prior2d.wide_knn"),
+                            ("--knn", "prior2d.final_knn"), ("--denoise", "prior2d.denoise_gauge"),
+                            ("--max-move", "prior2d.max_move"), ("--init", "prior3d.init")]:
+        assert f"({cli.by_preset(setting)}" in helps[option] or f"; {cli.by_preset(setting)})" in helps[option], option
+    with pytest.raises(SystemExit):
+        main(["reconstruct", "--help"])
+    assert "ci and default: on; paper: off" in " ".join(capsys.readouterr().out.split())  # --quadric, rendered
+    # the text follows the presets: a preset with the pass switched off reads "off"
+    ci = load_preset("ci")
+    changed = {"ci": replace(ci, prior2d=replace(ci.prior2d, final_quadric=False))}
+    real = cli.load_preset
+    try:
+        cli.load_preset = lambda name=None: changed.get(name) or real(name)
+        assert cli.by_preset("prior2d.final_quadric") == "ci and paper: off; default: on"
+    finally:
+        cli.load_preset = real
