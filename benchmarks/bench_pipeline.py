@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--variant", nargs="+", action="append", default=None, metavar="KEY=VALUE",
                         help="also run this checkout with these preset settings changed, beside it "
                              "(e.g. prior3d.channels=48); repeat for several variants")
-    parser.add_argument("--out", default=str(ROOT / "docs" / "BENCH_PIPELINE.md"))
+    parser.add_argument("--out", default=str(ROOT / "docs" / "BENCH_PIPELINE.md"), help="the report ('-': print only)")
     args = parser.parse_args(argv)
     if any(t < 1 for t in args.threads):
         parser.error("--threads must be >= 1")
@@ -200,7 +200,8 @@ def main(argv: list[str] | None = None) -> None:
         "",
     ])
     print(text)
-    write_keeping_notes(args.out, text)
+    if args.out != "-":  # "-": print only
+        write_keeping_notes(args.out, text)
 
 
 if __name__ == "__main__":
