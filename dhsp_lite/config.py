@@ -147,6 +147,9 @@ class DIPConfig:
         perturb_std: std of the fresh perturbation added to z every step.
         bf16: run the DIP under bfloat16 autocast with the channels-last layout (faster on CPUs
             with AVX-512 bf16; the loss and the map stay float32). False: float32 throughout.
+        average: the fit returns an exponential moving average of each step's map with this weight
+            (the DIP paper's denoising code: 0.99) instead of the last weights' map (None: the last
+            map, as the paper's DHSP). In (0, 1).
     """
 
     channels: int = 32
@@ -158,8 +161,11 @@ class DIPConfig:
     input_scale: float = 0.1
     perturb_std: float = 0.02
     bf16: bool = False
+    average: float | None = None
 
     def __post_init__(self) -> None:
+        if self.average is not None and not (isinstance(self.average, (int, float)) and 0 < self.average < 1):
+            raise ValueError(f"DIP average must be in (0, 1) or None, got {self.average!r}")
         if self.input_noise not in INPUT_NOISES:
             raise ValueError(f"unknown input_noise {self.input_noise!r}: choose from {', '.join(INPUT_NOISES)}")
         if self.steps < 0 or self.depth < 1 or self.channels < 1 or self.input_channels < 1:

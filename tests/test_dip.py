@@ -137,3 +137,24 @@ def test_fit_dip_bf16_channels_last_runs_and_fits() -> None:
     # bf16 rounding changes the trajectory but not the outcome: same order of loss (measured within 2x).
     assert fast.history[-1] < fast.history[0] / 5
     assert fast.history[-1] < 5 * ref.history[-1] + 1e-3
+
+
+def test_fit_dip_average_is_the_moving_average_of_the_step_maps() -> None:
+    uv = _points(400, 1)
+    values = _smooth(uv)
+    # without the perturbation a step's map is the clean map of the weights before that step, i.e. the
+    # snapshot of the step before it
+    kw = dict(resolution=32, channels=8, depth=3, steps=6, perturb_std=0.0, progress=False, seed=3)
+    avg = fit_dip(uv, values, average=0.6, snapshot_steps=range(6), **kw)
+    expected = avg.snapshots[0].clone()
+    for t in range(1, 6):
+        expected = 0.6 * expected + 0.4 * avg.snapshots[t]
+    torch.testing.assert_close(avg.image, expected, rtol=0, atol=1e-6)
+    last = fit_dip(uv, values, **kw)
+    assert avg.history == last.history  # the average only reads the fit
+    assert float((avg.image - last.image).abs().max()) > 1e-4  # and is not the last map
+    for bad in (0.0, 1.0, 1.5):
+        with pytest.raises(ValueError, match="average"):
+            fit_dip(uv, values, average=bad, **kw)
+        with pytest.raises(ValueError, match="average"):
+            DIPConfig(average=bad)

@@ -5,7 +5,8 @@ The network maps a fixed noise image z (input_channels, H, W) to a dense map
 loss is the mean squared error between the bilinear read of the output at
 each point's uv (:func:`dhsp_lite.prior2d.uvmap.sample_map`) and the point's value.
 Every step adds fresh noise eps ~ N(0, perturb_std) to z (DIP's input
-regularisation); the returned image is the output for the clean z.
+regularisation); the returned image is the output for the clean z (or, with
+``average``, a moving average of the maps of the steps, as DIP's denoising code).
 
 Final-image convention (decided here): the image in :class:`DIPResult` is
 computed with **batch-norm in train mode** (statistics of the current
@@ -170,7 +171,8 @@ class DIPResult:
     """Outcome of :func:`fit_dip`.
 
     Attributes:
-        image: (C, H, W) dense map for the clean input (``base`` added when given).
+        image: (C, H, W) dense map for the clean input (``base`` added when given), or with
+            ``average`` the moving average of the step maps.
         history: loss (MSE on the sparse values) at every step.
         snapshots: step -> (C, H, W) map after that many steps.
         net: the fitted network (to continue or inspect).
@@ -201,6 +203,7 @@ def fit_dip(
     output_scale: float = 1.0,
     zero_head: bool = False,
     bf16: bool = False,
+    average: float | None = None,
     seed: int = 0,
     device: str | torch.device = "cpu",
     progress: bool = True,
@@ -239,6 +242,10 @@ def fit_dip(
         bf16: run the network under bfloat16 autocast in the channels-last memory format (the
             two together measured faster on a CPU with AVX-512 bf16; the loss and the map stay
             float32).
+        average: return an exponential moving average of the step maps (each step's map as the
+            loss saw it, perturbation included) with this weight, started at the first step's map,
+            as the DIP paper's denoising code does (weight 0.99 there); None: the map of the last
+            weights for the clean z. Snapshots stay clean maps.
         seed: seed of the weights, z and the perturbations (deterministic on CPU).
         device: torch device.
         progress: show a tqdm bar.
@@ -263,6 +270,8 @@ def fit_dip(
         )
     if steps < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
+    if average is not None and not 0 < average < 1:
+        raise ValueError(f"average must be in (0, 1) or None, got {average}")
     n_out = values.shape[1]
     if base is not None:
         base = torch.as_tensor(base, dtype=torch.float32, device=device)
@@ -299,6 +308,7 @@ def fit_dip(
             return compose(run(z)).detach().clone()
 
     history: list[float] = []
+    mean: torch.Tensor | None = None  # the moving average of the step maps (``average``)
     snapshots: dict[int, torch.Tensor] = {}
     wanted = set(int(s) for s in snapshot_steps)
     if 0 in wanted:
@@ -313,11 +323,15 @@ def fit_dip(
         loss.backward()
         opt.step()
         history.append(float(loss.detach()))
+        if average is not None:
+            frame = img.detach()
+            mean = frame.clone() if mean is None else mean.mul_(average).add_(frame, alpha=1.0 - average)
         if step in wanted:
             snapshots[step] = clean_image()
         if callback is not None:
             callback(step, history[-1])
-    return DIPResult(image=clean_image(), history=history, snapshots=snapshots, net=net, noise=z)
+    image = mean if mean is not None else clean_image()
+    return DIPResult(image=image, history=history, snapshots=snapshots, net=net, noise=z)
 
 
 def fit_dip_config(
@@ -352,7 +366,7 @@ def fit_dip_config(
     args = dict(
         resolution=cfg.resolution, channels=dip.channels, depth=dip.depth, steps=dip.steps, lr=dip.lr,
         input_channels=dip.input_channels, input_noise=dip.input_noise, input_scale=dip.input_scale,
-        perturb_std=dip.perturb_std, bf16=dip.bf16,
+        perturb_std=dip.perturb_std, bf16=dip.bf16, average=dip.average,
     )
     args.update(kwargs)
     return fit_dip(uv, values, output=output, seed=seed, device=device, progress=progress, **args)
