@@ -223,6 +223,11 @@ class Prior2DConfig:
         heavy_knn: where the heavy-noise pass ran, a k-nearest mean with this many neighbours after it
             (:func:`dhsp_lite.denoise.final_denoise`; the same density gate as ``final_knn``) (None:
             never, as the paper and both presets). ≥ 1.
+        heavy_average: where the cloud reads heavy noise (its :func:`dhsp_lite.denoise.noise_gauge`
+            reaches ``denoise_gauge``, the gate of the heavy-noise pass), the XYZ map's DIP returns
+            the moving average of its step maps with this weight (``DIPConfig.average``), as DIP's
+            denoising code does (:func:`dhsp_lite.prior2d.hybrid.xyz_dip_config`). None: never, as
+            the paper; also never when ``denoise_gauge`` is None. In (0, 1).
         final_quadric: after the k-nearest means (where the heavy-noise pass did not run), project each
             vertex along its normal onto a quadric fitted to its nearest input points on the same side
             of the surface, with the neighbour count, and whether to move at all, chosen by a
@@ -251,6 +256,7 @@ class Prior2DConfig:
     final_knn: int | None = None
     wide_knn: int | None = None
     heavy_knn: int | None = None
+    heavy_average: float | None = None
     final_quadric: bool = False
     min_coverage: float = 0.0
 
@@ -261,6 +267,9 @@ class Prior2DConfig:
             k = getattr(self, name)
             if k is not None and not (isinstance(k, int) and k >= 1):
                 raise ValueError(f"{name} must be an int >= 1 or None, got {k!r}")
+        weight = self.heavy_average
+        if weight is not None and not (isinstance(weight, (int, float)) and 0 < weight < 1):
+            raise ValueError(f"heavy_average must lie in (0, 1) or be None, got {weight!r}")
         gauge = self.denoise_gauge
         if gauge is not None and not (isinstance(gauge, (int, float)) and 0 < gauge <= 1):
             raise ValueError(f"denoise_gauge must lie in (0, 1] or be None, got {self.denoise_gauge}")

@@ -129,3 +129,36 @@ def test_the_xyz_maps_atlas_packs_a_thin_part_again_below_min_coverage() -> None
     assert uv_split.shape == uv_plain.shape == (len(points), 2)
     with pytest.raises(ValueError, match="min_coverage"):
         Prior2DConfig(min_coverage=-0.1)
+
+
+def test_heavy_average_takes_the_dips_moving_average_where_the_heavy_noise_gate_opens() -> None:
+    from dhsp_lite.config import with_changes
+    from dhsp_lite.denoise import noise_gauge
+    from dhsp_lite.prior2d.hybrid import hybrid_iteration, xyz_dip_config
+
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.4)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    clean = mesh.sample(3000, seed=0)
+    noisy = clean + 0.04 * np.random.default_rng(0).standard_normal(clean.shape)
+    gate = 0.4  # this small cloud's gauge: clean 0.04, noisy 0.54
+    assert noise_gauge(clean) < gate <= noise_gauge(noisy)
+    base = with_changes(load_preset("ci"), {"prior2d.denoise_gauge": str(gate)})
+    gated = with_changes(base, {"prior2d.heavy_average": "0.9"})
+    assert xyz_dip_config(gated.prior2d, noisy).dip.average == 0.9
+    assert xyz_dip_config(gated.prior2d, clean) is gated.prior2d
+    no_gate = with_changes(gated, {"prior2d.denoise_gauge": "none"})
+    assert xyz_dip_config(no_gate.prior2d, noisy) is no_gate.prior2d  # --denoise off: never
+    with pytest.raises(ValueError, match="heavy_average"):
+        with_changes(base, {"prior2d.heavy_average": "1"})
+    # on the noisy cloud the iteration is the one with the average always on, on the clean one the plain one
+    def run(points, preset):
+        return hybrid_iteration(v, f, points, preset, seed=0, progress=False)
+
+    always = with_changes(base, {"prior2d.dip.average": "0.9"})
+    heavy, heavy_ref, heavy_plain = run(noisy, gated), run(noisy, always), run(noisy, base)
+    np.testing.assert_array_equal(heavy.vertices, heavy_ref.vertices)
+    assert heavy.record["dip_average"] == 0.9
+    assert not np.array_equal(heavy.vertices, heavy_plain.vertices)  # the average changes the result
+    light, light_ref = run(clean, gated), run(clean, base)
+    np.testing.assert_array_equal(light.vertices, light_ref.vertices)
+    assert "dip_average" not in light.record

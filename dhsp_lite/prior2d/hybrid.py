@@ -19,12 +19,13 @@ With ``prior2d=False`` step 5 alone runs, with the same step budget: the
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 
 from dhsp_lite.config import Preset, Prior2DConfig, pick_device
+from dhsp_lite.denoise import noise_gauge
 from dhsp_lite.prior2d.atlas import Atlas, make_atlas
 from dhsp_lite.prior2d.dip import fit_dip_config
 from dhsp_lite.prior2d.uvmap import (
@@ -227,6 +228,27 @@ class HybridOutput:
     model: MeshPriorModel | None = None
 
 
+def xyz_dip_config(cfg: Prior2DConfig, points: np.ndarray) -> Prior2DConfig:
+    """The 2D step's settings for this cloud: ``cfg.heavy_average`` becomes the DIP's ``average`` on heavy noise.
+
+    Heavy noise is what opens the final heavy-noise pass: the cloud's
+    :func:`dhsp_lite.denoise.noise_gauge` at least ``cfg.denoise_gauge`` (the same reading, of the same
+    points). Elsewhere, or with either setting None, ``cfg`` is returned as it is.
+
+    Args:
+        cfg: the run's 2D-prior settings.
+        points: (N, 3) the input points (normalised frame).
+
+    Returns:
+        The settings of the XYZ map's fit.
+    """
+    if cfg.heavy_average is None or cfg.denoise_gauge is None:
+        return cfg
+    if not noise_gauge(points) >= cfg.denoise_gauge:  # NaN (too sparse to tell): not heavy
+        return cfg
+    return replace(cfg, dip=replace(cfg.dip, average=cfg.heavy_average))
+
+
 def hybrid_iteration(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -261,13 +283,16 @@ def hybrid_iteration(
     record: dict = {}
     after_2d = None
     if prior2d:
-        ref = refine_2d(vertices, faces, points, preset.prior2d, device=device, seed=seed, progress=progress)
+        cfg = xyz_dip_config(preset.prior2d, points)
+        ref = refine_2d(vertices, faces, points, cfg, device=device, seed=seed, progress=progress)
         vertices, faces = ref.vertices, ref.faces
         after_2d = (vertices.copy(), faces.copy())
         record["dip_losses"] = ref.history
         record["seconds_2d"] = ref.seconds
         record["moves_undone"] = ref.n_kept
         record["copies_dropped"] = ref.n_dropped
+        if cfg.dip.average is not None:
+            record["dip_average"] = cfg.dip.average
     t0 = time.perf_counter()
     clean = fit_stage(
         vertices, faces, points, preset.prior2d.cleanup_steps, preset.prior3d,
