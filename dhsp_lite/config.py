@@ -226,8 +226,10 @@ class Prior2DConfig:
         heavy_average: where the cloud reads heavy noise (its :func:`dhsp_lite.denoise.noise_gauge`
             reaches ``denoise_gauge``, the gate of the heavy-noise pass), the XYZ map's DIP returns
             the moving average of its step maps with this weight (``DIPConfig.average``), as DIP's
-            denoising code does (:func:`dhsp_lite.prior2d.hybrid.xyz_dip_config`). None: never, as
-            the paper; also never when ``denoise_gauge`` is None. In (0, 1).
+            denoising code does (:func:`dhsp_lite.prior2d.hybrid.xyz_dip_config`; 0.95 is about the
+            last 20 of ``default``'s 200 steps). None: never, as the paper and every preset
+            (measured, not taken: ``docs/RESULTS.md``, 2026-12-25); also never when ``denoise_gauge``
+            is None. In (0, 1).
         final_quadric: after the k-nearest means (where the heavy-noise pass did not run), project each
             vertex along its normal onto a quadric fitted to its nearest input points on the same side
             of the surface, with the neighbour count, and whether to move at all, chosen by a
