@@ -25,7 +25,6 @@ import numpy as np
 import torch
 
 from dhsp_lite.config import Preset, Prior2DConfig, pick_device
-from dhsp_lite.denoise import noise_gauge
 from dhsp_lite.prior2d.atlas import Atlas, make_atlas
 from dhsp_lite.prior2d.dip import fit_dip_config
 from dhsp_lite.prior2d.uvmap import (
@@ -244,6 +243,10 @@ def xyz_dip_config(cfg: Prior2DConfig, points: np.ndarray) -> Prior2DConfig:
     """
     if cfg.heavy_average is None or cfg.denoise_gauge is None:
         return cfg
+    # Imported only where it is needed, as the pipeline's final pass does: importing it with this module
+    # changed the worker processes' history, and with it the alpha-wrap start of tests/test_executors.py.
+    from dhsp_lite.denoise import noise_gauge
+
     if not noise_gauge(points) >= cfg.denoise_gauge:  # NaN (too sparse to tell): not heavy
         return cfg
     return replace(cfg, dip=replace(cfg.dip, average=cfg.heavy_average))
