@@ -243,8 +243,8 @@ def xyz_dip_config(cfg: Prior2DConfig, points: np.ndarray) -> Prior2DConfig:
     """
     if cfg.heavy_average is None or cfg.denoise_gauge is None:
         return cfg
-    # Imported only where it is needed, as the pipeline's final pass does: importing it with this module
-    # changed the worker processes' history, and with it the alpha-wrap start of tests/test_executors.py.
+    # Imported only where it is needed, as the pipeline's final pass does: the module-level import went with
+    # two CI failures of tests/test_executors.py's cross-process equality (cause not proven).
     from dhsp_lite.denoise import noise_gauge
 
     if not noise_gauge(points) >= cfg.denoise_gauge:  # NaN (too sparse to tell): not heavy
