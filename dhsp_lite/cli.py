@@ -47,10 +47,17 @@ def by_preset(setting: str) -> str:
         value: object = load_preset(name)
         for part in setting.split("."):
             value = getattr(value, part)
-        text = "off" if value is None or value is False else "on" if value is True else f"{value:g}" \
-            if isinstance(value, float) else str(value)
-        groups.setdefault(text, []).append(name)
+        groups.setdefault(_shown(value), []).append(name)
     return "; ".join(f"{' and '.join(names)}: {text}" for text, names in groups.items())
+
+
+def _shown(value: object) -> str:
+    """A setting's value as the options' help writes it: ``off``, ``on``, ``0.72``, ``10``, ``wrap``."""
+    if value is None or value is False:
+        return "off"
+    if value is True:
+        return "on"
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def _add_run_options(p: argparse.ArgumentParser, default_preset: str | None) -> None:

@@ -296,7 +296,8 @@ def test_threads_option_is_checked_said_and_restored(tmp_path, capsys) -> None:
     assert torch.get_num_threads() == before  # the command's choice does not outlive it
 
 
-def test_the_options_help_states_each_presets_own_setting(capsys) -> None:
+def test_the_options_help_states_each_presets_own_setting(capsys, monkeypatch) -> None:
+    import argparse
     from dataclasses import replace
 
     from dhsp_lite import cli
@@ -306,8 +307,6 @@ def test_the_options_help_states_each_presets_own_setting(capsys) -> None:
     assert cli.by_preset("prior2d.final_quadric") == "ci and default: on; paper: off"
     assert cli.by_preset("prior2d.denoise_gauge") == "ci and paper: off; default: 0.72"
     assert cli.by_preset("prior3d.init") == "ci and default: wrap; paper: hull"
-    import argparse
-
     parser = argparse.ArgumentParser()
     cli._add_run_options(parser, None)
     helps = {a.option_strings[0]: a.help for a in parser._actions if a.option_strings}
@@ -321,9 +320,5 @@ def test_the_options_help_states_each_presets_own_setting(capsys) -> None:
     # the text follows the presets: a preset with the pass switched off reads "off"
     ci = load_preset("ci")
     changed = {"ci": replace(ci, prior2d=replace(ci.prior2d, final_quadric=False))}
-    real = cli.load_preset
-    try:
-        cli.load_preset = lambda name=None: changed.get(name) or real(name)
-        assert cli.by_preset("prior2d.final_quadric") == "ci and paper: off; default: on"
-    finally:
-        cli.load_preset = real
+    monkeypatch.setattr(cli, "load_preset", lambda name=None, real=cli.load_preset: changed.get(name) or real(name))
+    assert cli.by_preset("prior2d.final_quadric") == "ci and paper: off; default: on"
