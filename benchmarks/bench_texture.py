@@ -259,6 +259,7 @@ def comparable(settings: str, method: str, condition: str | None = None, contest
     for name in [*UNREAD.get(method, ()), *(() if held_contest else CONTEST_ONLY)]:
         key.get("texture", {}).pop(name, None)
     tex = key.get("texture", {})
+    _drop_held(tex, {**TEXTURE_DIP_BEFORE, **TEXTURE_BEFORE})  # rows stored while a new field was keyed at its no-op value
     if tex.get("plain_gate") is None:
         tex.pop("plain_gate_points", None)  # no gate: its floor is not read
     elif condition is not None:  # the floor only decides whether the gate reads this cloud (absent: no floor)
@@ -266,6 +267,7 @@ def comparable(settings: str, method: str, condition: str | None = None, contest
         tex["plain_gate_reads"] = points >= tex.pop("plain_gate_points", 0)
     if isinstance(key.get("preset"), dict):  # `own` geometry: the mesh does not depend on the texture stage
         key["preset"].pop("texture", None)
+        key["preset"].pop("name", None)  # the fields say what the mesh is; a relabelled row keeps the name it ran under
         # settings added after rows were stored, at the value that does what the code did before: the same as absent
         for stage, before in (("prior3d", PRIOR3D_BEFORE), ("prior2d", PRIOR2D_BEFORE)):
             if isinstance(key["preset"].get(stage), dict):
@@ -278,7 +280,7 @@ def comparable(settings: str, method: str, condition: str | None = None, contest
 #: DIP settings the texture stage gained when they moved to ``TextureConfig.dip``, at the values it
 #: always ran with before: left out of the resume key at these values, so older records still match.
 TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scale": 0.1, "perturb_std": 0.02,
-                      "bf16": False}
+                      "bf16": False, "average": None}
 #: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP;
 #: ``subdivide``: 0, the mesh painted as it is; ``bake_order``: 0, the bake's weighted mean;
 #: ``held_error``: "abs", the hold-out checks' absolute error; ``mix_weights``: None, no mix in the contest).
@@ -295,9 +297,10 @@ REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_m
 #: code did before (no start smoothing, no start projection, the Manifold remesh): left out of the resume key at that value.
 PRIOR3D_BEFORE = {"start_smooth": 0, "start_project": 0, "remesh": "manifold"}
 #: The same for the 2D prior: the final passes (``denoise_gauge`` with its ``denoise_radius``,
-#: ``final_knn``) at the values that run no pass, and ``warm_cleanup`` off, as before they existed.
+#: ``final_knn``, ``final_quadric``, ``heavy_knn``) at the values that run no pass, ``warm_cleanup`` off, and the XYZ
+#: map's moving averages (``average``, ``heavy_average``) off, as before they existed.
 PRIOR2D_BEFORE = {"denoise_gauge": None, "denoise_radius": 1.75, "final_knn": None, "warm_cleanup": False,
-                  "min_coverage": 0.0, "final_quadric": False, "heavy_knn": None}
+                  "min_coverage": 0.0, "final_quadric": False, "heavy_knn": None, "average": None, "heavy_average": None}
 
 
 def _drop_held(fields: dict, dropped: dict) -> dict:

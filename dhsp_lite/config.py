@@ -482,10 +482,14 @@ def _presets() -> dict[str, Preset]:
     # texture.subdivide only at default (for now): the texture paints the final mesh subdivided once and
     # laid onto the points (4,000 -> 16,000 faces), which puts colour edges where they are in a render
     # (docs/TEXTURE_RESULTS.md, 2026-12-19 late); ci's own-mesh texture rows were not rerun with it.
-    # texture.bake_texels only at default (2026-12-24): the bake on a larger image where a 25k-point scan
-    # has under 3 texels per point (400-464² for 256²): on the own meshes of 10 shapes the colour error fell
-    # on 10 of 10 (mean -14.5 %) and the render PSNR rose on 10 of 10 (+0.25 dB); ci's 192² already holds
-    # about 3 texels per point of its 5k points. texture.min_coverage stays off: it only ever changed
+    # texture.bake_texels=3 (default 2026-12-24, ci 2026-12-25): the bake on a larger image where the charts hold
+    # under 3 texels per point (400-464² for default's 256² at 25k points): on the own meshes of 10 shapes the colour
+    # error fell on 10 of 10 (mean -14.5 %) and the render PSNR rose on 10 of 10 (+0.25 dB). ci's 192² holds about 3
+    # per point of its 5k points, so it changes little there: on 40 cases (own and GT geometry, 5k points and colour
+    # noise) 26 are the same to the digit, the colour error fell on 11 (o3d_sword, whose charts cover 8 % of the
+    # image: 0.82 -> 0.71 x the nearest-point colours on its own mesh) and rose on 3 by at most 0.0006; render
+    # PSNR -0.22 ... +1.77 dB, mean +0.04 (docs/TEXTURE_RESULTS.md, 2026-12-25).
+    # texture.min_coverage stays off: it only ever changed
     # o3d_sword's atlas (8 % -> 24 % covered), whose render PSNR then fell on 5 of 6 cases
     # (docs/TEXTURE_RESULTS.md, 2026-12-24).
     # texture.plain_gate only at default (2026-12-24): "auto" keeps a larger bake without fitting the plain DIP
@@ -554,7 +558,7 @@ def _presets() -> dict[str, Preset]:
             ),
             texture=TextureConfig(
                 resolution=192, dip=DIPConfig(channels=16, depth=4, steps=40, lr=5e-3), start="baked", bake_neighbors=16,
-                bake_bandwidth=None, bake_order=1, residual_support=2.0, holdout=0.1, patience=20,
+                bake_bandwidth=None, bake_order=1, residual_support=2.0, holdout=0.1, patience=20, bake_texels=3.0,
             ),
         ),
         "default": Preset(

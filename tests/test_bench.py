@@ -686,7 +686,8 @@ def test_texture_bench_ceiling_paints_the_ground_truths_own_colours(monkeypatch:
     assert err_ceiling < 0.6 * err_nearest, (err_ceiling, err_nearest)
     key = json.loads(bt.settings_key(bt.CEILING, preset, "gt"))
     assert key["texture"] == {"resolution": preset.texture.resolution, "padding": preset.texture.padding,
-                              "gutter": preset.texture.gutter, "samples": 200_000}
+                              "gutter": preset.texture.gutter, "bake_texels": preset.texture.bake_texels,
+                              "samples": 200_000}  # the ceiling paints the bake's image: its side reads bake_texels
 
 
 def test_texture_bench_own_rows_stay_comparable_when_a_setting_is_added_at_its_no_op_value() -> None:
@@ -701,7 +702,8 @@ def test_texture_bench_own_rows_stay_comparable_when_a_setting_is_added_at_its_n
     preset = load_preset("ci")
     now = json.loads(bt.settings_key(bt.NEAREST, preset, "own"))
     stored = json.loads(json.dumps(now))
-    for stage, name in (("prior3d", "start_project"), ("prior2d", "warm_cleanup"), ("prior3d", "start_smooth")):
+    for stage, name in (("prior3d", "start_project"), ("prior2d", "warm_cleanup"), ("prior3d", "start_smooth"),
+                        ("prior2d", "average"), ("prior2d", "heavy_average")):
         stored["preset"][stage].pop(name, None)  # a row stored before the setting existed
     current = bt.settings_key(bt.NEAREST, preset, "own")
     assert bt.comparable(json.dumps(stored), bt.NEAREST) == bt.comparable(current, bt.NEAREST)
@@ -712,6 +714,22 @@ def test_texture_bench_own_rows_stay_comparable_when_a_setting_is_added_at_its_n
     assert bt.comparable(json.dumps(stored), bt.NEAREST) != bt.comparable(on, bt.NEAREST)
     remesh = bt.settings_key(bt.NEAREST, with_changes(preset, {"prior3d.remesh": "subdivide"}), "own")
     assert bt.comparable(json.dumps(stored), bt.NEAREST) != bt.comparable(remesh, bt.NEAREST)
+
+
+def test_texture_page_still_shows_the_committed_rows_of_both_presets_on_both_geometries() -> None:
+    """A setting added to a config without its no-op value in the resume key's ``*_BEFORE`` tables makes
+    every stored row of the presets look stale, and the page drops whole blocks on its next rebuild
+    (it happened with ``prior2d.average``). The committed rows must keep showing under ``ci`` and
+    ``default``, on the ground truth and on the pipeline's own meshes."""
+    import benchmarks.bench_texture as bt
+    from dhsp_lite.config import load_preset
+
+    rows = [json.loads(line) for line in (Path(__file__).parents[1] / bt.ROWS).read_text().splitlines() if line.strip()]
+    shown = bt.current_rows(rows, load_preset("default"))
+    for preset in ("ci", "default"):
+        for geometry in ("gt", "own"):
+            methods = {r["method"] for r in shown if r["preset"] == preset and r["geometry"] == geometry}
+            assert {bt.TEXTURE, bt.NEAREST} <= methods, (preset, geometry, sorted(methods))
 
 
 def test_texture_bench_keys_on_the_gate_floor_only_where_it_acts() -> None:
