@@ -26,6 +26,7 @@ import numpy as np
 import xatlas
 
 from dhsp_lite.meshcheck import check_mesh
+from dhsp_lite.prior2d.xatlas_handle import atlas_object
 
 __all__ = [
     "Atlas",
@@ -105,22 +106,22 @@ def _pack(
     uv_px: np.ndarray, faces: np.ndarray, padding: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
     """Repack charts given in texel units at scale 1 (xatlas ``add_uv_mesh``)."""
-    packer = xatlas.Atlas()
-    packer.add_uv_mesh(uv_px.astype(np.float32), faces.astype(np.uint32))
-    opts = xatlas.PackOptions()
-    opts.padding = int(padding)
-    opts.bilinear = True
-    opts.resolution = 0
-    opts.texels_per_unit = 1.0
-    packer.generate(xatlas.ChartOptions(), opts)
-    vmap, pfaces, puv = packer[0]
-    return (
-        vmap.astype(np.int64),
-        pfaces.astype(np.int64),
-        puv.astype(np.float64) * [packer.width, packer.height],
-        int(packer.width),
-        int(packer.height),
-    )
+    with atlas_object() as packer:
+        packer.add_uv_mesh(uv_px.astype(np.float32), faces.astype(np.uint32))
+        opts = xatlas.PackOptions()
+        opts.padding = int(padding)
+        opts.bilinear = True
+        opts.resolution = 0
+        opts.texels_per_unit = 1.0
+        packer.generate(xatlas.ChartOptions(), opts)
+        vmap, pfaces, puv = packer[0]
+        return (
+            vmap.astype(np.int64),
+            pfaces.astype(np.int64),
+            puv.astype(np.float64) * [packer.width, packer.height],
+            int(packer.width),
+            int(packer.height),
+        )
 
 
 # --------------------------------------------------------------------------- making an atlas
@@ -221,21 +222,22 @@ def _make_atlas(
     # q gives gaps >= `padding`.
     q = max(0, math.ceil((padding - 1) / 2))
 
-    seg = xatlas.Atlas()
-    seg.add_mesh(vertices.astype(np.float32), faces.astype(np.uint32))
-    opts = xatlas.PackOptions()
-    opts.resolution = int(resolution)
-    opts.padding = q
-    opts.bilinear = True
-    seg.generate(chart_options if chart_options is not None else xatlas.ChartOptions(), opts)
-    vmap1, faces1, uv1 = seg[0]
-    vmap1 = vmap1.astype(np.int64)
-    faces1 = faces1.astype(np.int64)
-    px1 = uv1.astype(np.float64) * [seg.width, seg.height]
+    with atlas_object() as seg:
+        seg.add_mesh(vertices.astype(np.float32), faces.astype(np.uint32))
+        opts = xatlas.PackOptions()
+        opts.resolution = int(resolution)
+        opts.padding = q
+        opts.bilinear = True
+        seg.generate(chart_options if chart_options is not None else xatlas.ChartOptions(), opts)
+        vmap1, faces1, uv1 = seg[0]
+        vmap1 = vmap1.astype(np.int64)
+        faces1 = faces1.astype(np.int64)
+        px1 = uv1.astype(np.float64) * [seg.width, seg.height]
+        seg_side = max(seg.width, seg.height)
 
     # Repack at a chart scale s until the packed atlas fits `target` texels; keep the largest fit.
     best = None
-    scale = target / max(seg.width, seg.height)
+    scale = target / seg_side
     lo, hi = 0.0, math.inf
     for _ in range(max_repacks):
         vmap2, faces2, px2, w, h = _pack(px1 * scale, faces1, q)
