@@ -724,8 +724,7 @@ def test_texture_page_still_shows_the_committed_rows_of_both_presets_on_both_geo
     import benchmarks.bench_texture as bt
     from dhsp_lite.config import load_preset
 
-    rows = [json.loads(line) for line in (Path(__file__).parents[1] / bt.ROWS).read_text().splitlines() if line.strip()]
-    shown = bt.current_rows(rows, load_preset("default"))
+    shown = bt.current_rows(read_records(Path(__file__).parents[1] / bt.ROWS), load_preset("default"))
     for preset in ("ci", "default"):
         for geometry in ("gt", "own"):
             methods = {r["method"] for r in shown if r["preset"] == preset and r["geometry"] == geometry}
