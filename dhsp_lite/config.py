@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import random
+import sys
 import time
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 
@@ -825,6 +826,10 @@ def set_seed(seed: int) -> None:
     documentation allows for valid programs; the pipeline's results are the same to every digit
     either way (``docs/BENCH_PIPELINE.md``).
 
+    ``torch.use_deterministic_algorithms`` also sets the compiler's (inductor's) flag, and imports
+    the compiler to do so: about 1.7 s, a fifth of a ``ci`` run. Nothing here compiles, so the
+    kernels' flag is set alone (torch's own call for it) unless the compiler is already loaded.
+
     Args:
         seed: the seed.
     """
@@ -833,7 +838,11 @@ def set_seed(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
-    torch.use_deterministic_algorithms(True, warn_only=True)
+    kernels_only = getattr(torch._C, "_set_deterministic_algorithms", None)
+    if kernels_only is None or "torch._inductor.config" in sys.modules:
+        torch.use_deterministic_algorithms(True, warn_only=True)
+    else:
+        kernels_only(True, warn_only=True)
     torch.utils.deterministic.fill_uninitialized_memory = False
 
 

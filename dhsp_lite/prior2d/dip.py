@@ -27,6 +27,7 @@ from tqdm.auto import tqdm
 
 from dhsp_lite.config import Prior2DConfig, TextureConfig, pick_device
 from dhsp_lite.memory import keep_freed_memory
+from dhsp_lite.optim import adam
 from dhsp_lite.prior2d.uvmap import sample_map
 
 __all__ = ["DIPResult", "SkipNet", "fit_dip", "fit_dip_config", "make_input_noise"]
@@ -293,7 +294,7 @@ def fit_dip(
     if bf16:
         net = net.to(memory_format=torch.channels_last)
         z = z.contiguous(memory_format=torch.channels_last)
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    opt = adam(net.parameters(), lr)
 
     def run(x: torch.Tensor) -> torch.Tensor:
         with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=bf16):

@@ -20,7 +20,6 @@ it, surface sampling uses a ``torch.Generator``, and KD-tree queries are exact.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -33,6 +32,7 @@ from tqdm.auto import tqdm
 
 from dhsp_lite.config import Prior3DConfig, pick_device
 from dhsp_lite.memory import keep_freed_memory
+from dhsp_lite.optim import CosineLR, CpuAdam, adam
 from dhsp_lite.prior3d.losses import chamfer_kdtree, edge_loss
 from dhsp_lite.prior3d.meshnet import (
     PriorNet,
@@ -276,9 +276,7 @@ def surface_term_weight(cfg: Prior3DConfig, n_points: int) -> float:
     return float(cfg.chamfer_surface_weight * ratio**cfg.chamfer_balance)
 
 
-def cosine_lr(
-    optimizer: torch.optim.Optimizer, steps: int, final: float
-) -> torch.optim.lr_scheduler.LambdaLR | None:
+def cosine_lr(optimizer: CpuAdam | torch.optim.Optimizer, steps: int, final: float) -> CosineLR | None:
     """A cosine decay of the learning rate from its value to ``final`` times it over ``steps`` steps.
 
     Args:
@@ -287,16 +285,11 @@ def cosine_lr(
         final: learning-rate factor at the last step, in (0, 1]; 1 means constant.
 
     Returns:
-        The scheduler (call ``step()`` after each optimizer step), or None when ``final == 1``.
+        The schedule (call ``step()`` after each optimizer step), or None when ``final == 1``.
     """
     if final >= 1.0 or steps <= 1:
         return None
-    last = steps - 1
-
-    def factor(step: int) -> float:
-        return final + (1.0 - final) * 0.5 * (1.0 + math.cos(math.pi * min(step, last) / last))
-
-    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+    return CosineLR(optimizer, steps, final)
 
 
 def fit_stage(
@@ -381,7 +374,7 @@ def fit_stage(
     surface_weight = surface_term_weight(cfg, len(points))
     generator = torch.Generator(device=dev)
     generator.manual_seed(seed)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    optimizer = adam(model.parameters(), cfg.lr)
     schedule = cosine_lr(optimizer, steps, cfg.lr_final)
     history: list[dict] = []
     snapshots: list[tuple[int, int, np.ndarray, np.ndarray]] = []

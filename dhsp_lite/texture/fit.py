@@ -42,6 +42,7 @@ from tqdm.auto import tqdm
 
 from dhsp_lite.config import TextureConfig, pick_device
 from dhsp_lite.memory import keep_freed_memory
+from dhsp_lite.optim import adam
 from dhsp_lite.prior2d.atlas import Atlas, chart_mask
 from dhsp_lite.prior2d.dip import DIPResult, SkipNet, fit_dip_config, make_input_noise
 from dhsp_lite.prior2d.uvmap import points_uv, project_points, sample_map
@@ -189,7 +190,7 @@ def fit_residual_dip(
         net.head.bias.zero_()
     gen = torch.Generator(device=device).manual_seed(seed + 1)
     z = make_input_noise(dip.input_channels, res, res, dip.input_noise, dip.input_scale, gen, device)
-    opt = torch.optim.Adam(net.parameters(), lr=dip.lr)
+    opt = adam(net.parameters(), dip.lr)
 
     def compose(x: torch.Tensor) -> torch.Tensor:
         return base + scale * torch.tanh(net(x)[0])

@@ -27,6 +27,7 @@ import trimesh
 from tqdm.auto import tqdm
 
 from dhsp_lite.config import pick_device
+from dhsp_lite.optim import adam
 from dhsp_lite.prior2d.uvmap import project_points
 from dhsp_lite.prior3d.meshnet import (
     PriorNet,
@@ -165,7 +166,7 @@ def fit_vertex_colors(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         net = PriorNet(channels=channels, res_blocks=res_blocks).to(device)
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    opt = adam(net.parameters(), lr)
 
     def predict() -> torch.Tensor:
         out = edge_to_vertex(net(x, gemm), edges, len(vertices), degrees)
