@@ -25,7 +25,7 @@ from benchmarks.records import ROOT, append_record, read_records, shown_command
 from dhsp_lite.cache import source_fingerprint_now
 from dhsp_lite.config import Preset
 from dhsp_lite.evaluation.methods import METHODS, ScoreConfig, cpu_capability, cpu_model, run_case
-from dhsp_lite.executors import Executor, open_executor
+from dhsp_lite.executors import Executor, exit_if_orphaned, open_executor
 from dhsp_lite.io import atomic_path
 
 #: The results file of the repository (``docs/results/quality.jsonl`` beside this folder).
@@ -125,16 +125,19 @@ def _case_task(args: tuple) -> tuple[str, str, list[dict], float, str | None]:
     machine) every record is also appended there as soon as it is scored; otherwise (Dask) the
     client appends the returned records. Records scored before a failure of the whole case are
     returned too. Before it starts and before each record is kept, the package source is checked
-    against ``extra["source"]`` (:func:`check_source`).
+    against ``extra["source"]`` (:func:`check_source`), and a pool worker whose grid was killed
+    ends there without writing (:func:`dhsp_lite.executors.exit_if_orphaned`).
     """
     shape, condition, preset, methods, seed, results, score, skip, extra, texture, mesh_dir = args
     t0 = time.perf_counter()
     records: list[dict] = []
     meshes: dict = {}
     try:
+        exit_if_orphaned()
         check_source(extra.get("source"))
 
         def keep(rec: dict) -> None:
+            exit_if_orphaned()
             check_source(extra.get("source"))
             if results is not None:
                 append_record(results, rec)
@@ -143,6 +146,7 @@ def _case_task(args: tuple) -> tuple[str, str, list[dict], float, str | None]:
         run_case(shape, condition, preset, methods, seed, score, skip, False, extra, texture=texture, on_record=keep,
                  meshes=meshes)
         if mesh_dir is not None:
+            exit_if_orphaned()
             save_meshes(meshes, Path(mesh_dir), preset.name, seed, shape, condition)
         return shape, condition, records, time.perf_counter() - t0, None
     except Exception as exc:  # noqa: BLE001 - reported by the client, the grid goes on

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import multiprocessing
 import os
 import uuid
 from abc import ABC, abstractmethod
@@ -52,6 +53,32 @@ def one_thread() -> None:
 
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+#: Exit status of a worker that found its parent gone (:func:`exit_if_orphaned`).
+ORPHAN_EXIT = 3
+
+
+def parent_alive() -> bool:
+    """False in a worker process whose parent has died; True in a process started by hand.
+
+    A spawned worker holds the read end of a pipe whose write end only its parent keeps open; the
+    parent's death closes it (``multiprocessing.parent_process().is_alive()``).
+    """
+    parent = multiprocessing.parent_process()
+    return parent is None or parent.is_alive()
+
+
+def exit_if_orphaned() -> None:
+    """End this process at once when it is a worker whose parent has died.
+
+    Killing ``python -m benchmarks quality`` leaves the pool's spawned workers running: each would
+    finish its case, and the case queued behind it, and append their records beside those of the
+    grid restarted after it. A task that calls this before each write stops instead, writing
+    nothing more. Nothing it computes reads the check, so results do not depend on it.
+    """
+    if not parent_alive():
+        os._exit(ORPHAN_EXIT)
 
 
 def call_in_one_thread(fn: Callable[..., Any], *args: Any) -> Any:

@@ -262,3 +262,69 @@ def test_sweep_on_the_cluster_gives_the_table_of_a_fresh_process(cluster, one_to
     if here_tiny != fresh_tiny:
         pytest.xfail(f"open (README, Determinism): this process's history changed a fit: {here_tiny} here, "
                      f"{fresh_tiny} in fresh processes; here {here_state}, workers {workers}")
+
+
+ORPHAN_PARENT = '''
+import os, sys, time
+from pathlib import Path
+
+from dhsp_lite.executors import ProcessExecutor, exit_if_orphaned
+
+
+def task(folder):
+    folder = Path(folder)
+    (folder / "pid").write_text(str(os.getpid()))
+    while not (folder / "go").exists():
+        time.sleep(0.05)
+    exit_if_orphaned()
+    (folder / "written").write_text("x")
+    return os.getpid()
+
+
+if __name__ == "__main__":
+    folder, mode = Path(sys.argv[1]), sys.argv[2]
+    ex = ProcessExecutor(1)
+    fut = ex.submit(task, str(folder))
+    while not (folder / "pid").exists():
+        time.sleep(0.05)
+    if mode == "die":
+        os._exit(0)  # as a killed grid: no shutdown, the worker is left running
+    (folder / "go").write_text("")
+    print(fut.result())
+    ex.close()
+'''
+
+
+def _ended(pid: int) -> bool:
+    """True once ``pid`` has exited (gone, or a zombie nobody has reaped yet)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return True
+    return state in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads /proc to see the worker end")
+@pytest.mark.parametrize("mode", ["live", "die"])
+def test_a_pool_worker_whose_parent_died_writes_nothing_more(tmp_path: Path, mode: str) -> None:
+    """The worker of a killed parent ends at its next write (exit_if_orphaned); with its parent alive it writes."""
+    script = tmp_path / "parent.py"
+    script.write_text(ORPHAN_PARENT)
+    folder = tmp_path / "work"
+    folder.mkdir()
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    subprocess.run([sys.executable, str(script), str(folder), mode], check=True, timeout=120, env=env)
+    pid = int((folder / "pid").read_text())
+    if mode == "live":
+        assert (folder / "written").exists()
+        return
+    assert not _ended(pid), "the worker should outlive its parent until its next write"
+    (folder / "go").write_text("")
+    deadline = time.monotonic() + 30
+    while not _ended(pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _ended(pid)
+    assert not (folder / "written").exists()
