@@ -284,13 +284,14 @@ TEXTURE_DIP_BEFORE = {"input_channels": 32, "input_noise": "normal", "input_scal
 #: The same for ``TextureConfig`` fields added later (``correction_steps``: None, as many steps as the DIP;
 #: ``subdivide``: 0, the mesh painted as it is; ``bake_order``: 0, the bake's weighted mean;
 #: ``held_error``: "abs", the hold-out checks' absolute error; ``mix_weights``: None, no mix in the contest).
-TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_min_texels": 0.5,
+TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 10, "refine_fit": "plane",
+                  "refine_min_texels": 0.5,
                   "refine_min_points": 2.0, "min_coverage": 0.0, "bake_texels": None,
                   "plain_gate": None, "plain_refit": False, "bake_order": 0,
                   "held_error": "abs", "mix_weights": None}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`dhsp_lite.texture.refine.painted_mesh_and_atlas`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
-REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_min_texels", "refine_min_points")
+REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_fit", "refine_min_texels", "refine_min_points")
 
 
 #: 3D-prior settings added after `own`-geometry rows were recorded, at the value that does what the
@@ -332,6 +333,7 @@ def settings_key(method: str, preset: Preset, geometry: str) -> str:
         # cut the coarse mesh's atlas with it instead of making the refined mesh its own; those without
         # refine_min_points refined at 5k points too
         key["refine"] = {name: getattr(preset.texture, name) for name in REFINE_FIELDS}
+        _drop_held(key["refine"], {"refine_fit": "plane"})  # rows before the quadric fit: the plane
         # the refinement's test reads the atlas's texels, so the atlas's chart fallback too (absent: off)
         key["refine"] |= _drop_held({"min_coverage": preset.texture.min_coverage}, {"min_coverage": 0.0})
     if method in TEXTURES:

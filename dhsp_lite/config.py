@@ -24,6 +24,8 @@ PRESET_NAMES = ("ci", "default", "paper")
 INIT_KINDS: tuple[str, ...] = ("hull", "wrap")
 #: How a 3D-prior stage's mesh becomes the next, finer stage's start (``Prior3DConfig.remesh``).
 REMESH_KINDS: tuple[str, ...] = ("manifold", "manifold_dense", "subdivide")
+#: How the texture stage lays its subdivided mesh onto the points (``TextureConfig.refine_fit``).
+REFINE_FITS: tuple[str, ...] = ("plane", "quadric")
 #: Starts of the texture fit (``TextureConfig.start``).
 TEXTURE_STARTS: tuple[str, ...] = ("plain", "baked", "auto")
 
@@ -342,6 +344,11 @@ class TextureConfig:
             mesh as it is (the paper). A render puts each colour where the mesh is, so a coarse mesh
             shifts colour edges (``docs/TEXTURE_RESULTS.md``).
         refine_neighbors: input points of each vertex's plane (``subdivide`` > 0); ≥ 3.
+        refine_fit: how the subdivided vertices are laid onto the points: ``"plane"``, each onto the
+            plane of its ``refine_neighbors`` nearest points; ``"quadric"``, the final quadric pass
+            (:func:`dhsp_lite.quadric.quadric_pass`: a quadratic height field of its nearest facing points,
+            their number chosen by cross-validation), and the plane where that pass shuts itself
+            (position noise). A plane through points on a curved surface lies inside it.
         refine_min_texels: the refinement runs only if the final mesh's atlas holds at least this many
             chart texels per input point (below it the texels limit the colours, not the mesh); ≥ 0.
         min_coverage: the texture's atlas is made again with smaller charts when its charts cover less
@@ -388,6 +395,7 @@ class TextureConfig:
     correction_steps: int | None = None
     subdivide: int = 0
     refine_neighbors: int = 10
+    refine_fit: str = "plane"
     refine_min_texels: float = 0.5
     refine_min_points: float = 2.0
     min_coverage: float = 0.0
@@ -414,6 +422,8 @@ class TextureConfig:
             raise ValueError(f"refine_min_texels must be >= 0 (texels per point), got {self.refine_min_texels}")
         if not 0 <= self.subdivide <= 3:
             raise ValueError(f"subdivide must lie in 0..3 (each one quadruples the faces), got {self.subdivide}")
+        if self.refine_fit not in REFINE_FITS:
+            raise ValueError(f"unknown refine_fit {self.refine_fit!r}: choose from {', '.join(REFINE_FITS)}")
         if self.refine_neighbors < 3:
             raise ValueError(f"refine_neighbors must be >= 3 (a plane needs three points), got {self.refine_neighbors}")
         if self.patience is not None and self.patience < 1:
@@ -571,7 +581,8 @@ def _presets() -> dict[str, Preset]:
             texture=TextureConfig(
                 dip=DIPConfig(steps=120, lr=5e-3), start="auto", bake_neighbors=16, bake_bandwidth=None, bake_order=1,
                 residual_support=2.0,
-                holdout=0.1, patience=40, correction_steps=0, subdivide=1, bake_texels=3.0, plain_gate=0.015,
+                holdout=0.1, patience=40, correction_steps=0, subdivide=1, refine_fit="quadric", bake_texels=3.0,
+                plain_gate=0.015,
                 mix_weights=MIX_WEIGHTS,
             ),
         ),

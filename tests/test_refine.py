@@ -33,6 +33,34 @@ def test_refine_lays_the_subdivided_sphere_onto_its_points() -> None:
     np.testing.assert_array_equal(same_f, coarse.faces)
 
 
+def test_quadric_refine_does_not_sink_into_a_curved_surface() -> None:
+    """A plane through points on a sphere lies inside it, so the plane fit leaves the refined sphere a
+    little small; the quadric fit (fit="quadric") puts it on the sphere. On noisy points the quadric
+    pass shuts itself and the plane's result comes back unchanged."""
+    coarse = trimesh.creation.icosphere(subdivisions=2)
+    points = _sphere_points(6_000)  # sparse enough that each plane spans a curved patch
+    plane_v, f = refine_mesh(coarse.vertices, coarse.faces, points, subdivisions=1, k=10, fit="plane")
+    quad_v, quad_f = refine_mesh(coarse.vertices, coarse.faces, points, subdivisions=1, k=10, fit="quadric")
+    np.testing.assert_array_equal(quad_f, f)
+    plane_r, quad_r = np.linalg.norm(plane_v, axis=1) - 1.0, np.linalg.norm(quad_v, axis=1) - 1.0
+    assert plane_r.mean() < -1e-4, plane_r.mean()  # inside
+    assert np.abs(quad_r).mean() < 0.5 * np.abs(plane_r).mean(), (np.abs(quad_r).mean(), np.abs(plane_r).mean())
+    fine = trimesh.creation.icosphere(subdivisions=3)  # Loop-subdivided, already within 0.3 % of the sphere
+    noisy = points + np.random.default_rng(3).normal(scale=0.05, size=points.shape)
+    np.testing.assert_array_equal(
+        refine_mesh(fine.vertices, fine.faces, noisy, subdivisions=1, k=10, fit="quadric")[0],
+        refine_mesh(fine.vertices, fine.faces, noisy, subdivisions=1, k=10, fit="plane")[0],
+    )
+
+
+def test_refine_rejects_an_unknown_fit() -> None:
+    coarse = trimesh.creation.icosphere(subdivisions=1)
+    with pytest.raises(ValueError, match="refine fit"):
+        refine_mesh(coarse.vertices, coarse.faces, _sphere_points(500), fit="cubic")
+    with pytest.raises(ValueError, match="refine_fit"):
+        TextureConfig(refine_fit="cubic")
+
+
 def test_plane_projection_moves_along_the_normal_only() -> None:
     """A vertex above a flat patch of points drops straight onto it: no sliding toward the points' centre."""
     rng = np.random.default_rng(1)

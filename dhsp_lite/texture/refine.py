@@ -7,7 +7,10 @@ the 25k points. :func:`refine_mesh` subdivides that mesh (Loop subdivision, whic
 manifold closed) and moves every vertex of the result along the normal of the least-squares
 plane of its nearest input points onto that plane (:func:`plane_projection`). Along the normal
 only, so the vertices do not slide toward each other (a k-nearest mean would pull the
-subdivided vertices, about three points each at 25k points, onto shared means).
+subdivided vertices, about three points each at 25k points, onto shared means). With
+``fit="quadric"`` (``default``) the vertices go onto local quadratic fits instead, which do not sink
+into a curved surface as a plane does (:mod:`dhsp_lite.quadric`); the plane stays where that pass
+shuts itself.
 
 :func:`painted_mesh_and_atlas` refines the mesh only where its atlas has texels enough for the
 points (o3d_sword's thin blade, at 0.41 texels per point, stays as it is) and makes the refined
@@ -21,9 +24,10 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from dhsp_lite.config import TextureConfig
+from dhsp_lite.config import REFINE_FITS, TextureConfig
 from dhsp_lite.prior2d.atlas import Atlas, make_atlas
 from dhsp_lite.prior2d.uvmap import project_points
+from dhsp_lite.quadric import quadric_pass
 from dhsp_lite.texture.bake import texel_density
 
 __all__ = ["painted_mesh_and_atlas", "plane_projection", "refine_mesh"]
@@ -90,9 +94,10 @@ def plane_projection(
 
 
 def refine_mesh(
-    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, subdivisions: int = 1, k: int = 10
+    vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, subdivisions: int = 1, k: int = 10,
+    fit: str = "plane",
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The mesh Loop-subdivided ``subdivisions`` times, then each vertex laid onto the points (:func:`plane_projection`).
+    """The mesh Loop-subdivided ``subdivisions`` times, then each vertex laid onto the points.
 
     Args:
         vertices: (V, 3) mesh vertices (a closed manifold stays one).
@@ -100,21 +105,30 @@ def refine_mesh(
         points: (N, 3) input points, the same frame.
         subdivisions: Loop subdivisions (each one quadruples the faces); 0 returns the mesh as it is.
         k: neighbours of each vertex's plane.
+        fit: ``"plane"``: :func:`plane_projection` with ``k`` neighbours; ``"quadric"``:
+            :func:`dhsp_lite.quadric.quadric_pass` (its own neighbour count, by cross-validation), and
+            the plane where that pass does not open (noisy or too few points).
 
     Returns:
         vertices (V', 3) float64 and faces (4^s F, 3) int64.
 
     Raises:
-        ValueError: a negative ``subdivisions``, or what :func:`plane_projection` refuses.
+        ValueError: a negative ``subdivisions``, an unknown ``fit``, or what the projection refuses.
     """
     if subdivisions < 0:
         raise ValueError(f"subdivisions must be >= 0, got {subdivisions}")
+    if fit not in REFINE_FITS:
+        raise ValueError(f"unknown refine fit {fit!r}: choose from {', '.join(REFINE_FITS)}")
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     if subdivisions == 0:
         return vertices, faces
     v, f = trimesh.remesh.subdivide_loop(vertices, faces, iterations=int(subdivisions))
     v, f = np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(f, dtype=np.int64)
+    if fit == "quadric":
+        moved, record = quadric_pass(v, f, np.asarray(points, dtype=np.float64))
+        if record["quadric"]:
+            return np.ascontiguousarray(moved, dtype=np.float64), f
     return plane_projection(v, f, points, k)[0], f
 
 
@@ -149,5 +163,5 @@ def painted_mesh_and_atlas(
     if (cfg.subdivide == 0 or too_sparse
             or texel_density(atlas, len(points))["texels_per_point"] < cfg.refine_min_texels):
         return np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), atlas, False
-    v, f = refine_mesh(vertices, faces, points, cfg.subdivide, cfg.refine_neighbors)
+    v, f = refine_mesh(vertices, faces, points, cfg.subdivide, cfg.refine_neighbors, cfg.refine_fit)
     return v, f, make_atlas(v, f, cfg.resolution, cfg.padding, min_coverage=cfg.min_coverage), True
