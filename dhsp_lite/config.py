@@ -493,6 +493,10 @@ def _presets() -> dict[str, Preset]:
     # texture.subdivide only at default (for now): the texture paints the final mesh subdivided once and
     # laid onto the points (4,000 -> 16,000 faces), which puts colour edges where they are in a render
     # (docs/TEXTURE_RESULTS.md, 2026-12-19 late); ci's own-mesh texture rows were not rerun with it.
+    # texture.refine_fit="quadric" (default 2026-12-25): the subdivided vertices go onto the quadric pass's fits,
+    # not planes, which sit inside a curved surface; on the own meshes of 10 shapes at 25k points render PSNR
+    # 25.04 -> 25.23 dB (up on 8), above both peers 7 -> 9 of 10, the painted mesh's Chamfer down on 9 of 9
+    # refined; with colour noise the colour error +3.6 % (docs/TEXTURE_RESULTS.md, 2026-12-25).
     # texture.bake_texels=3 (default 2026-12-24, ci 2026-12-25): the bake on a larger image where the charts hold
     # under 3 texels per point (400-464² for default's 256² at 25k points): on the own meshes of 10 shapes the colour
     # error fell on 10 of 10 (mean -14.5 %) and the render PSNR rose on 10 of 10 (+0.25 dB). ci's 192² holds about 3
