@@ -347,7 +347,7 @@ class TextureConfig:
         refine_fit: how the subdivided vertices are laid onto the points: ``"plane"``, each onto the
             plane of its ``refine_neighbors`` nearest points; ``"quadric"``, the final quadric pass
             (:func:`dhsp_lite.quadric.quadric_pass`: a quadratic height field of its nearest facing points,
-            their number chosen by cross-validation), and the plane where that pass shuts itself
+            their number chosen by cross-validation), and no refinement where that pass shuts itself
             (position noise). A plane through points on a curved surface lies inside it.
         refine_min_texels: the refinement runs only if the final mesh's atlas holds at least this many
             chart texels per input point (below it the texels limit the colours, not the mesh); ≥ 0.

@@ -36,7 +36,7 @@ def test_refine_lays_the_subdivided_sphere_onto_its_points() -> None:
 def test_quadric_refine_does_not_sink_into_a_curved_surface() -> None:
     """A plane through points on a sphere lies inside it, so the plane fit leaves the refined sphere a
     little small; the quadric fit (fit="quadric") puts it on the sphere. On noisy points the quadric
-    pass shuts itself and the plane's result comes back unchanged."""
+    pass shuts itself and the mesh comes back as it was, not subdivided (planes would put the noise back)."""
     coarse = trimesh.creation.icosphere(subdivisions=2)
     points = _sphere_points(6_000)  # sparse enough that each plane spans a curved patch
     plane_v, f = refine_mesh(coarse.vertices, coarse.faces, points, subdivisions=1, k=10, fit="plane")
@@ -47,10 +47,10 @@ def test_quadric_refine_does_not_sink_into_a_curved_surface() -> None:
     assert np.abs(quad_r).mean() < 0.5 * np.abs(plane_r).mean(), (np.abs(quad_r).mean(), np.abs(plane_r).mean())
     fine = trimesh.creation.icosphere(subdivisions=3)  # Loop-subdivided, already within 0.3 % of the sphere
     noisy = points + np.random.default_rng(3).normal(scale=0.05, size=points.shape)
-    np.testing.assert_array_equal(
-        refine_mesh(fine.vertices, fine.faces, noisy, subdivisions=1, k=10, fit="quadric")[0],
-        refine_mesh(fine.vertices, fine.faces, noisy, subdivisions=1, k=10, fit="plane")[0],
-    )
+    same_v, same_f = refine_mesh(fine.vertices, fine.faces, noisy, subdivisions=1, k=10, fit="quadric")
+    np.testing.assert_array_equal(same_v, fine.vertices)
+    np.testing.assert_array_equal(same_f, fine.faces)
+    assert len(refine_mesh(fine.vertices, fine.faces, noisy, subdivisions=1, k=10, fit="plane")[1]) == 4 * len(fine.faces)
 
 
 def test_refine_rejects_an_unknown_fit() -> None:
@@ -178,3 +178,20 @@ def test_the_mesh_is_refined_only_where_its_atlas_has_texels_for_the_points() ->
         TextureConfig(refine_min_points=-1.0)
     with pytest.raises(ValueError, match="refine_min_texels"):
         TextureConfig(refine_min_texels=-1.0)
+
+
+def test_painted_mesh_is_not_refined_where_the_quadric_fit_shuts() -> None:
+    """With refine_fit="quadric", clean points refine the mesh and noisy ones leave it (and its atlas) as it is."""
+    from dhsp_lite.texture.refine import painted_mesh_and_atlas
+
+    fine = trimesh.creation.icosphere(subdivisions=3)
+    points = _sphere_points(12_000)
+    cfg = TextureConfig(resolution=128, padding=2, subdivide=1, refine_fit="quadric", refine_min_texels=0.0,
+                        refine_min_points=0.0)
+    _, f, _, refined = painted_mesh_and_atlas(fine.vertices, fine.faces, points, cfg)
+    assert refined and len(f) == 4 * len(fine.faces)
+    noisy = points + np.random.default_rng(3).normal(scale=0.05, size=points.shape)
+    v, f, atlas, refined = painted_mesh_and_atlas(fine.vertices, fine.faces, noisy, cfg)
+    assert not refined
+    np.testing.assert_array_equal(v, fine.vertices)
+    np.testing.assert_array_equal(atlas.vmapping[atlas.faces], fine.faces)

@@ -9,8 +9,10 @@ plane of its nearest input points onto that plane (:func:`plane_projection`). Al
 only, so the vertices do not slide toward each other (a k-nearest mean would pull the
 subdivided vertices, about three points each at 25k points, onto shared means). With
 ``fit="quadric"`` (``default``) the vertices go onto local quadratic fits instead, which do not sink
-into a curved surface as a plane does (:mod:`dhsp_lite.quadric`); the plane stays where that pass
-shuts itself.
+into a curved surface as a plane does (:mod:`dhsp_lite.quadric`). Where that pass shuts itself (its
+cross-validation finds the points no better than the mesh: position noise) the mesh is painted as it
+is: planes through ten noisy points put the noise back (at 2 % noise the plane-refined mesh scored
+up to 1.7 F@1 points under the mesh it refined).
 
 :func:`painted_mesh_and_atlas` refines the mesh only where its atlas has texels enough for the
 points (o3d_sword's thin blade, at 0.41 texels per point, stays as it is) and makes the refined
@@ -106,11 +108,12 @@ def refine_mesh(
         subdivisions: Loop subdivisions (each one quadruples the faces); 0 returns the mesh as it is.
         k: neighbours of each vertex's plane.
         fit: ``"plane"``: :func:`plane_projection` with ``k`` neighbours; ``"quadric"``:
-            :func:`dhsp_lite.quadric.quadric_pass` (its own neighbour count, by cross-validation), and
-            the plane where that pass does not open (noisy or too few points).
+            :func:`dhsp_lite.quadric.quadric_pass` (its own neighbour count, by cross-validation);
+            where that pass does not open (the points predict the surface no better than the mesh
+            does: noise, or too few points) the mesh comes back as it is, not subdivided.
 
     Returns:
-        vertices (V', 3) float64 and faces (4^s F, 3) int64.
+        vertices (V', 3) float64 and faces (4^s F, 3) int64, or the mesh as given (see ``fit``).
 
     Raises:
         ValueError: a negative ``subdivisions``, an unknown ``fit``, or what the projection refuses.
@@ -129,6 +132,7 @@ def refine_mesh(
         moved, record = quadric_pass(v, f, np.asarray(points, dtype=np.float64))
         if record["quadric"]:
             return np.ascontiguousarray(moved, dtype=np.float64), f
+        return vertices, faces
     return plane_projection(v, f, points, k)[0], f
 
 
@@ -164,4 +168,6 @@ def painted_mesh_and_atlas(
             or texel_density(atlas, len(points))["texels_per_point"] < cfg.refine_min_texels):
         return np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), atlas, False
     v, f = refine_mesh(vertices, faces, points, cfg.subdivide, cfg.refine_neighbors, cfg.refine_fit)
+    if len(f) == len(faces):  # the quadric fit did not open: the points are too noisy to lay a finer mesh on
+        return v, f, atlas, False
     return v, f, make_atlas(v, f, cfg.resolution, cfg.padding, min_coverage=cfg.min_coverage), True
