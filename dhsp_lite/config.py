@@ -339,7 +339,7 @@ class TextureConfig:
             ``dip.steps``, as many as the plain DIP). 0 keeps the bake as it is: under ``"auto"``
             the choice is then between the bake and the plain DIP.
         subdivide: the mesh the texture paints is the final mesh Loop-subdivided this many times,
-            each vertex then moved onto the plane of its ``refine_neighbors`` nearest input points
+            each vertex then laid onto the points as ``refine_fit`` says
             (:func:`dhsp_lite.texture.refine.refine_mesh`); it becomes the run's mesh. 0: the final
             mesh as it is (the paper). A render puts each colour where the mesh is, so a coarse mesh
             shifts colour edges (``docs/TEXTURE_RESULTS.md``).

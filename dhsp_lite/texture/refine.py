@@ -144,8 +144,8 @@ def painted_mesh_and_atlas(
     The atlas of the mesh as it is first (:func:`~dhsp_lite.prior2d.atlas.make_atlas`); if it holds at
     least ``cfg.refine_min_texels`` chart texels per input point, and there are at least
     ``cfg.refine_min_points`` input points per vertex of the refined mesh, the mesh is refined
-    (:func:`refine_mesh`, ``cfg.subdivide`` times, planes of ``cfg.refine_neighbors`` points) and given
-    an atlas of its own. With fewer texels the texture's texels, not the mesh, limit the colours, and
+    (:func:`refine_mesh`, ``cfg.subdivide`` times, laid onto the points as ``cfg.refine_fit`` says) and
+    given an atlas of its own (unless the quadric fit shuts, which leaves the mesh and its atlas as they are). With fewer texels the texture's texels, not the mesh, limit the colours, and
     the refined mesh's smaller charts would pack fewer texels still (o3d_sword's thin blade: 0.41
     texels per point at 4,000 faces, 0.24 at 16,000); with fewer points the planes are fitted over
     more than the vertices' own neighbourhoods.
