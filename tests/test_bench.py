@@ -731,6 +731,24 @@ def test_texture_page_still_shows_the_committed_rows_of_both_presets_on_both_geo
             assert {bt.TEXTURE, bt.NEAREST} <= methods, (preset, geometry, sorted(methods))
 
 
+def test_texture_page_rebuilt_from_the_committed_rows_keeps_every_block_of_the_committed_page() -> None:
+    """A preset change that makes stored rows look stale (a new mesh setting of ``default``) drops every
+    block whose rows were measured under the old value, on the next rebuild, unless those rows are
+    relabelled with the old value (``default[...;texture.refine_fit=plane]``). Rebuilding the page from
+    the committed rows must show the committed page's blocks, every one."""
+    import re
+
+    import benchmarks.bench_texture as bt
+    from dhsp_lite.config import load_preset
+
+    root = Path(__file__).parents[1]
+    page = (root / "docs" / "TEXTURE_RESULTS.md").read_text()
+    committed = set(re.findall(r"^### (.+)$", page.split("<!-- notes below")[0], flags=re.M))
+    rebuilt = set(re.findall(r"^### (.+)$", bt.markdown(bt.current_rows(read_records(root / bt.ROWS),
+                                                                         load_preset("default")), {}), flags=re.M))
+    assert committed and committed <= rebuilt, sorted(committed - rebuilt)
+
+
 def test_texture_bench_keys_on_the_gate_floor_only_where_it_acts() -> None:
     """``texture.plain_gate_points`` came after rows made with the gate and no floor: at 25k points the
     floor does not act and those rows stay current; at 5k points it does, and they are stale."""
