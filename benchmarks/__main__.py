@@ -60,6 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--same-machine", action="store_true",
                    help="rerun the methods whose records were made on another CPU model or with other torch kernels "
                         "(or name none)")
+    q.add_argument("--rerun", action="store_true",
+                   help="run the asked methods again where records exist (the report keeps the newest)")
     q.add_argument("--no-texture", action="store_true",
                    help="geometry only: skip the hybrid's texture stage (and its texture scores)")
     q.add_argument("--out", default=str(DOCS), help="folder holding results/ (and RESULTS.md)")
@@ -129,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
         n = run_quality(preset, plan_cases(grids), methods, jobs=args.jobs, results=results, seed=args.seed,
                         log=lambda m: print(m, flush=True), same_machine=args.same_machine,
                         texture=not args.no_texture, scheduler=args.scheduler,
-                        mesh_dir=Path(args.keep_meshes).expanduser() if args.keep_meshes else None)
+                        mesh_dir=Path(args.keep_meshes).expanduser() if args.keep_meshes else None,
+                        rerun=args.rerun)
         print(f"{n} new records in {results}")
         return 0
     if args.command == "relabel":

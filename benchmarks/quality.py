@@ -167,6 +167,7 @@ def run_quality(
     scheduler: str | Executor | None = None,
     task: Callable[[tuple], tuple] | None = None,
     mesh_dir: Path | None = None,
+    rerun: bool = False,
 ) -> int:
     """Run every case not yet (fully) in ``results``, one task per case.
 
@@ -196,6 +197,9 @@ def run_quality(
             (:func:`save_meshes`, :func:`mesh_path`), so that a later post-processing pass can be
             scored without fitting again; None: keep none. Needs workers that share this machine's
             files (not a remote Dask cluster).
+        rerun: run every asked method of every case again, records or not (the report keeps the
+            newest): for records the resume key cannot tell are stale, e.g. made before a texture
+            setting changed (the key is the preset's name).
 
     Returns:
         Number of new records written.
@@ -206,8 +210,8 @@ def run_quality(
     """
     methods = list(methods)
     results = Path(results)
-    skip = done_keys(results, preset.name, seed, cpu_model() if same_machine else None,
-                     cpu_capability() if same_machine else None)
+    skip = set() if rerun else done_keys(results, preset.name, seed, cpu_model() if same_machine else None,
+                                         cpu_capability() if same_machine else None)
     todo = [(s, c) for s, c in cases if any((s, c, m) not in skip for m in methods)]
     log(f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run with {jobs} job(s)"
         if scheduler is None else f"{len(cases)} cases, {len(cases) - len(todo)} already done, {len(todo)} to run")

@@ -135,6 +135,10 @@ def test_resume_skips_finished_entries(bench_run):
     assert run_quality(tiny_preset(), [("sphere", "pts1k")], METHODS, results=path, score=TINY_SCORE,
                        log=lambda m: None) == 1
     assert [r["method"] for r in read_records(path)].count("hull") == 1
+    # --rerun: the asked methods run again beside their records, which stay
+    assert run_quality(tiny_preset(), [("sphere", "pts1k")], ("hull",), results=path, score=TINY_SCORE,
+                       log=lambda m: None, rerun=True) == 1
+    assert [r["method"] for r in read_records(path)].count("hull") == 2
 
 
 def test_resume_is_per_seed(tmp_path: Path) -> None:
@@ -298,6 +302,7 @@ def test_cli_passes_seed_and_same_machine(monkeypatch, tmp_path):
     assert seen["cases"] == [("sphere", "pts1k")]
     assert bench_main(argv) == 0 and seen["same_machine"] is False and seen["texture"] is True
     assert bench_main([*argv, "--no-texture"]) == 0 and seen["texture"] is False
+    assert seen["rerun"] is False and bench_main([*argv, "--rerun"]) == 0 and seen["rerun"] is True
     assert seen["preset"].name == "default" and seen["preset"].prior2d.max_move == 1.0
     assert bench_main([*argv, "--set", "prior2d.max_move=off", "--init", "hull"]) == 0
     assert seen["preset"].name == "default[prior3d.init=hull;prior2d.max_move=none]"
