@@ -12,6 +12,7 @@ import functools
 import json
 import os
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -312,8 +313,6 @@ def test_a_pool_worker_whose_parent_died_writes_nothing_more(tmp_path: Path, mod
     script.write_text(ORPHAN_PARENT)
     folder = tmp_path / "work"
     folder.mkdir()
-    import subprocess
-
     root = Path(__file__).resolve().parents[1]
     env = {**os.environ, "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     subprocess.run([sys.executable, str(script), str(folder), mode], check=True, timeout=120, env=env)

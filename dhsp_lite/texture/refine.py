@@ -145,10 +145,11 @@ def painted_mesh_and_atlas(
     least ``cfg.refine_min_texels`` chart texels per input point, and there are at least
     ``cfg.refine_min_points`` input points per vertex of the refined mesh, the mesh is refined
     (:func:`refine_mesh`, ``cfg.subdivide`` times, laid onto the points as ``cfg.refine_fit`` says) and
-    given an atlas of its own (unless the quadric fit shuts, which leaves the mesh and its atlas as they are). With fewer texels the texture's texels, not the mesh, limit the colours, and
-    the refined mesh's smaller charts would pack fewer texels still (o3d_sword's thin blade: 0.41
-    texels per point at 4,000 faces, 0.24 at 16,000); with fewer points the planes are fitted over
-    more than the vertices' own neighbourhoods.
+    given an atlas of its own (unless the quadric fit shuts, which leaves the mesh and its atlas as they
+    are). With fewer texels the texture's texels, not the mesh, limit the colours, and the refined
+    mesh's smaller charts would pack fewer texels still (o3d_sword's thin blade: 0.41 texels per point
+    at 4,000 faces, 0.24 at 16,000); with fewer points the planes are fitted over more than the
+    vertices' own neighbourhoods.
 
     Args:
         vertices: (V, 3) the final mesh's vertices.
