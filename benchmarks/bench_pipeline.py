@@ -38,11 +38,14 @@ from dhsp_lite.io import write_point_cloud
 # the child reports its own peak resident memory (KiB) as the last line of stderr
 # its first argument is a JSON object of preset changes (``--variant``; ``{}`` for none), applied to
 # the preset the CLI loads
+# (``with_changes`` is imported only for a variant: a ``--before`` checkout older than it runs without one)
 _CHILD = (
-    "import json, resource, sys; import dhsp_lite.cli as cli; from dhsp_lite.config import with_changes; "
-    "changes = json.loads(sys.argv.pop(1)); load = cli.load_preset; "
-    "cli.load_preset = (lambda name=None: with_changes(load(name), changes)) if changes else load; "
-    "rc = cli.main(sys.argv[1:]); "
+    "import json, resource, sys; import dhsp_lite.cli as cli\n"
+    "changes = json.loads(sys.argv.pop(1)); load = cli.load_preset\n"
+    "if changes:\n"
+    "    from dhsp_lite.config import with_changes\n"
+    "    cli.load_preset = lambda name=None: with_changes(load(name), changes)\n"
+    "rc = cli.main(sys.argv[1:])\n"
     "print('peak_rss_kib', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(rc)"
 )
 

@@ -958,3 +958,35 @@ def test_colour_floor_scores_the_colourings_of_one_mesh_and_finds_the_texture_ro
     assert floor.texture_error(rows, row, "default", 0) is None
     older = {**rows[1], "mesh_sha": None, "color_mae": 0.125}  # made before the rows kept checksums
     assert floor.texture_error([older], {**row, "geometry": "own", "mesh_sha": "abc"}, "ci", 0) == 0.125
+
+
+def _fake_checkout(root: Path, with_changes: bool) -> Path:
+    """A checkout whose ``dhsp_lite.cli.main`` writes a report naming the preset it loaded."""
+    pkg = root / "dhsp_lite"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    config = "def load_preset(name=None):\n    return {'name': name}\n"
+    if with_changes:
+        config += "def with_changes(preset, changes):\n    return {**preset, **changes}\n"
+    (pkg / "config.py").write_text(config)
+    (pkg / "cli.py").write_text(
+        "import json, sys\nfrom pathlib import Path\nfrom dhsp_lite.config import load_preset\n"
+        "def main(argv):\n    out = Path(argv[argv.index('-o') + 1]); out.mkdir(parents=True)\n"
+        "    preset = sys.modules[__name__].load_preset(argv[argv.index('--preset') + 1])\n"
+        "    (out / 'report.json').write_text(json.dumps(preset))\n    return 0\n"
+    )
+    return root
+
+
+def test_pipeline_bench_runs_a_before_checkout_that_has_no_with_changes(tmp_path) -> None:
+    # --before names older code; the child must not import what only newer code has unless a variant asks
+    from benchmarks.bench_pipeline import run_case
+
+    old = _fake_checkout(tmp_path / "old", with_changes=False)
+    report, peak = run_case(tmp_path / "in.ply", tmp_path / "out_old", "ci", [], code=old)
+    assert report == {"name": "ci"} and peak > 0
+    new = _fake_checkout(tmp_path / "new", with_changes=True)
+    report, _ = run_case(tmp_path / "in.ply", tmp_path / "out_new", "ci", [], code=new, changes={"seed": "3"})
+    assert report == {"name": "ci", "seed": "3"}
+    with pytest.raises(RuntimeError, match="with_changes"):  # a variant on code without it says so
+        run_case(tmp_path / "in.ply", tmp_path / "out_bad", "ci", [], code=old, changes={"seed": "3"})
