@@ -221,9 +221,9 @@ def method_config(method: str, preset: Preset):
 #: (0 steps) no fitting setting.
 UNREAD: dict[str, tuple[str, ...]] = {
     PLAIN: ("bake_neighbors", "bake_bandwidth", "bake_order", "held_error", "residual_scale", "residual_support", "holdout", "patience",
-            "correction_steps", "bake_texels", "plain_gate", "plain_gate_points", "plain_refit", "mix_weights"),
+            "correction_steps", "bake_texels", "plain_gate", "plain_gate_points", "plain_refit", "mix_weights", "mix_refit"),
     BAKE: ("patience", "holdout", "held_error", "lr", "residual_scale", "residual_support", "correction_steps", "plain_gate",
-           "plain_gate_points", "plain_refit", "mix_weights"),
+           "plain_gate_points", "plain_refit", "mix_weights", "mix_refit"),
 }
 
 
@@ -288,7 +288,7 @@ TEXTURE_BEFORE = {"correction_steps": None, "subdivide": 0, "refine_neighbors": 
                   "refine_min_texels": 0.5,
                   "refine_min_points": 2.0, "min_coverage": 0.0, "bake_texels": None,
                   "plain_gate": None, "plain_refit": False, "bake_order": 0,
-                  "held_error": "abs", "mix_weights": None}
+                  "held_error": "abs", "mix_weights": None, "mix_refit": False}
 #: ``TextureConfig`` fields that say how the texture stage refines the mesh (:func:`dhsp_lite.texture.refine.painted_mesh_and_atlas`): read on
 #: ``own`` geometry only (every colouring but Poisson's paints the refined mesh), not on ``gt``.
 REFINE_FIELDS = ("subdivide", "refine_neighbors", "refine_fit", "refine_min_texels", "refine_min_points")

@@ -368,6 +368,10 @@ class TextureConfig:
         plain_refit: with ``start="auto"``, when the plain DIP wins it is fitted again on all the points
             (same seed, as many steps as its best held-out check) instead of keeping its fit to the points
             not held out (False). Costs one more plain fit where the plain DIP wins.
+        mix_refit: with ``start="auto"`` and ``mix_weights``, when a mix wins its plain DIP is fitted again on
+            all the points (same seed, as many steps as its best held-out check) before it is mixed with the
+            weight the contest chose, instead of mixing the fit to the points not held out (False). Costs one
+            more plain fit where a mix wins.
         mix_weights: with ``start="auto"``, the contest also tries the mixes ``w · plain + (1 − w) · bake``
             (the bake with its correction) for each weight w in (0, 1) given here, scored on the same
             held-out points; the best of the bake, the plain DIP and the mixes is kept. Two estimates whose
@@ -403,6 +407,7 @@ class TextureConfig:
     plain_gate: float | None = None
     plain_gate_points: int = 20000
     plain_refit: bool = False
+    mix_refit: bool = False
     mix_weights: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:

@@ -405,3 +405,31 @@ def test_auto_contest_keeps_a_mix_of_the_plain_dip_and_the_bake_where_it_predict
     np.testing.assert_allclose(mixed[inside], np.clip(expect, 0, 1)[inside], atol=1e-5)
     with pytest.raises(ValueError, match="mix_weights"):
         TextureConfig(mix_weights=(0.5, 1.0))
+
+
+def test_mix_refit_mixes_the_plain_start_fitted_to_every_point() -> None:
+    """``TextureConfig.mix_refit``: a winning mix takes the plain DIP of all the points, at the same weight."""
+
+    mesh = trimesh.creation.icosphere(2)
+    points, _ = trimesh.sample.sample_surface(mesh, 2000, seed=0)
+    rng = np.random.default_rng(1)
+    # a smooth field under noise: neither the bake nor the plain DIP alone predicts the held-out points best
+    colors = np.clip(0.5 + 0.3 * np.sin(3 * points[:, :1]) + 0.1 * rng.standard_normal(points.shape), 0, 1)
+    cfg = TextureConfig(resolution=64, dip=DIPConfig(channels=8, depth=4, steps=30, lr=5e-3), start="auto",
+                        bake_neighbors=8, holdout=0.2, correction_steps=0, mix_weights=(0.25, 0.5, 0.75))  # fmt: skip
+    atlas = make_atlas(mesh.vertices, mesh.faces, cfg.resolution, cfg.padding)
+    held_mix, info = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, cfg, progress=False)
+    refit, rinfo = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, replace(cfg, mix_refit=True),
+                               progress=False)  # fmt: skip
+    assert info["start"] == rinfo["start"] == "mix" and rinfo["mix_weight"] == info["mix_weight"]
+    assert rinfo["validation"] == info["validation"]  # the contest is the same; only the kept image differs
+    w = rinfo["mix_weight"]
+    plain, _ = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors,
+                           replace(cfg, start="plain", dip=replace(cfg.dip, steps=rinfo["plain_step"])),
+                           progress=False)  # fmt: skip
+    assert not np.array_equal(refit, held_mix)
+    # undo the mix: (refit - (1 - w) bake) / w is the plain DIP of every point on the kept charts
+    bake, _ = fit_texture(mesh.vertices, mesh.faces, atlas, points, colors, replace(cfg, start="baked"), progress=False)
+    mask = rinfo["mask"]
+    recovered = (refit - (1 - w) * bake) / w
+    np.testing.assert_allclose(recovered[mask], plain[mask], atol=2e-5)

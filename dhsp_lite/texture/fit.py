@@ -271,8 +271,9 @@ def fit_texture(
     weight with the smallest held-out error, where it beats both; the plain DIP enters as fitted without
     the held-out points, its gutter filled and resized to the bake's side), unless ``cfg.plain_gate``
     leaves the plain DIP out: a bake larger than ``cfg.resolution`` of at least ``cfg.plain_gate_points``
-    points whose colour-noise gauge is below the gate is kept without a contest. With ``cfg.plain_refit`` a winning plain DIP is fitted again on all
-    the points for as many steps as its best held-out check.
+    points whose colour-noise gauge is below the gate is kept without a contest. With ``cfg.plain_refit`` a
+    winning plain DIP, and with ``cfg.mix_refit`` a winning mix's plain part, is fitted again on all the points
+    for as many steps as its best held-out check.
 
     Args:
         mesh_vertices: (V, 3) mesh vertices.
@@ -296,7 +297,8 @@ def fit_texture(
             ``"auto"``, else None), ``start`` the start whose fit was kept (``"mix"``: a mix of both) and
             ``validation`` (``"auto"``) the held-out error of each start's kept fit (``"baked"``, ``"plain"``,
             and with ``cfg.mix_weights`` ``"mix"``, the best mix's), ``mix_weight`` the plain DIP's share of
-            the kept mix (else None), ``color_gauge`` the
+            the kept mix (else None), ``plain_step`` the held-out plain DIP's best check where the ``auto``
+            contest fitted it (else None), ``color_gauge`` the
             points' colour-noise gauge where ``cfg.plain_gate`` read it (else None) and ``plain_skipped``
             whether the plain DIP was left out by that gate.
 
@@ -316,7 +318,7 @@ def fit_texture(
     uv = points_uv(atlas, face_index, bary)
     uv_t = torch.as_tensor(uv, dtype=torch.float32)
     colors_t = torch.as_tensor(colors, dtype=torch.float32)
-    baked = bandwidth = gauge = mix_weight = None
+    baked = bandwidth = gauge = mix_weight = plain_step = None
     plain_skipped = False
     validation: dict[str, float] = {}
     start_used = cfg.start
@@ -388,14 +390,15 @@ def fit_texture(
                 mix_weight = min(mixes, key=lambda w: (mixes[w], w))
                 validation["mix"] = mixes[mix_weight]
             if mix_weight is not None and validation["mix"] < min(validation["plain"], validation["baked"]):
+                if cfg.mix_refit:  # the mix's plain part, fitted to every point
+                    plain_all = _refit_plain(uv_t, colors_t, cfg, plain_step, seed, device, progress)
+                    plain_side = _plain_on_bake(plain_all.image, atlas, side).to(correction.device)
                 result.image = mix_weight * plain_side + (1 - mix_weight) * result.image
                 start_used = "mix"
             elif validation["plain"] < validation["baked"]:
                 mask, start_used = chart_mask(atlas), "plain"
-                if cfg.plain_refit:  # the winner, fitted to every point: the first plain_step steps of the plain start
-                    refit = dataclasses.replace(cfg, dip=dataclasses.replace(cfg.dip, steps=plain_step))
-                    plain = fit_dip_config(uv_t, colors_t, refit, output="sigmoid", seed=seed, device=device,
-                                           progress=progress)
+                if cfg.plain_refit:  # the winner, fitted to every point
+                    plain = _refit_plain(uv_t, colors_t, cfg, plain_step, seed, device, progress)
                 result = plain
                 result.best_step = plain_step
     else:
@@ -417,8 +420,26 @@ def fit_texture(
         "color_gauge": gauge,
         "plain_skipped": plain_skipped,
         "mix_weight": mix_weight if start_used == "mix" else None,
+        "plain_step": plain_step,
     }
     return texture, info
+
+
+def _refit_plain(
+    uv: torch.Tensor, colors: torch.Tensor, cfg: TextureConfig, steps: int, seed: int, device: torch.device,
+    progress: bool,
+) -> DIPResult:
+    """The plain DIP fitted to every point for ``steps`` steps (the first ``steps`` of the plain start, same seed).
+
+    Args:
+        uv: (N, 2) the points' sub-pixel uvs; colors: (N, 3) their colours.
+        cfg: the texture settings; steps: the held-out fit's best check.
+
+    Returns:
+        The fit (``image`` (3, R, R)).
+    """
+    refit = dataclasses.replace(cfg, dip=dataclasses.replace(cfg.dip, steps=steps))
+    return fit_dip_config(uv, colors, refit, output="sigmoid", seed=seed, device=device, progress=progress)
 
 
 def _plain_on_bake(image: torch.Tensor, atlas: Atlas, side: int) -> torch.Tensor:
