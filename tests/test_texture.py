@@ -409,7 +409,6 @@ def test_auto_contest_keeps_a_mix_of_the_plain_dip_and_the_bake_where_it_predict
 
 def test_mix_refit_mixes_the_plain_start_fitted_to_every_point() -> None:
     """``TextureConfig.mix_refit``: a winning mix takes the plain DIP of all the points, at the same weight."""
-
     mesh = trimesh.creation.icosphere(2)
     points, _ = trimesh.sample.sample_surface(mesh, 2000, seed=0)
     rng = np.random.default_rng(1)
