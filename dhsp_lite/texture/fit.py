@@ -432,8 +432,13 @@ def _refit_plain(
     """The plain DIP fitted to every point for ``steps`` steps (the first ``steps`` of the plain start, same seed).
 
     Args:
-        uv: (N, 2) the points' sub-pixel uvs; colors: (N, 3) their colours.
-        cfg: the texture settings; steps: the held-out fit's best check.
+        uv: (N, 2) the points' sub-pixel uvs.
+        colors: (N, 3) their colours in [0, 1].
+        cfg: the texture settings (its ``dip`` with ``steps`` replaced).
+        steps: the held-out fit's best check.
+        seed: the plain start's seed (the held-out fit's).
+        device: where to fit.
+        progress: show a progress bar.
 
     Returns:
         The fit (``image`` (3, R, R)).
