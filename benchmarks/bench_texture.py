@@ -246,17 +246,24 @@ WIDE_KNN_SHUT = ("clean", "pts5k", "color3", "color5", "color10")
 #: TextureConfig fields only the ``auto`` contest reads: a row whose case held none (``plain_skipped``: the
 #: colour gate kept the bake without fitting the plain DIP) did not read them.
 CONTEST_ONLY = ("mix_weights",)
+#: TextureConfig fields read only where a mix won the contest (the row's ``start`` is ``"mix"``): a row whose
+#: contest kept the bake or the plain DIP is the same under any setting of them.
+MIX_ONLY = ("mix_refit",)
 
 
-def comparable(settings: str, method: str, condition: str | None = None, contest: bool = True) -> str:
+def comparable(settings: str, method: str, condition: str | None = None, contest: bool = True,
+               mixed: bool = True) -> str:
     """A stored resume key without what ``method`` does not read (rows of older keys stay comparable),
     nor, on a ``condition`` of :data:`WIDE_KNN_SHUT`, the wider kNN mean the mesh never ran, nor the
     texture gate's point floor beyond what it decides (no gate: nothing; else whether the condition's
     cloud reaches it), nor, without a ``contest`` (the row's ``plain_skipped``, or a start other than
-    ``"auto"``), :data:`CONTEST_ONLY`."""
+    ``"auto"``), :data:`CONTEST_ONLY`, nor, where no mix won (not ``mixed``: the row's ``start`` is not
+    ``"mix"``), :data:`MIX_ONLY`."""
     key = json.loads(settings)
     held_contest = contest and key.get("texture", {}).get("start") == "auto"  # only "auto" holds one
-    for name in [*UNREAD.get(method, ()), *(() if held_contest else CONTEST_ONLY)]:
+    unread = [*UNREAD.get(method, ()), *(() if held_contest else CONTEST_ONLY),
+              *(() if held_contest and mixed else MIX_ONLY)]
+    for name in unread:
         key.get("texture", {}).pop(name, None)
     tex = key.get("texture", {})
     _drop_held(tex, {**TEXTURE_DIP_BEFORE, **TEXTURE_BEFORE})  # rows stored while a new field was keyed at its no-op value
@@ -618,10 +625,11 @@ def current_rows(rows: list[dict], preset: Preset) -> list[dict]:
                if name and split_preset_name(name)[0] in ("ci", "default")}
     current_by_key = {}
     for r in rows:
-        contest = not r.get("plain_skipped", False)
+        contest, mixed = not r.get("plain_skipped", False), r.get("start") == "mix"
         if r.get("preset") in presets and "settings" in r and comparable(
-                r["settings"], r["method"], r["condition"], contest) == comparable(
-                settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"], r["condition"], contest):
+                r["settings"], r["method"], r["condition"], contest, mixed) == comparable(
+                settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"], r["condition"], contest,
+                mixed):
             current_by_key[(r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"])] = r
     return list(current_by_key.values())
 
@@ -669,14 +677,15 @@ def main(argv: list[str] | None = None) -> int:
     keep = args.out != "-"
     rows_path = Path(args.rows)
     rows = read_records(rows_path) if keep else []
-    # a row without a contest (plain_skipped) stands for any setting of the contest's own fields; each done
-    # key keeps the checksums of the meshes its rows painted (None: a row made before they were recorded)
+    # a row without a contest (plain_skipped) stands for any setting of the contest's own fields, and one whose
+    # contest kept no mix for any setting of the mix's; each done key keeps the checksums of the meshes its rows
+    # painted (None: a row made before they were recorded)
     done: dict[tuple, set] = {}
     for r in rows:
         if "settings" in r and not args.rerun:
-            contest = not r.get("plain_skipped", False)
+            contest, mixed = not r.get("plain_skipped", False), r.get("start") == "mix"
             done.setdefault((r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"],
-                             comparable(r["settings"], r["method"], r["condition"], contest), contest),
+                             comparable(r["settings"], r["method"], r["condition"], contest, mixed), contest, mixed),
                             set()).add(r.get("mesh_sha"))
     current = current_rows(rows, preset)
     cmd = shown_command("python -m benchmarks.bench_texture", argv)
@@ -693,9 +702,10 @@ def main(argv: list[str] | None = None) -> int:
         sha_now = None if kept_now is None else mesh_checksum(kept_now)
         todo = [m for m in todo if not any(
             painted_before(done.get((preset.name, geometry, condition, name, m, args.seed,
-                                     comparable(settings_key(m, preset, geometry), m, condition, contest), contest)),
+                                     comparable(settings_key(m, preset, geometry), m, condition, contest, mixed),
+                                     contest, mixed)),
                            sha_now)
-            for contest in (True, False))]  # fmt: skip
+            for contest, mixed in ((True, True), (True, False), (False, False)))]  # fmt: skip
         if not todo:
             continue
         gt, why = _colored_gt(name)

@@ -529,6 +529,11 @@ def _presets() -> dict[str, Preset]:
     # points (torus, blob, star: render PSNR +0.36 to +0.39 dB, colour error -3 to -4 %) and on 4 of 10 with
     # colour noise (+0.47 to +0.92 dB), and no case got worse; the 25k clean clouds hold no contest
     # (plain_gate) and are untouched (docs/TEXTURE_RESULTS.md).
+    # texture.mix_refit only at default (2026-12-25): where a mix wins, its plain DIP is the one fitted on every
+    # point, not the one fitted without the held-out tenth. Of 40 cases (10 shapes, own and GT meshes, 5k points
+    # and colour noise) a mix won 20; the colour error fell on 16 of them and the render PSNR rose on 16 (the blob
+    # at 5k points on its own mesh 0.1148 -> 0.1086); it costs one more plain fit there, 20-25 s on one thread
+    # (docs/TEXTURE_RESULTS.md, 2026-12-25).
     # The dataclass defaults are the paper's.
     # cleanup_steps 25 at default (50 before 2026-12-23): each iteration's fresh 3D cleanup halves its seconds
     # at the same F@1 (11 shapes x clean / 1 % / 2 % / 1k points at seed 0, and 8 cases x 3 seeds: inside the
@@ -592,7 +597,7 @@ def _presets() -> dict[str, Preset]:
                 residual_support=2.0,
                 holdout=0.1, patience=40, correction_steps=0, subdivide=1, refine_fit="quadric", bake_texels=3.0,
                 plain_gate=0.015,
-                mix_weights=MIX_WEIGHTS,
+                mix_weights=MIX_WEIGHTS, mix_refit=True,
             ),
         ),
         "paper": Preset(

@@ -804,6 +804,26 @@ def test_texture_bench_rows_without_a_contest_do_not_key_on_the_contests_mix() -
     assert ci.texture.mix_weights == (0.25, 0.5) and ci.name == "ci[texture.mix_weights=0.25,0.5]"
 
 
+def test_texture_bench_rows_whose_contest_kept_no_mix_do_not_key_on_the_mix_refit() -> None:
+    """``texture.mix_refit`` acts only where a mix won (the row's ``start`` is ``"mix"``): a row whose contest kept
+    the bake or the plain DIP, or that held none, stays current when it changes; a row that kept a mix does not."""
+    import benchmarks.bench_texture as bt
+    from dhsp_lite.config import load_preset, with_changes
+
+    preset = load_preset("default")
+    assert preset.texture.mix_refit and preset.texture.mix_weights is not None
+    current = bt.settings_key(bt.TEXTURE, preset, "gt")
+    before = bt.settings_key(bt.TEXTURE, with_changes(preset, {"texture.mix_refit": "false"}), "gt")
+    assert json.loads(current)["texture"]["mix_refit"] is True and "mix_refit" not in json.loads(before)["texture"]
+    assert bt.comparable(before, bt.TEXTURE, "pts5k", mixed=False) == bt.comparable(current, bt.TEXTURE, "pts5k", mixed=False)
+    assert bt.comparable(before, bt.TEXTURE, "clean", contest=False) == bt.comparable(current, bt.TEXTURE, "clean", contest=False)
+    assert bt.comparable(before, bt.TEXTURE, "pts5k") != bt.comparable(current, bt.TEXTURE, "pts5k")
+    # the page: a stored row of the old setting is shown under today's default unless it kept a mix
+    row = {"preset": "default", "settings": before, "method": bt.TEXTURE, "condition": "pts5k", "geometry": "gt",
+           "shape": "blob", "seed": 0, "plain_skipped": False}
+    assert bt.current_rows([{**row, "start": "baked"}], preset) and not bt.current_rows([{**row, "start": "mix"}], preset)
+
+
 def test_texture_bench_own_rows_of_noise_free_inputs_do_not_key_on_the_wider_knn_mean() -> None:
     """The default's wider kNN mean (``prior2d.wide_knn``) is gated on the noise gauge and never runs on a
     noise-free input: rows stored before it existed stay current there, and only there."""
