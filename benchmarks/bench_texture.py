@@ -251,6 +251,12 @@ CONTEST_ONLY = ("mix_weights",)
 MIX_ONLY = ("mix_refit",)
 
 
+def contest_read(row: dict) -> tuple[bool, bool]:
+    """What a stored row's case read of the contest: (``contest``: it held one, not ``plain_skipped``; ``mixed``:
+    a mix won it, ``start`` is ``"mix"``), as :func:`comparable` takes them."""
+    return not row.get("plain_skipped", False), row.get("start") == "mix"
+
+
 def comparable(settings: str, method: str, condition: str | None = None, contest: bool = True,
                mixed: bool = True) -> str:
     """A stored resume key without what ``method`` does not read (rows of older keys stay comparable),
@@ -625,7 +631,7 @@ def current_rows(rows: list[dict], preset: Preset) -> list[dict]:
                if name and split_preset_name(name)[0] in ("ci", "default")}
     current_by_key = {}
     for r in rows:
-        contest, mixed = not r.get("plain_skipped", False), r.get("start") == "mix"
+        contest, mixed = contest_read(r)
         if r.get("preset") in presets and "settings" in r and comparable(
                 r["settings"], r["method"], r["condition"], contest, mixed) == comparable(
                 settings_key(r["method"], presets[r["preset"]], r["geometry"]), r["method"], r["condition"], contest,
@@ -683,7 +689,7 @@ def main(argv: list[str] | None = None) -> int:
     done: dict[tuple, set] = {}
     for r in rows:
         if "settings" in r and not args.rerun:
-            contest, mixed = not r.get("plain_skipped", False), r.get("start") == "mix"
+            contest, mixed = contest_read(r)
             done.setdefault((r["preset"], r["geometry"], r["condition"], r["shape"], r["method"], r["seed"],
                              comparable(r["settings"], r["method"], r["condition"], contest, mixed), contest, mixed),
                             set()).add(r.get("mesh_sha"))
